@@ -1,0 +1,11 @@
+//! # formation
+//!
+//! Saturated control of time-varying formations and trajectory tracking for unicycle
+//! multi-agent systems, after the paper in `shared/paper/` (equation numbers refer to it).
+//!
+//! The math modules ([`kinematics`], [`reference`], [`control`]) are pure functions: no I/O,
+//! no clocks. The in-process run and every fleet process call the same code.
+
+pub mod control;
+pub mod kinematics;
+pub mod reference;
