@@ -8,4 +8,5 @@
 
 pub mod control;
 pub mod kinematics;
+pub mod record;
 pub mod reference;

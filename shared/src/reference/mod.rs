@@ -1,6 +1,10 @@
 //! Reference trajectories p_r(t) of (9), with v_r and ω_r from (10) computed from exact
 //! derivatives.
 
+pub mod spec;
+
+pub use spec::{Direction, ReferenceSpec, SegmentSpec};
+
 /// The reference of one agent at one instant: pose (9) and the velocities (10) inducing it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RefSample {
