@@ -74,6 +74,53 @@ pub fn step_exact(p: Pose, c: Command, h: f64) -> Pose {
     }
 }
 
+/// A repositioning of one robot, like a hand moving an e-puck.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reposition {
+    /// Move by an offset in the world frame (m, m, rad).
+    By {
+        /// Offset along x, m.
+        dx: f64,
+        /// Offset along y, m.
+        dy: f64,
+        /// Change of heading, rad.
+        dtheta: f64,
+    },
+    /// Move to an absolute pose; its heading is taken as the equivalent angle nearest the
+    /// robot's current continuous heading, so the robot does not spin a spurious turn.
+    To {
+        /// x, m.
+        x: f64,
+        /// y, m.
+        y: f64,
+        /// Heading, rad (any representative).
+        theta: f64,
+    },
+}
+
+impl Reposition {
+    /// The pose after the repositioning of `p`.
+    pub fn apply(&self, p: Pose) -> Pose {
+        match *self {
+            Reposition::By { dx, dy, dtheta } => Pose::new(p.x + dx, p.y + dy, p.theta + dtheta),
+            Reposition::To { x, y, theta } => {
+                Pose::new(x, y, nearest_equivalent_angle(theta, p.theta))
+            }
+        }
+    }
+
+    /// True when every number in it is finite.
+    pub fn is_finite(&self) -> bool {
+        match *self {
+            Reposition::By { dx, dy, dtheta } => {
+                dx.is_finite() && dy.is_finite() && dtheta.is_finite()
+            }
+            Reposition::To { x, y, theta } => x.is_finite() && y.is_finite() && theta.is_finite(),
+        }
+    }
+}
+
 /// Actuator limits of (23), per robot.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Limits {
@@ -131,7 +178,13 @@ mod tests {
     #[test]
     fn exact_step_matches_a_fine_numerical_integration() {
         let p = Pose::new(0.3, -0.2, 5.0);
-        for &(v, w) in &[(0.1, 1.7), (-0.05, -0.8), (0.1, 1e-9), (0.08, 0.0), (0.0, 1.0)] {
+        for &(v, w) in &[
+            (0.1, 1.7),
+            (-0.05, -0.8),
+            (0.1, 1e-9),
+            (0.08, 0.0),
+            (0.0, 1.0),
+        ] {
             let c = Command::new(v, w);
             let a = step_exact(p, c, 0.5);
             let b = euler(p, c, 0.5, 100_000);
@@ -159,7 +212,10 @@ mod tests {
 
     #[test]
     fn clamp_reports_what_it_changed() {
-        let lim = Limits { v_max: 0.1, w_max: 1.7 };
+        let lim = Limits {
+            v_max: 0.1,
+            w_max: 1.7,
+        };
         let (c, k) = clamp(Command::new(0.2, -2.0), &lim);
         assert_eq!(c, Command::new(0.1, -1.7));
         assert_eq!(k, Clamped { v: true, w: true });

@@ -10,3 +10,4 @@ pub mod control;
 pub mod kinematics;
 pub mod record;
 pub mod reference;
+pub mod sim;

@@ -1,11 +1,14 @@
 //! The saturated formation-control law (24)-(26).
 
+pub mod law;
+pub mod lyapunov;
+pub mod pairwise;
 pub mod saturation;
 
 use serde::{Deserialize, Serialize};
 
+pub use law::{command, commands, FleetErrors};
 pub use saturation::Saturation;
-
 /// Range k_χ,i(t) of the saturation in (24a).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]

@@ -1,0 +1,124 @@
+//! The fast form of (24)-(26): O(n) for the whole fleet.
+//!
+//! With identical couplings l (27b), |σ_ij| = |e_i − e_j| and R(θ_j)σ_ij = Rᵀ(θ_i)(e_i − e_j),
+//! so the pairwise sums of (25) and (26) need only the fleet's mean world-frame error ē and
+//! the spread Σ|e_i − ē|². Every agent evaluates [`FleetErrors::new`] on the same poses in the
+//! same order, so each process computes bit-identical inputs to (24).
+
+use super::Gains;
+use crate::kinematics::{sinc, Command, Limits, Pose};
+use crate::reference::RefSample;
+
+/// World-frame tracking errors of every agent and the fleet-wide sums (25), (26) need.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FleetErrors {
+    /// e_i = q_r,i − q_i (11a), world frame, m.
+    pub e: Vec<[f64; 2]>,
+    /// ē = (1/n) Σ_j e_j, m.
+    pub mean: [f64; 2],
+    /// α (26).
+    pub alpha: f64,
+}
+
+impl FleetErrors {
+    /// Errors (11a) and α (26) for poses `poses` against references `refs` (same order).
+    ///
+    /// Σ_{i<j}|e_i − e_j|² = n·Σ_i|e_i − ē|²: the two-pass form avoids the cancellation of
+    /// n·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
+    pub fn new(poses: &[Pose], refs: &[RefSample], gains: &Gains) -> Self {
+        assert_eq!(poses.len(), refs.len(), "one reference per pose");
+        let n = poses.len();
+        let e: Vec<[f64; 2]> = poses
+            .iter()
+            .zip(refs)
+            .map(|(p, r)| [r.x - p.x, r.y - p.y])
+            .collect();
+        let mut sum = [0.0, 0.0];
+        let mut sq = 0.0;
+        for ei in &e {
+            sum[0] += ei[0];
+            sum[1] += ei[1];
+            sq += ei[0] * ei[0] + ei[1] * ei[1];
+        }
+        let nf = n as f64;
+        let mean = [sum[0] / nf, sum[1] / nf];
+        let mut spread = 0.0;
+        for ei in &e {
+            let d = [ei[0] - mean[0], ei[1] - mean[1]];
+            spread += d[0] * d[0] + d[1] * d[1];
+        }
+        let alpha = (gains.k * gains.k + sq + gains.l * nf * spread).sqrt(); // (26)
+        Self { e, mean, alpha }
+    }
+
+    /// Number of agents.
+    pub fn n(&self) -> usize {
+        self.e.len()
+    }
+
+    /// [χ_i γ_i]ᵀ of (25) = Rᵀ(θ_i)·(e_i + l·n·(e_i − ē)).
+    pub fn chi_gamma(&self, i: usize, theta_i: f64, l: f64) -> [f64; 2] {
+        let nf = self.n() as f64;
+        let ei = self.e[i];
+        let w = [
+            ei[0] + l * nf * (ei[0] - self.mean[0]),
+            ei[1] + l * nf * (ei[1] - self.mean[1]),
+        ];
+        let (s, c) = theta_i.sin_cos();
+        [c * w[0] + s * w[1], -s * w[0] + c * w[1]]
+    }
+}
+
+/// The commands (24a,b) of agent `i`, before any actuator clamp.
+pub fn command(
+    i: usize,
+    pose: &Pose,
+    reference: &RefSample,
+    errors: &FleetErrors,
+    gains: &Gains,
+    limits: &Limits,
+) -> Command {
+    let [chi, gamma] = errors.chi_gamma(i, pose.theta, gains.l);
+    law(
+        chi,
+        gamma,
+        errors.alpha,
+        pose.theta,
+        reference,
+        gains,
+        limits,
+    )
+}
+
+/// (24a,b) from the coupled errors χ, γ (25) and the normaliser α (26).
+pub(crate) fn law(
+    chi: f64,
+    gamma: f64,
+    alpha: f64,
+    theta: f64,
+    r: &RefSample,
+    gains: &Gains,
+    limits: &Limits,
+) -> Command {
+    let theta_e = r.theta - theta; // (11b), never wrapped
+    let k_chi = gains.k_chi.at(r.v, limits.v_max);
+    let phi = gains.saturation;
+    let v = r.v * theta_e.cos() + phi.phi(k_chi, gains.c_chi, chi); // (24a)
+    let w = r.w
+        + phi.phi(gains.k_theta, gains.c_theta, theta_e)
+        + r.v * sinc(theta_e) * gains.k * gains.c_gamma * gamma / alpha; // (24b)
+    Command { v, w }
+}
+
+/// Commands (24) of every agent, in order: the in-process fleet step.
+pub fn commands(
+    poses: &[Pose],
+    refs: &[RefSample],
+    gains: &Gains,
+    limits: &Limits,
+) -> Vec<Command> {
+    let errors = FleetErrors::new(poses, refs, gains);
+    (0..poses.len())
+        .map(|i| command(i, &poses[i], &refs[i], &errors, gains, limits))
+        .collect()
+}

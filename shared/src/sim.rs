@@ -1,0 +1,163 @@
+//! One step of the fleet and of the plant: the code the in-process run and every fleet process
+//! share, so that a lockstep multi-process run reproduces the in-process run bit for bit.
+//!
+//! Timing is sample and hold, like a digital controller: at t_k = k·h the plant first applies
+//! the disturbances scheduled at t_k, then every controller reads all poses at t_k and computes
+//! its command, held constant on [t_k, t_{k+1}); the plant clamps and integrates exactly.
+
+use crate::control::{self, FleetErrors, Gains};
+use crate::kinematics::{clamp, step_exact, Command, Limits, Pose, Reposition};
+use crate::record::StepRow;
+use crate::reference::{RefSample, Trajectory};
+
+/// The controllers' side: references, gains and limits of every agent.
+#[derive(Debug)]
+pub struct FleetModel {
+    /// Reference of agent i (id i+1).
+    pub trajectories: Vec<Box<dyn Trajectory>>,
+    /// Design parameters of (24)-(26).
+    pub gains: Gains,
+    /// Actuator limits (23).
+    pub limits: Limits,
+    /// Control period h, s.
+    pub h: f64,
+}
+
+impl FleetModel {
+    /// Number of agents.
+    pub fn n(&self) -> usize {
+        self.trajectories.len()
+    }
+
+    /// t_k = k·h; computed from k (never accumulated) so every process agrees on it.
+    pub fn t(&self, k: u64) -> f64 {
+        k as f64 * self.h
+    }
+
+    /// References of every agent at t_k, into `out` (reused to keep the loop allocation-free).
+    pub fn references_into(&self, k: u64, out: &mut Vec<RefSample>) {
+        let t = self.t(k);
+        out.clear();
+        out.extend(self.trajectories.iter().map(|tr| tr.sample(t)));
+    }
+
+    /// References of every agent at t_k.
+    pub fn references(&self, k: u64) -> Vec<RefSample> {
+        let mut v = Vec::with_capacity(self.n());
+        self.references_into(k, &mut v);
+        v
+    }
+
+    /// The command (24) of agent `i` from the poses of the whole fleet: what one agent process
+    /// computes.
+    pub fn command_for(&self, i: usize, poses: &[Pose], refs: &[RefSample]) -> Command {
+        let errors = FleetErrors::new(poses, refs, &self.gains);
+        control::command(i, &poses[i], &refs[i], &errors, &self.gains, &self.limits)
+    }
+
+    /// The commands (24) of every agent: the in-process fleet step, O(n).
+    pub fn commands(&self, poses: &[Pose], refs: &[RefSample]) -> Vec<Command> {
+        control::commands(poses, refs, &self.gains, &self.limits)
+    }
+}
+
+/// The plant's side: the robots' poses and the actuator-clamp counters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlantState {
+    /// Pose of agent i (id i+1).
+    pub poses: Vec<Pose>,
+    /// How often each robot's v was clamped.
+    pub clamps_v: Vec<u64>,
+    /// How often each robot's ω was clamped.
+    pub clamps_w: Vec<u64>,
+}
+
+impl PlantState {
+    /// A plant with robots at `poses` and no clamp counted yet.
+    pub fn new(poses: Vec<Pose>) -> Self {
+        let n = poses.len();
+        Self {
+            poses,
+            clamps_v: vec![0; n],
+            clamps_w: vec![0; n],
+        }
+    }
+
+    /// Repositions robot `i` (0-based), like a hand moving it.
+    pub fn reposition(&mut self, i: usize, r: &Reposition) {
+        self.poses[i] = r.apply(self.poses[i]);
+    }
+
+    /// Actuator saturation of every command, counting each clamp.
+    pub fn clamp(&mut self, raw: &[Command], limits: &Limits) -> Vec<Command> {
+        raw.iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let (out, hit) = clamp(*c, limits);
+                self.clamps_v[i] += u64::from(hit.v);
+                self.clamps_w[i] += u64::from(hit.w);
+                out
+            })
+            .collect()
+    }
+
+    /// Integrates every robot exactly over one period with its (clamped) command held.
+    pub fn integrate(&mut self, applied: &[Command], h: f64) {
+        for (p, c) in self.poses.iter_mut().zip(applied) {
+            *p = step_exact(*p, *c, h);
+        }
+    }
+
+    /// Total clamps of v and ω over the fleet.
+    pub fn total_clamps(&self) -> u64 {
+        self.clamps_v.iter().sum::<u64>() + self.clamps_w.iter().sum::<u64>()
+    }
+}
+
+/// A disturbance on the step grid: at step `step`, robot `agent` (0-based) is repositioned.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScheduledDisturbance {
+    /// Step index k at which it is applied.
+    pub step: u64,
+    /// Robot index (0-based).
+    pub agent: usize,
+    /// The repositioning.
+    pub reposition: Reposition,
+}
+
+/// Runs steps 0..=`steps` in this process, handing every recorded row to `sink`.
+///
+/// `disturbances` must be sorted by step. Returns the final plant state (with clamp counts).
+pub fn run_in_process(
+    model: &FleetModel,
+    mut plant: PlantState,
+    disturbances: &[ScheduledDisturbance],
+    steps: u64,
+    mut sink: impl FnMut(StepRow),
+) -> PlantState {
+    let mut next = 0;
+    let mut refs = Vec::with_capacity(model.n());
+    for k in 0..=steps {
+        while next < disturbances.len() && disturbances[next].step <= k {
+            let d = &disturbances[next];
+            if d.step == k {
+                plant.reposition(d.agent, &d.reposition);
+            }
+            next += 1;
+        }
+        model.references_into(k, &mut refs);
+        let raw = model.commands(&plant.poses, &refs);
+        let applied = plant.clamp(&raw, &model.limits);
+        sink(StepRow {
+            k,
+            t: model.t(k),
+            poses: plant.poses.clone(),
+            commands: applied.clone(),
+            refs: refs.clone(),
+        });
+        if k < steps {
+            plant.integrate(&applied, model.h);
+        }
+    }
+    plant
+}
