@@ -1,0 +1,198 @@
+//! Harness for tests that start real processes: the binaries built once in the test's own
+//! profile, a unique iceoryx2 prefix per test, children killed on drop, and a watchdog that
+//! aborts a hung test instead of letting CI time out.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the repository root")
+        .to_path_buf()
+}
+
+/// The target directory of the profile this test binary was built in (…/target/release).
+fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    // target/<profile>/deps/<test-binary>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test binary lives in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// Path of a workspace binary, built (once per test process) in this test's profile.
+///
+/// Cargo only builds the binaries of the package under test, and the fleet's binaries live in
+/// their own packages, so the harness asks cargo for them itself.
+pub fn bin(name: &str) -> PathBuf {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    let dir = profile_dir();
+    BUILT.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "--workspace", "--bins", "--quiet"])
+            .current_dir(repo_root());
+        if dir.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("cargo build runs");
+        assert!(status.success(), "building the fleet binaries failed");
+    });
+    dir.join(name)
+}
+
+/// A prefix for iceoryx2 resources no other test or fleet shares.
+pub fn unique_prefix(test: &str) -> String {
+    let nanos = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let clean: String = test
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .take(24)
+        .collect();
+    format!("fmt{}_{nanos:x}_{clean}_", std::process::id())
+}
+
+/// Files in /dev/shm and the iceoryx2 temp folder whose names contain `prefix`.
+pub fn iox2_files(prefix: &str) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2", "/tmp"] {
+        walk(Path::new(dir), prefix, &mut found, 3);
+    }
+    found
+}
+
+fn walk(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: u32) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.contains(prefix))
+        {
+            found.push(p.clone());
+        }
+        if depth > 0 && p.is_dir() && p.starts_with("/tmp/iceoryx2") {
+            walk(&p, prefix, found, depth - 1);
+        }
+    }
+}
+
+/// Pids of live children, so the watchdog can end them before it aborts.
+static LIVE: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+
+fn live() -> std::sync::MutexGuard<'static, Vec<u32>> {
+    LIVE.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn kill_pid(sig: &str, pid: u32) {
+    let _ = Command::new("kill").arg(sig).arg(pid.to_string()).status();
+}
+
+/// A child process killed (SIGKILL) and reaped when dropped, so a failing test leaves nothing.
+#[derive(Debug)]
+pub struct Proc {
+    /// What it is, for messages.
+    pub name: String,
+    child: Option<Child>,
+}
+
+impl Proc {
+    /// Starts `cmd` with piped stdout/stderr.
+    pub fn spawn(name: &str, cmd: &mut Command) -> Self {
+        let child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        live().push(child.id());
+        Self {
+            name: name.into(),
+            child: Some(child),
+        }
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map(Child::id).unwrap_or(0)
+    }
+
+    /// Sends a signal by number (e.g. 2 = SIGINT) through `kill(1)`.
+    pub fn signal(&self, sig: i32) {
+        kill_pid(&format!("-{sig}"), self.pid());
+    }
+
+    /// Waits for exit up to `timeout`; kills it and panics if it is still running then.
+    pub fn wait_output(mut self, timeout: Duration) -> Output {
+        let mut child = self.child.take().expect("not yet waited");
+        live().retain(|&p| p != child.id());
+        let start = Instant::now();
+        loop {
+            match child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+                _ => {
+                    let _ = child.kill();
+                    let out = child.wait_with_output().expect("reap");
+                    panic!(
+                        "{} did not finish within {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+                        self.name,
+                        String::from_utf8_lossy(&out.stdout),
+                        String::from_utf8_lossy(&out.stderr)
+                    );
+                }
+            }
+        }
+        child.wait_with_output().expect("reap")
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            live().retain(|&p| p != c.id());
+            // SIGTERM first: a launch.sh child stops its own fleet on the way out.
+            kill_pid("-15", c.id());
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(3) {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Aborts the whole test process if it is still alive after `limit`: a hung fleet must fail
+/// the test, not stall CI. Live children get SIGTERM (launch.sh then stops its fleet), then
+/// SIGKILL, before the abort, since an abort runs no destructor.
+pub fn watchdog(limit: Duration) {
+    std::thread::spawn(move || {
+        std::thread::sleep(limit);
+        eprintln!("watchdog: test still running after {limit:?}; aborting");
+        let pids = live().clone();
+        pids.iter().for_each(|&p| kill_pid("-15", p));
+        std::thread::sleep(Duration::from_secs(2));
+        pids.iter().for_each(|&p| kill_pid("-9", p));
+        std::process::abort();
+    });
+}
+
+/// A fresh temporary directory for one test's outputs.
+pub fn temp_dir(test: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("formation-{}", unique_prefix(test)));
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}
