@@ -1,7 +1,16 @@
 //! What a run records: one row per step, as written to run.csv and drawn in the plots.
 
+pub mod csv;
+pub mod errors;
+pub mod summary;
+
+use std::path::PathBuf;
+
 use crate::kinematics::{Command, Pose};
 use crate::reference::RefSample;
+
+pub use csv::{read_csv, CsvWriter};
+pub use summary::Summary;
 
 /// Everything recorded at step k: the pose after the disturbance at t_k, the command computed
 /// from it (after the clamp) and the references at t_k. Agents in id order 1..=n.
@@ -26,4 +35,36 @@ pub struct AppliedDisturbance {
     pub t: f64,
     /// Agent id (1-based).
     pub agent: usize,
+}
+
+/// What can go wrong writing, reading or drawing a run record.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file concerned.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A run.csv line could not be parsed.
+    #[error("{}:{line}: {msg}", path.display())]
+    Csv {
+        /// The file concerned.
+        path: PathBuf,
+        /// 1-based line number (the header is line 1).
+        line: usize,
+        /// What is wrong with the line.
+        msg: String,
+    },
+    /// Drawing a plot failed.
+    #[error("plot {}: {msg}", path.display())]
+    Plot {
+        /// The image being drawn.
+        path: PathBuf,
+        /// The plotting backend's message.
+        msg: String,
+    },
 }
