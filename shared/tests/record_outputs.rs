@@ -122,10 +122,10 @@ fn plotting_nothing_or_into_a_missing_dir_is_an_error() {
 }
 
 #[test]
-fn many_agents_plot_without_legend_overflow() {
+fn sixty_four_agents_plot_with_a_truncated_legend() {
     let dist = [AppliedDisturbance { t: 20.0, agent: 7 }];
-    let rows = synthetic_run(20, &dist);
-    let dir = out_dir("plots20");
+    let rows = synthetic_run(64, &dist);
+    let dir = out_dir("plots64");
     plot_paths(&dir.join("paths.png"), &rows, &dist).expect("plot paths");
     plot_errors(&dir.join("errors.png"), &rows, &dist).expect("plot errors");
     assert_eq!(png_size(&dir.join("errors.png")), ERRORS_SIZE);

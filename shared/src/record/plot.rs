@@ -218,6 +218,32 @@ fn paths_builder<'a, 'b, DB: DrawingBackend>(
     b
 }
 
+/// A tick label with as many decimals as ticks about `step` apart need, and never "-0".
+///
+/// `step` is rounded up to 1, 2 or 5 times a power of ten, as plotters' own tick steps are.
+fn tick(v: f64, step: f64) -> String {
+    let decimals = if step > 0.0 && step.is_finite() {
+        let decade = 10f64.powf(step.log10().floor());
+        let nice = [1.0, 2.0, 5.0, 10.0]
+            .into_iter()
+            .map(|m| m * decade)
+            .find(|&s| s >= step * (1.0 - 1e-9))
+            .unwrap_or(10.0 * decade);
+        (-nice.log10().floor()).clamp(0.0, 9.0) as usize
+    } else {
+        3
+    };
+    let s = format!("{v:.decimals$}");
+    if s.trim_start_matches('-')
+        .chars()
+        .all(|c| c == '0' || c == '.')
+    {
+        "0".to_string()
+    } else {
+        s
+    }
+}
+
 /// Extends `[lo, hi]` to cover `span_px` pixels at `m_per_px`, about its centre.
 fn centred(lo: f64, hi: f64, m_per_px: f64, span_px: u32) -> std::ops::Range<f64> {
     let c = 0.5 * (lo + hi);
@@ -266,11 +292,14 @@ pub fn plot_paths(
     let pad = 0.06 * span;
     let m_per_px = ((x_hi - x_lo + 2.0 * pad) / f64::from(pw.max(1)))
         .max((y_hi - y_lo + 2.0 * pad) / f64::from(ph.max(1)));
+    let (xr, yr) = (
+        centred(x_lo, x_hi, m_per_px, pw),
+        centred(y_lo, y_hi, m_per_px, ph),
+    );
+    // Plotters picks round steps near span / count; this is close enough to size decimals.
+    let (x_step, y_step) = ((xr.end - xr.start) / 10.0, (yr.end - yr.start) / 10.0);
     let mut chart = paths_builder(&plot_area)
-        .build_cartesian_2d(
-            centred(x_lo, x_hi, m_per_px, pw),
-            centred(y_lo, y_hi, m_per_px, ph),
-        )
+        .build_cartesian_2d(xr, yr)
         .at(path)?;
     chart
         .configure_mesh()
@@ -280,8 +309,8 @@ pub fn plot_paths(
         .axis_desc_style((FONT, 22))
         .bold_line_style(BLACK.mix(0.12))
         .light_line_style(TRANSPARENT)
-        .x_label_formatter(&|v| format!("{v:.2}"))
-        .y_label_formatter(&|v| format!("{v:.2}"))
+        .x_label_formatter(&|v| tick(*v, x_step))
+        .y_label_formatter(&|v| tick(*v, y_step))
         .draw()
         .at(path)?;
 
@@ -428,6 +457,9 @@ pub fn plot_errors(
             .y_label_area_size(95)
             .build_cartesian_2d(t0..t1, lo..hi)
             .at(path)?;
+        let (t_step, y_step) = ((t1 - t0) / 12.0, (hi - lo) / 6.0);
+        let fmt_t = |v: &f64| tick(*v, t_step);
+        let fmt_y = |v: &f64| tick(*v, y_step);
         let mut mesh = chart.configure_mesh();
         mesh.y_desc(panel.label)
             .label_style((FONT, 17))
@@ -435,7 +467,9 @@ pub fn plot_errors(
             .bold_line_style(BLACK.mix(0.12))
             .light_line_style(TRANSPARENT)
             .y_labels(6)
-            .x_labels(12);
+            .x_labels(12)
+            .x_label_formatter(&fmt_t)
+            .y_label_formatter(&fmt_y);
         if last {
             mesh.x_desc("t [s]");
         }
@@ -466,7 +500,7 @@ pub fn plot_errors(
                     .color(&grey);
                 chart
                     .draw_series(std::iter::once(Text::new(
-                        format!(" robot {} moved", d.agent),
+                        format!("  robot {} moved", d.agent),
                         (d.t, hi),
                         label,
                     )))
@@ -481,7 +515,7 @@ pub fn plot_errors(
     if !disturbances.is_empty() {
         agents.push((Key::Dashed(BLACK), "disturbance".into()));
     }
-    draw_legend(&legend_areas[0], "e, θ_e", &agents).at(path)?;
+    draw_legend(&legend_areas[0], "robots", &agents).at(path)?;
     let pair_entries: Vec<(Key, String)> = pairs(n)
         .enumerate()
         .map(|(p, (i, j))| (Key::Line(color(p)), format!("δ {},{}", i + 1, j + 1)))
@@ -490,4 +524,39 @@ pub fn plot_errors(
     root.present().at(path)?;
     tracing::debug!(path = %path.display(), agents = n, "errors plotted");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_have_the_decimals_their_step_needs_and_no_negative_zero() {
+        assert_eq!(tick(20.0, 5.0), "20");
+        assert_eq!(tick(0.05, 0.05), "0.05");
+        assert_eq!(tick(0.1, 0.05), "0.10");
+        assert_eq!(tick(0.03, 0.007), "0.03");
+        assert_eq!(tick(-1e-17, 0.05), "0");
+        assert_eq!(tick(-0.0, 0.2), "0");
+        assert_eq!(tick(-0.4, 0.2), "-0.4");
+    }
+
+    #[test]
+    fn sampling_keeps_the_ends_and_both_sides_of_a_disturbance() {
+        let rows: Vec<StepRow> = (0..10_001)
+            .map(|k| StepRow {
+                k,
+                t: k as f64 / 100.0,
+                poses: vec![],
+                commands: vec![],
+                refs: vec![],
+            })
+            .collect();
+        let d = [AppliedDisturbance { t: 20.01, agent: 1 }];
+        let idx = sample_indices(&rows, &d, 2000);
+        assert!(idx.len() <= 2003, "{}", idx.len());
+        assert_eq!((idx[0], idx[idx.len() - 1]), (0, 10_000));
+        assert!(idx.contains(&2000) && idx.contains(&2001));
+        assert!(idx.windows(2).all(|w| w[0] < w[1]));
+    }
 }
