@@ -118,3 +118,30 @@ pub enum ReferenceSpec {
         segments: Vec<SegmentSpec>,
     },
 }
+
+/// A periodic variation of a formation offset: amplitude·sin(2π·t/period + phase).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BreatheSpec {
+    /// Amplitude [along, left] in the leader's frame, m.
+    pub amplitude: [f64; 2],
+    /// Period of the variation, s (> 0).
+    pub period: f64,
+    /// Phase at t = 0, rad.
+    #[serde(default)]
+    pub phase: f64,
+}
+
+/// An agent's place in a formation, in the virtual leader's frame (x along the leader's
+/// heading θ_L, y to its left): d(t) = offset + amplitude·sin(2π·t/period + phase).
+///
+/// The agent's reference position is q_L + R(θ_L)·d(t).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OffsetSpec {
+    /// Base offset [along, left], m.
+    pub offset: [f64; 2],
+    /// Optional periodic variation of the offset (a platoon whose spacing breathes).
+    #[serde(default)]
+    pub breathe: Option<BreatheSpec>,
+}
