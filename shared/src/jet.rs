@@ -320,6 +320,23 @@ mod tests {
     }
 
     #[test]
+    fn atan2_of_time_over_one_is_arctangent_with_its_derivatives() {
+        let t0: f64 = 0.7;
+        let q = 1.0 + t0 * t0;
+        let j = Jet::atan2(Jet::variable(t0), Jet::constant(1.0));
+        close(
+            j,
+            [
+                t0.atan(),
+                1.0 / q,
+                -2.0 * t0 / (q * q),
+                (6.0 * t0 * t0 - 2.0) / (q * q * q),
+            ],
+            1e-14,
+        );
+    }
+
+    #[test]
     fn atan2_is_invariant_to_scaling_by_a_positive_jet() {
         let t = Jet::variable(0.3);
         let (x, y) = (t.cos() + 2.0, t.sin() * 3.0);

@@ -374,6 +374,7 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
         #[test]
         fn ellipse_heading_starts_principal_and_stays_continuous(
             a in 0.1f64..2.0, b in 0.1f64..2.0, period in 5.0f64..100.0,

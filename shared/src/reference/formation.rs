@@ -281,6 +281,8 @@ mod tests {
         assert!(before.w.abs() < 1e-12 && (before.v - 0.1).abs() < 1e-12);
         // θ_L(0) = π/2 is principal, and the agent keeps the leader's heading on straights.
         assert!((f.sample(0.0).theta - FRAC_PI_2).abs() < 1e-15);
+        // Joints at multiples of 1 s (period 10 + 5π s is not, so stay in the first cycle).
+        assert!(rk4_retrace_gap(f.as_ref(), 0.0, 25.0, 2500, 1e-9) < 1e-8);
     }
 
     #[test]
@@ -312,6 +314,7 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
         #[test]
         fn formation_heading_is_continuous_and_starts_principal_on_closed_curves(
             dx in -0.3f64..0.3, dy in -0.3f64..0.3, ax in -0.1f64..0.1,

@@ -220,6 +220,7 @@ impl Trajectory for Piecewise {
 mod tests {
     use super::*;
     use crate::reference::testutil::rk4_retrace_gap;
+    use proptest::prelude::*;
     use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
     fn arc(radius: f64, angle: f64, speed: f64) -> SegmentSpec {
@@ -368,6 +369,43 @@ mod tests {
         let p = wandering();
         assert_eq!(p.period(), 13.5);
         assert!(rk4_retrace_gap(&p, 0.0, 3.0 * p.period(), 3 * 2700, 1e-9) < 1e-8);
+    }
+
+    fn segment() -> impl Strategy<Value = SegmentSpec> {
+        prop_oneof![
+            (0.1f64..2.0, 0.05f64..0.5).prop_map(|(l, v)| straight(l, v)),
+            (0.1f64..1.0, -4.0f64..4.0, 0.05f64..0.5)
+                .prop_filter("turns", |(_, a, _)| a.abs() > 1e-3)
+                .prop_map(|(r, a, v)| arc(r, a, v)),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn any_path_is_continuous_at_joints_and_repeats_by_its_cycle_transform(
+            segs in prop::collection::vec(segment(), 1..5),
+            heading in -10.0f64..10.0,
+            frac in 0.0f64..1.0,
+        ) {
+            let p = Piecewise::new([0.2, -0.3], heading, &segs).expect("valid");
+            let period = p.period();
+            for n in -2..4 {
+                for j in p.joints() {
+                    let t = n as f64 * period + j;
+                    let (a, b) = (p.sample(t - 1e-9), p.sample(t + 1e-9));
+                    prop_assert!((a.x - b.x).hypot(a.y - b.y) < 1e-8);
+                    prop_assert!((a.theta - b.theta).abs() < 1e-7);
+                }
+                let t = (n as f64 + frac) * period;
+                if n >= 0 {
+                    let s = p.sample(t);
+                    let (x, y, h) = pose_by_repetition(&p, t);
+                    prop_assert!((s.x - x).hypot(s.y - y) < 1e-9);
+                    prop_assert!((s.theta - h).abs() < 1e-9);
+                }
+            }
+        }
     }
 
     #[test]
