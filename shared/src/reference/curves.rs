@@ -53,8 +53,21 @@ pub struct Ellipse {
 }
 
 impl Ellipse {
-    /// An ellipse; `kind` names the spec in errors. Requires a, b, period > 0, all finite.
+    /// An ellipse. Requires a, b, period > 0, all finite.
     pub fn new(
+        center: [f64; 2],
+        a: f64,
+        b: f64,
+        period: f64,
+        phase: f64,
+        direction: Direction,
+        rotation: f64,
+    ) -> Result<Self, ReferenceError> {
+        Self::named("ellipse", center, a, b, period, phase, direction, rotation)
+    }
+
+    /// `kind` names the spec in errors (a circle reports `circle.radius`).
+    fn named(
         kind: &str,
         center: [f64; 2],
         a: f64,
@@ -100,7 +113,7 @@ impl Ellipse {
         phase: f64,
         direction: Direction,
     ) -> Result<Self, ReferenceError> {
-        Self::new(
+        Self::named(
             "circle", center, radius, radius, period, phase, direction, 0.0,
         )
     }
@@ -261,8 +274,7 @@ mod tests {
 
     /// The paper's ellipse: x = 0.6 cos(Ωt − φ), y = 0.3 sin(Ωt − φ), Ω = 2π/60.
     fn paper_ellipse(phase: f64, direction: Direction) -> Ellipse {
-        Ellipse::new("ellipse", [0.0, 0.0], 0.6, 0.3, 60.0, phase, direction, 0.0)
-            .expect("valid ellipse")
+        Ellipse::new([0.0, 0.0], 0.6, 0.3, 60.0, phase, direction, 0.0).expect("valid ellipse")
     }
 
     #[test]
@@ -312,8 +324,7 @@ mod tests {
     #[test]
     fn ellipse_heading_is_continuous_over_many_revolutions_both_ways() {
         for (dir, sign) in [(Direction::Ccw, 1.0), (Direction::Cw, -1.0)] {
-            let e =
-                Ellipse::new("ellipse", [0.0, 0.0], 1.0, 0.2, 60.0, 2.0, dir, 0.4).expect("valid");
+            let e = Ellipse::new([0.0, 0.0], 1.0, 0.2, 60.0, 2.0, dir, 0.4).expect("valid");
             assert!(max_heading_step_defect(&e, -130.0, 310.0, 40_000) < 1e-4);
             let (a, b) = (e.sample(5.0), e.sample(5.0 + 5.0 * 60.0));
             assert!((b.theta - a.theta - sign * 5.0 * TAU).abs() < 1e-9);
@@ -323,8 +334,7 @@ mod tests {
     #[test]
     fn ellipse_reference_satisfies_the_nonholonomic_constraint() {
         for dir in [Direction::Ccw, Direction::Cw] {
-            let e =
-                Ellipse::new("ellipse", [0.3, 0.1], 0.6, 0.3, 60.0, 0.5, dir, 0.9).expect("valid");
+            let e = Ellipse::new([0.3, 0.1], 0.6, 0.3, 60.0, 0.5, dir, 0.9).expect("valid");
             assert!(rk4_retrace_gap(&e, 0.0, 60.0, 6000, 0.0) < 1e-9);
         }
     }
@@ -381,7 +391,7 @@ mod tests {
             phase in -20.0f64..20.0, rotation in -10.0f64..10.0, cw in any::<bool>(),
         ) {
             let dir = if cw { Direction::Cw } else { Direction::Ccw };
-            let e = Ellipse::new("ellipse", [0.0, 0.0], a, b, period, phase, dir, rotation)
+            let e = Ellipse::new([0.0, 0.0], a, b, period, phase, dir, rotation)
                 .expect("valid");
             let th0 = e.sample(0.0).theta;
             prop_assert!(th0 > -PI && th0 <= PI);

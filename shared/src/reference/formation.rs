@@ -130,7 +130,8 @@ impl Trajectory for Formation {
     }
 }
 
-/// An agent's reference: `leader` shifted by `offset` in the leader's frame.
+/// An agent's reference: `leader` shifted by `offset` in the leader's frame (see
+/// [`Formation`]). The virtual leader itself, e.g. for plotting, is `leader.build()`.
 pub fn formation(
     leader: &ReferenceSpec,
     offset: &OffsetSpec,

@@ -173,7 +173,7 @@ impl ReferenceSpec {
                 direction,
                 rotation,
             } => Box::new(Ellipse::new(
-                "ellipse", *center, *a, *b, *period, *phase, *direction, *rotation,
+                *center, *a, *b, *period, *phase, *direction, *rotation,
             )?),
             ReferenceSpec::Circle {
                 center,
