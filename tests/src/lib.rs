@@ -139,7 +139,9 @@ impl Proc {
         loop {
             match child.try_wait() {
                 Ok(Some(_)) => break,
-                Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+                Ok(None) if start.elapsed() < timeout => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
                 _ => {
                     let _ = child.kill();
                     let out = child.wait_with_output().expect("reap");

@@ -1,0 +1,97 @@
+//! One in-process fleet step (references + law (24) for every agent + clamp + exact
+
+// criterion_group! generates undocumented items; a bench is not public API.
+#![allow(missing_docs)]
+//! integration), fast O(n) form against the literal pairwise O(n²) form.
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use formation::control::{pairwise, Gains, KChi, Saturation};
+use formation::kinematics::{Limits, Pose};
+use formation::reference::{Direction, ReferenceSpec};
+use formation::sim::{FleetModel, PlantState};
+use std::hint::black_box;
+
+fn model(n: usize) -> FleetModel {
+    let trajectories = (0..n)
+        .map(|i| {
+            ReferenceSpec::Ellipse {
+                center: [0.0, 0.0],
+                a: 0.6,
+                b: 0.3,
+                period: 60.0,
+                phase: 0.35 * i as f64 * 4.0 / n as f64,
+                direction: Direction::Ccw,
+                rotation: 0.0,
+            }
+            .build()
+            .expect("valid ellipse")
+        })
+        .collect();
+    FleetModel {
+        trajectories,
+        gains: Gains {
+            c_chi: 10.0,
+            c_theta: 1.0,
+            c_gamma: 10.0,
+            k: 10.0,
+            l: 2.0,
+            k_chi: KChi::VmaxMinusVr { margin: 0.0 },
+            k_theta: 0.4,
+            saturation: Saturation::Tanh,
+        },
+        limits: Limits {
+            v_max: 0.1,
+            w_max: 1.7,
+        },
+        h: 0.01,
+    }
+}
+
+fn start(m: &FleetModel) -> PlantState {
+    // Off the references, so every term of (24) is exercised.
+    PlantState::new(
+        m.references(0)
+            .iter()
+            .enumerate()
+            .map(|(i, r)| Pose::new(r.x + 0.01 * (i % 7) as f64, r.y - 0.02, r.theta + 0.1))
+            .collect(),
+    )
+}
+
+fn bench_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fleet_step");
+    for n in [4usize, 16, 64, 256, 1024] {
+        let m = model(n);
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_with_input(BenchmarkId::new("fast", n), &n, |b, _| {
+            let mut plant = start(&m);
+            let mut refs = Vec::with_capacity(n);
+            let mut k = 0;
+            b.iter(|| {
+                m.references_into(k, &mut refs);
+                let raw = m.commands(&plant.poses, &refs);
+                let applied = plant.clamp(&raw, &m.limits);
+                plant.integrate(black_box(&applied), m.h);
+                k += 1;
+            })
+        });
+        if n <= 256 {
+            g.bench_with_input(BenchmarkId::new("pairwise", n), &n, |b, _| {
+                let mut plant = start(&m);
+                let mut refs = Vec::with_capacity(n);
+                let mut k = 0;
+                b.iter(|| {
+                    m.references_into(k, &mut refs);
+                    let raw = pairwise::commands(&plant.poses, &refs, &m.gains, &m.limits);
+                    let applied = plant.clamp(&raw, &m.limits);
+                    plant.integrate(black_box(&applied), m.h);
+                    k += 1;
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_step);
+criterion_main!(benches);
