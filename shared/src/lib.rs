@@ -10,3 +10,5 @@ pub mod control;
 pub mod kinematics;
 pub mod record;
 pub mod reference;
+pub mod scenario;
+pub mod validate;

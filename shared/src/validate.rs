@@ -1,0 +1,332 @@
+//! Which assumptions of Theorem 1 a scenario satisfies, checked on the step grid before a run.
+//!
+//! Every agent's reference is sampled at t_k = k·h, k = 0..=N. A violated assumption is an
+//! error (the run is refused unless the user overrides); failures are aggregated into one
+//! finding per (agent, assumption) with the first failing time and the worst value.
+//!
+//! One warning concerns the paper itself: it claims (27c,d) keep |ω| ≤ ω_max, but the last
+//! term of (24b) is v_r·sinc(θ_e)·k·c_γ·γ_i/α and, by Cauchy–Schwarz on (25)-(26),
+//! |γ_i|/α ≤ √(1+(n−1)l), so that term is bounded by k·√(1+(n−1)l)·c_γ·v_r — not by c_γ·v_r.
+//! With the paper's gains (k = 10, l = 2, n = 4) the bound is ~26·c_γ·v_r, and a robot
+//! displaced by 1 m already commands more than ω_max.
+
+use std::fmt;
+
+use crate::control::KChi;
+use crate::reference::Trajectory;
+use crate::scenario::Scenario;
+
+/// Slack for non-strict inequalities: k_χ = v_max − v_r (the paper's choice) must pass
+/// (27c) with equality despite rounding.
+const TOL: f64 = 1e-12;
+
+/// A checked assumption.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Assumption {
+    /// (27a): c_χ, c_θ, c_γ, k, k_θ > 0.
+    GainsPositive,
+    /// (27a): k_χ(t) > 0.
+    KChiPositive,
+    /// (27b): l > 0.
+    CouplingPositive,
+    /// Theorem 1: v_r(t) ≠ 0; the control law needs v_r(t) > 0.
+    VrPositive,
+    /// Theorem 1: |v_r(t)| < v_max.
+    VrBelowVmax,
+    /// Theorem 1: |ω_r(t)| < ω_max.
+    WrBelowWmax,
+    /// (27c): k_χ(t) ≤ v_max − v_r(t).
+    KChiBound,
+    /// (27d): k_θ + c_γ·v_r(t) ≤ ω_max − |ω_r(t)|.
+    SteeringBudget,
+    /// Not an assumption: the true worst case |ω_r| + k_θ + k·√(1+(n−1)l)·c_γ·v_r ≤ ω_max.
+    SteeringWorstCase,
+}
+
+impl Assumption {
+    /// Every assumption, in report order.
+    pub const ALL: [Assumption; 9] = [
+        Assumption::GainsPositive,
+        Assumption::KChiPositive,
+        Assumption::CouplingPositive,
+        Assumption::VrPositive,
+        Assumption::VrBelowVmax,
+        Assumption::WrBelowWmax,
+        Assumption::KChiBound,
+        Assumption::SteeringBudget,
+        Assumption::SteeringWorstCase,
+    ];
+
+    /// How the condition reads.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Assumption::GainsPositive => "(27a) c_χ, c_θ, c_γ, k, k_θ > 0",
+            Assumption::KChiPositive => "(27a) k_χ(t) > 0",
+            Assumption::CouplingPositive => "(27b) l > 0",
+            Assumption::VrPositive => "Thm 1: v_r(t) > 0",
+            Assumption::VrBelowVmax => "Thm 1: |v_r(t)| < v_max",
+            Assumption::WrBelowWmax => "Thm 1: |ω_r(t)| < ω_max",
+            Assumption::KChiBound => "(27c) k_χ(t) ≤ v_max − v_r(t)",
+            Assumption::SteeringBudget => "(27d) k_θ + c_γ·v_r(t) ≤ ω_max − |ω_r(t)|",
+            Assumption::SteeringWorstCase => {
+                "|ω| ≤ ω_max for any error: |ω_r| + k_θ + k·√(1+(n−1)l)·c_γ·v_r ≤ ω_max"
+            }
+        }
+    }
+
+    /// Errors refuse the run; the worst-case steering bound is a warning, because the
+    /// actuator clamp still enforces (23) and the theorem's proof does not rely on it.
+    pub fn severity(self) -> Severity {
+        match self {
+            Assumption::SteeringWorstCase => Severity::Warning,
+            _ => Severity::Error,
+        }
+    }
+}
+
+/// Whether a finding refuses the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Severity {
+    /// An assumption of Theorem 1 fails: the guarantee does not apply.
+    Error,
+    /// Worth knowing; the run is fine.
+    Warning,
+}
+
+/// One failed assumption, for one agent (or for the shared gains).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Finding {
+    /// Which assumption.
+    pub assumption: Assumption,
+    /// The agent id; `None` for a gain shared by all agents.
+    pub agent: Option<usize>,
+    /// The quantity concerned, e.g. `k_chi` or `v_r`.
+    pub field: String,
+    /// First sampled time at which it fails, s.
+    pub first_t: f64,
+    /// Time of the worst violation, s.
+    pub worst_t: f64,
+    /// The quantity at `worst_t`.
+    pub value: f64,
+    /// The bound it must respect at `worst_t`.
+    pub bound: f64,
+    /// Number of failing samples.
+    pub failures: u64,
+}
+
+impl Finding {
+    /// Error or warning.
+    pub fn severity(&self) -> Severity {
+        self.assumption.severity()
+    }
+}
+
+/// The outcome of [`check`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Report {
+    /// Every finding, in [`Assumption::ALL`] order then by agent.
+    pub findings: Vec<Finding>,
+    /// Samples per agent (N + 1).
+    pub samples: u64,
+    /// Number of agents checked.
+    pub agents: usize,
+}
+
+impl Report {
+    /// The findings that refuse a run.
+    pub fn errors(&self) -> impl Iterator<Item = &Finding> + '_ {
+        self.findings
+            .iter()
+            .filter(|f| f.severity() == Severity::Error)
+    }
+
+    /// The findings that do not.
+    pub fn warnings(&self) -> impl Iterator<Item = &Finding> + '_ {
+        self.findings
+            .iter()
+            .filter(|f| f.severity() == Severity::Warning)
+    }
+
+    /// True when no assumption of Theorem 1 fails (warnings allowed).
+    pub fn is_ok(&self) -> bool {
+        self.errors().next().is_none()
+    }
+
+    /// The findings for one assumption.
+    pub fn of(&self, a: Assumption) -> impl Iterator<Item = &Finding> + '_ {
+        self.findings.iter().filter(move |f| f.assumption == a)
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "Theorem 1 assumptions, {} agent(s) × {} samples:",
+            self.agents, self.samples
+        )?;
+        for a in Assumption::ALL {
+            let mut found = self.of(a).peekable();
+            if found.peek().is_none() {
+                writeln!(f, "  ✓ {}", a.describe())?;
+                continue;
+            }
+            let mark = match a.severity() {
+                Severity::Error => "✗",
+                Severity::Warning => "⚠",
+            };
+            writeln!(f, "  {mark} {}", a.describe())?;
+            for x in found {
+                let who = match x.agent {
+                    Some(id) => format!("agent {id}"),
+                    None => "all agents".to_owned(),
+                };
+                writeln!(
+                    f,
+                    "      {who}: {} = {:.6} vs bound {:.6} at t = {:.2} s (first at t = {:.2} s, {} sample(s))",
+                    x.field, x.value, x.bound, x.worst_t, x.first_t, x.failures
+                )?;
+            }
+        }
+        let (e, w) = (self.errors().count(), self.warnings().count());
+        if e == 0 {
+            write!(f, "OK: every assumption holds ({w} warning(s))")
+        } else {
+            write!(f, "FAILED: {e} error(s), {w} warning(s)")
+        }
+    }
+}
+
+/// Accumulates failures of one (agent, assumption) over the samples.
+struct Tally {
+    assumption: Assumption,
+    field: &'static str,
+    first_t: f64,
+    worst: Option<(f64, f64, f64, f64)>, // (excess, t, value, bound)
+    failures: u64,
+}
+
+impl Tally {
+    fn new(assumption: Assumption, field: &'static str) -> Self {
+        Self {
+            assumption,
+            field,
+            first_t: f64::NAN,
+            worst: None,
+            failures: 0,
+        }
+    }
+
+    /// Records `value` against `bound`; `excess > 0` (or NaN) means the sample fails.
+    fn record(&mut self, t: f64, value: f64, bound: f64, excess: f64) {
+        if excess <= 0.0 {
+            return;
+        }
+        if self.failures == 0 {
+            self.first_t = t;
+        }
+        self.failures += 1;
+        // NaN excess (a non-finite reference) counts as the worst possible.
+        let e = if excess.is_nan() { f64::INFINITY } else { excess };
+        if self.worst.is_none_or(|(w, ..)| e > w) {
+            self.worst = Some((e, t, value, bound));
+        }
+    }
+
+    fn finish(self, agent: Option<usize>, out: &mut Vec<Finding>) {
+        if let Some((_, t, value, bound)) = self.worst {
+            out.push(Finding {
+                assumption: self.assumption,
+                agent,
+                field: self.field.to_owned(),
+                first_t: self.first_t,
+                worst_t: t,
+                value,
+                bound,
+                failures: self.failures,
+            });
+        }
+    }
+}
+
+/// Checks Theorem 1's assumptions for `scenario` with its `trajectories` (index i is agent
+/// id i + 1, as returned by [`Scenario::trajectories`]).
+pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Report {
+    let g = &scenario.gains;
+    let lim = &scenario.limits;
+    let n = trajectories.len();
+    let steps = scenario.steps();
+    let mut findings = Vec::new();
+
+    for (field, v) in [
+        ("c_chi", g.c_chi),
+        ("c_theta", g.c_theta),
+        ("c_gamma", g.c_gamma),
+        ("k", g.k),
+        ("k_theta", g.k_theta),
+    ] {
+        let mut t = Tally::new(Assumption::GainsPositive, field);
+        t.record(0.0, v, 0.0, if v > 0.0 { 0.0 } else { 1.0 });
+        t.finish(None, &mut findings);
+    }
+    let mut t = Tally::new(Assumption::CouplingPositive, "l");
+    t.record(0.0, g.l, 0.0, if g.l > 0.0 { 0.0 } else { 1.0 });
+    t.finish(None, &mut findings);
+
+    // Upper bound of |γ_i|/α over all error states (Cauchy–Schwarz on (25), (26)).
+    let gamma_gain = g.k * (1.0 + (n.saturating_sub(1) as f64) * g.l).max(0.0).sqrt();
+
+    let mut per_agent: Vec<Finding> = Vec::new();
+    for (i, tr) in trajectories.iter().enumerate() {
+        let id = scenario.agents.get(i).map_or(i + 1, |a| a.id);
+        let mut kchi_pos = Tally::new(Assumption::KChiPositive, "k_chi");
+        let mut vr_pos = Tally::new(Assumption::VrPositive, "v_r");
+        let mut vr_max = Tally::new(Assumption::VrBelowVmax, "|v_r|");
+        let mut wr_max = Tally::new(Assumption::WrBelowWmax, "|ω_r|");
+        let mut c27 = Tally::new(Assumption::KChiBound, "k_chi");
+        let mut d27 = Tally::new(Assumption::SteeringBudget, "k_theta + c_gamma·v_r");
+        let mut worst = Tally::new(Assumption::SteeringWorstCase, "worst |ω|");
+        for k in 0..=steps {
+            let t = k as f64 * scenario.h;
+            let r = tr.sample(t);
+            let (v, w) = (r.v, r.w.abs());
+            let kchi = g.k_chi.at(v, lim.v_max);
+            // Written as `bound − value` with the failing side as `> 0` via negation, so a NaN
+            // anywhere makes the comparison fail rather than pass.
+            let fails = |ok: bool, e: f64| if ok { 0.0 } else { e.abs().max(f64::MIN_POSITIVE) };
+            kchi_pos.record(t, kchi, 0.0, fails(kchi > 0.0, kchi));
+            vr_pos.record(t, v, 0.0, fails(v > 0.0, v));
+            vr_max.record(t, v.abs(), lim.v_max, fails(v.abs() < lim.v_max, v.abs() - lim.v_max));
+            wr_max.record(t, w, lim.w_max, fails(w < lim.w_max, w - lim.w_max));
+            let b = lim.v_max - v;
+            c27.record(t, kchi, b, fails(kchi <= b + TOL, kchi - b));
+            let val = g.k_theta + g.c_gamma * v;
+            let b = lim.w_max - w;
+            d27.record(t, val, b, fails(val <= b + TOL, val - b));
+            let val = w + g.k_theta + gamma_gain * g.c_gamma * v.abs();
+            worst.record(t, val, lim.w_max, fails(val <= lim.w_max + TOL, val - lim.w_max));
+        }
+        for tally in [kchi_pos, vr_pos, vr_max, wr_max, c27, d27, worst] {
+            tally.finish(Some(id), &mut per_agent);
+        }
+    }
+    // A constant k_χ ≤ 0 is a gain error, already reported once for all agents.
+    if let KChi::Constant(c) = g.k_chi {
+        if c <= 0.0 {
+            per_agent.retain(|f| f.assumption != Assumption::KChiPositive);
+            let mut t = Tally::new(Assumption::KChiPositive, "k_chi");
+            t.record(0.0, c, 0.0, 1.0);
+            t.finish(None, &mut findings);
+        }
+    }
+    findings.extend(per_agent);
+    findings.sort_by_key(|f| (f.assumption, f.agent));
+    Report {
+        findings,
+        samples: steps + 1,
+        agents: n,
+    }
+}
+
+#[cfg(test)]
+mod tests;
