@@ -299,7 +299,12 @@ struct Cx<'a> {
 impl Cx<'_> {
     fn location(&self, path: &FieldPath, offset: Option<usize>) -> Location {
         let offset = offset
-            .or_else(|| self.tree.as_ref().and_then(|t| t.span_of(path)).map(|s| s.start))
+            .or_else(|| {
+                self.tree
+                    .as_ref()
+                    .and_then(|t| t.span_of(path))
+                    .map(|s| s.start)
+            })
             .unwrap_or(0);
         let (line, col) = line_col(self.text, offset);
         Location {
@@ -493,7 +498,14 @@ impl Cx<'_> {
                 .initial
                 .map(|q| self.pose(&p.key("initial"), q))
                 .transpose()?;
-            slots[id - 1] = Some((i, Agent { id, motion, initial }));
+            slots[id - 1] = Some((
+                i,
+                Agent {
+                    id,
+                    motion,
+                    initial,
+                },
+            ));
         }
         // n unique ids in 1..=n fill every slot.
         let agents: Vec<Agent> = slots.into_iter().flatten().map(|(_, a)| a).collect();
@@ -596,13 +608,14 @@ fn guess_path(text: &str, offset: usize) -> FieldPath {
             };
             path = FieldPath::root().key(&h).index(idx);
         } else if let Some(h) = l.strip_prefix('[').and_then(|r| r.split(']').next()) {
-            path = h
-                .split('.')
-                .fold(FieldPath::root(), |p, k| p.key(k.trim()));
+            path = h.split('.').fold(FieldPath::root(), |p, k| p.key(k.trim()));
         } else if is_last {
             if let Some((k, _)) = l.split_once('=') {
                 let k = k.trim();
-                if !k.is_empty() && k.chars().all(|c| c.is_alphanumeric() || c == '_' || c == '-') {
+                if !k.is_empty()
+                    && k.chars()
+                        .all(|c| c.is_alphanumeric() || c == '_' || c == '-')
+                {
                     path = path.key(k);
                 }
             }

@@ -176,6 +176,13 @@ impl fmt::Display for Report {
                 Severity::Warning => "⚠",
             };
             writeln!(f, "  {mark} {}", a.describe())?;
+            if a == Assumption::SteeringWorstCase {
+                writeln!(
+                    f,
+                    "      (the paper's claim that (27c,d) bound |ω| is false: (24b)'s last term \
+                     reaches k·√(1+(n−1)l)·c_γ·v_r for large errors; the actuator clamp will cut ω)"
+                )?;
+            }
             for x in found {
                 let who = match x.agent {
                     Some(id) => format!("agent {id}"),
@@ -227,7 +234,11 @@ impl Tally {
         }
         self.failures += 1;
         // NaN excess (a non-finite reference) counts as the worst possible.
-        let e = if excess.is_nan() { f64::INFINITY } else { excess };
+        let e = if excess.is_nan() {
+            f64::INFINITY
+        } else {
+            excess
+        };
         if self.worst.is_none_or(|(w, ..)| e > w) {
             self.worst = Some((e, t, value, bound));
         }
@@ -293,10 +304,21 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
             let kchi = g.k_chi.at(v, lim.v_max);
             // Written as `bound − value` with the failing side as `> 0` via negation, so a NaN
             // anywhere makes the comparison fail rather than pass.
-            let fails = |ok: bool, e: f64| if ok { 0.0 } else { e.abs().max(f64::MIN_POSITIVE) };
+            let fails = |ok: bool, e: f64| {
+                if ok {
+                    0.0
+                } else {
+                    e.abs().max(f64::MIN_POSITIVE)
+                }
+            };
             kchi_pos.record(t, kchi, 0.0, fails(kchi > 0.0, kchi));
             vr_pos.record(t, v, 0.0, fails(v > 0.0, v));
-            vr_max.record(t, v.abs(), lim.v_max, fails(v.abs() < lim.v_max, v.abs() - lim.v_max));
+            vr_max.record(
+                t,
+                v.abs(),
+                lim.v_max,
+                fails(v.abs() < lim.v_max, v.abs() - lim.v_max),
+            );
             wr_max.record(t, w, lim.w_max, fails(w < lim.w_max, w - lim.w_max));
             let b = lim.v_max - v;
             c27.record(t, kchi, b, fails(kchi <= b + TOL, kchi - b));
@@ -304,7 +326,12 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
             let b = lim.w_max - w;
             d27.record(t, val, b, fails(val <= b + TOL, val - b));
             let val = w + g.k_theta + gamma_gain * g.c_gamma * v.abs();
-            worst.record(t, val, lim.w_max, fails(val <= lim.w_max + TOL, val - lim.w_max));
+            worst.record(
+                t,
+                val,
+                lim.w_max,
+                fails(val <= lim.w_max + TOL, val - lim.w_max),
+            );
         }
         for tally in [kchi_pos, vr_pos, vr_max, wr_max, c27, d27, worst] {
             tally.finish(Some(id), &mut per_agent);

@@ -1,58 +1,42 @@
-//! The seam between scenario files and the reference module.
-//!
-//! TEMPORARY: the reference branch has not landed yet; these stand-ins mirror its announced
-//! serde shape and are replaced by re-exports when it is merged.
+//! The seam between scenario files and the reference module: builds trajectories and turns
+//! [`ReferenceError`]'s field names into paths below the description's own location.
 
-use serde::Deserialize;
-
-use crate::reference::{ReferenceSpec, Trajectory};
-
-/// Stand-in for `reference::spec::BreatheSpec`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BreatheSpec {
-    /// Amplitude [along, left], m.
-    pub amplitude: [f64; 2],
-    /// Period, s.
-    pub period: f64,
-    /// Phase, rad.
-    #[serde(default)]
-    pub phase: f64,
-}
-
-/// Stand-in for `reference::spec::OffsetSpec`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct OffsetSpec {
-    /// Base offset [along, left], m.
-    pub offset: [f64; 2],
-    /// Optional periodic variation.
-    #[serde(default)]
-    pub breathe: Option<BreatheSpec>,
-}
+use crate::reference::{formation, ReferenceError, ReferenceSpec, Trajectory};
+pub use crate::reference::{BreatheSpec, OffsetSpec};
 
 /// Why a trajectory could not be built.
 #[derive(Clone, Debug)]
-pub struct BuildFailure {
+pub(crate) struct BuildFailure {
     /// The offending field below the description, e.g. `segments[2].radius`, when known.
     pub field: Option<String>,
-    /// The reason.
+    /// The reason, without the field name.
     pub message: String,
 }
 
-pub(crate) fn build(_spec: &ReferenceSpec) -> Result<Box<dyn Trajectory>, BuildFailure> {
-    Err(BuildFailure {
-        field: None,
-        message: "reference module not merged yet".into(),
-    })
+impl From<ReferenceError> for BuildFailure {
+    fn from(e: ReferenceError) -> Self {
+        let (field, message) = match &e {
+            ReferenceError::Invalid {
+                field,
+                requirement,
+                got,
+            } => (field, format!("must be {requirement}, got {got}")),
+            ReferenceError::Empty { field } => (field, "must hold at least one element".into()),
+        };
+        // The reference module prefixes its fields with the primitive's kind
+        // (`piecewise.segments[2].radius`); in a file the kind is the `type` key instead.
+        let field = field.split_once('.').map(|(_, rest)| rest.to_owned());
+        BuildFailure { field, message }
+    }
+}
+
+pub(crate) fn build(spec: &ReferenceSpec) -> Result<Box<dyn Trajectory>, BuildFailure> {
+    spec.build().map_err(BuildFailure::from)
 }
 
 pub(crate) fn build_formation(
-    _leader: &ReferenceSpec,
-    _offset: &OffsetSpec,
+    leader: &ReferenceSpec,
+    offset: &OffsetSpec,
 ) -> Result<Box<dyn Trajectory>, BuildFailure> {
-    Err(BuildFailure {
-        field: None,
-        message: "reference module not merged yet".into(),
-    })
+    formation(leader, offset).map_err(BuildFailure::from)
 }

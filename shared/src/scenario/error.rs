@@ -17,7 +17,11 @@ pub struct Location {
 
 impl fmt::Display for Location {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}:{}:{}: {}", self.origin, self.line, self.col, self.path)
+        write!(
+            f,
+            "{}:{}:{}: {}",
+            self.origin, self.line, self.col, self.path
+        )
     }
 }
 
@@ -50,7 +54,7 @@ pub enum ScenarioError {
         message: String,
     },
     /// The reference module refused to build a trajectory from its description.
-    #[error("{at}: cannot build the trajectory: {message}")]
+    #[error("{at}: {message}")]
     Reference {
         /// Where the trajectory is described.
         at: Location,

@@ -98,7 +98,9 @@ pub struct SpanTree {
 impl SpanTree {
     /// The tree of `text`, or `None` when it is not valid TOML.
     pub fn parse(text: &str) -> Option<Self> {
-        toml::from_str::<Root>(text).ok().map(|r| Self { root: r.0 })
+        toml::from_str::<Root>(text)
+            .ok()
+            .map(|r| Self { root: r.0 })
     }
 
     /// The span of the value at `path`; for a path that does not exist (a missing field),
@@ -150,7 +152,11 @@ impl SpanTree {
         match &node.kind {
             Kind::Table(t) => Self::descend_table(t, offset, path),
             Kind::Array(a) => {
-                if let Some((i, n)) = a.iter().enumerate().find(|(_, n)| contains(&n.span, offset)) {
+                if let Some((i, n)) = a
+                    .iter()
+                    .enumerate()
+                    .find(|(_, n)| contains(&n.span, offset))
+                {
                     path.0.push(Seg::Index(i));
                     Self::descend_node(n, offset, path);
                 }
@@ -248,7 +254,11 @@ mod tests {
     #[test]
     fn a_value_is_found_by_its_path_and_its_line() {
         let t = SpanTree::parse(DOC).expect("valid");
-        let p = FieldPath::root().key("agents").index(0).key("reference").key("speed");
+        let p = FieldPath::root()
+            .key("agents")
+            .index(0)
+            .key("reference")
+            .key("speed");
         let span = t.span_of(&p).expect("present");
         assert_eq!(line_col(DOC, span.start), (7, 38));
         assert_eq!(t.path_at(span.start), p);
@@ -264,7 +274,11 @@ mod tests {
 
     #[test]
     fn paths_print_like_field_accessors() {
-        let p = FieldPath::root().key("agents").index(1).key("reference").key("period");
+        let p = FieldPath::root()
+            .key("agents")
+            .index(1)
+            .key("reference")
+            .key("period");
         assert_eq!(p.to_string(), "agents[1].reference.period");
     }
 }
