@@ -3,7 +3,7 @@
 //! Saturated control of time-varying formations and trajectory tracking for unicycle
 //! multi-agent systems, after the paper in `shared/paper/` (equation numbers refer to it).
 //!
-//! The math modules ([`kinematics`], [`reference`], [`control`]) are pure functions: no I/O,
+//! The math modules ([`kinematics`], [`mod@reference`], [`control`]) are pure functions: no I/O,
 //! no clocks. The in-process run and every fleet process call the same code.
 
 pub mod control;
@@ -11,4 +11,6 @@ pub mod jet;
 pub mod kinematics;
 pub mod record;
 pub mod reference;
+pub mod scenario;
 pub mod sim;
+pub mod validate;
