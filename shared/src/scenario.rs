@@ -62,7 +62,7 @@ pub use error::{Location, ScenarioError};
 pub use file::{GainsSpec, KChiSpec};
 
 use crate::control::Gains;
-use crate::kinematics::{nearest_equivalent_angle, Limits, Pose};
+use crate::kinematics::{Limits, Pose, Reposition};
 use crate::reference::{ReferenceSpec, Trajectory};
 use file::{FileSpec, PoseSpec};
 use locate::{line_col, FieldPath, SpanTree};
@@ -95,22 +95,9 @@ pub struct Agent {
     pub initial: Option<Pose>,
 }
 
-/// How a disturbance moves a robot.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Push {
-    /// Relative displacement: dx, dy in m, dθ in rad.
-    By {
-        /// Δx, m.
-        dx: f64,
-        /// Δy, m.
-        dy: f64,
-        /// Δθ, rad.
-        dtheta: f64,
-    },
-    /// An absolute pose; its heading is taken as the equivalent angle nearest the robot's
-    /// current continuous heading, so the pushed robot does not spin to undo whole turns.
-    To(Pose),
-}
+/// How a disturbance moves a robot: the same [`Reposition`] the plant applies to a live
+/// `perturb` request, so scheduled and manual pushes cannot drift apart.
+pub type Push = Reposition;
 
 /// A manual repositioning of one robot, as in the paper's Section V experiment.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -128,12 +115,7 @@ pub struct Disturbance {
 impl Disturbance {
     /// The pose after the push of a robot currently at `current`.
     pub fn apply(&self, current: Pose) -> Pose {
-        match self.push {
-            Push::By { dx, dy, dtheta } => {
-                Pose::new(current.x + dx, current.y + dy, current.theta + dtheta)
-            }
-            Push::To(p) => Pose::new(p.x, p.y, nearest_equivalent_angle(p.theta, current.theta)),
-        }
+        self.push.apply(current)
     }
 }
 
@@ -541,7 +523,14 @@ impl Cx<'_> {
                     dy: self.finite(&p.key("by").key("dy"), b.dy)?,
                     dtheta: self.finite(&p.key("by").key("dtheta"), b.dtheta)?,
                 },
-                (None, Some(q)) => Push::To(self.pose(&p.key("to"), q)?),
+                (None, Some(q)) => {
+                    let to = self.pose(&p.key("to"), q)?;
+                    Push::To {
+                        x: to.x,
+                        y: to.y,
+                        theta: to.theta,
+                    }
+                }
                 (Some(_), Some(_)) => {
                     return Err(self.invalid(&p.key("to"), "give either `by` or `to`, not both"))
                 }

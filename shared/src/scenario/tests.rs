@@ -340,7 +340,11 @@ fn an_absolute_push_keeps_the_continuous_heading_nearest_the_robot() {
         step: 0,
         t: 0.0,
         agent: 1,
-        push: Push::To(Pose::new(1.0, 2.0, 0.1)),
+        push: Push::To {
+            x: 1.0,
+            y: 2.0,
+            theta: 0.1,
+        },
     };
     let p = d.apply(Pose::new(0.0, 0.0, 4.0 * std::f64::consts::PI + 0.3));
     assert_eq!((p.x, p.y), (1.0, 2.0));
