@@ -8,5 +8,6 @@
 
 pub mod control;
 pub mod kinematics;
+pub mod msg;
 pub mod record;
 pub mod reference;

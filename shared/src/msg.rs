@@ -1,0 +1,314 @@
+//! Wire payloads of the fleet: what the plant, the agents and the monitor exchange over
+//! iceoryx2 shared memory.
+//!
+//! Every type here is `#[repr(C)]`, holds no pointers and has no implicit padding: fields are
+//! ordered by size (8-byte fields first, then 4-byte ones, padded to 8 with an explicit
+//! `_reserved` word), so a process built from another commit, or another language, reads the
+//! same bytes. The `#[type_name(...)]` strings are the contract iceoryx2 checks when a process
+//! opens a service; bump the `V<n>` suffix whenever a layout changes, so that old and new
+//! processes refuse to talk instead of misreading each other.
+//!
+//! Units: positions in metres, angles in radians, speeds in m/s and rad/s, simulation time in
+//! seconds, timestamps in nanoseconds of `CLOCK_MONOTONIC` (see [`monotonic_ns`]); that clock
+//! is shared by all processes of one machine, so stamps from different processes subtract.
+//!
+//! The derive of `ZeroCopySend` expands to an `unsafe impl`; the workspace denies unsafe code,
+//! so each payload carries a narrow `#[allow(unsafe_code)]`. The derive's safety contract
+//! (`repr(C)`, self-contained, no pointers) is what the layout test at the bottom pins down.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Current `CLOCK_MONOTONIC` reading in nanoseconds.
+///
+/// `std::time::Instant` uses the same clock on Linux but does not expose its raw value, and the
+/// raw value is what makes stamps comparable across processes.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, exclusively borrowed timespec; CLOCK_MONOTONIC always exists on
+    // Linux, so the call cannot fail with a valid pointer.
+    #[allow(unsafe_code)]
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    debug_assert_eq!(rc, 0, "clock_gettime(CLOCK_MONOTONIC) failed");
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// Pose of one robot: one element of the poses slice.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PoseEntryV1")]
+#[repr(C)]
+pub struct PoseEntry {
+    /// Position x [m].
+    pub x: f64,
+    /// Position y [m].
+    pub y: f64,
+    /// Heading θ [rad].
+    pub theta: f64,
+}
+
+/// User header of the poses sample; the payload is a slice of `n` [`PoseEntry`], index = agent id.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PosesHeaderV1")]
+#[repr(C)]
+pub struct PosesHeader {
+    /// Step index.
+    pub k: u64,
+    /// Hash of the scenario the plant runs; receivers drop samples of any other scenario.
+    pub scenario_hash: u64,
+    /// Simulation time of step k [s].
+    pub t: f64,
+    /// When the plant published the sample [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+    /// Number of robots, equal to the slice length.
+    pub n: u32,
+    /// Zero; keeps the size a multiple of 8 without implicit padding.
+    pub _reserved: u32,
+}
+
+/// Command of one agent for step k.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::CommandMsgV1")]
+#[repr(C)]
+pub struct CommandMsg {
+    /// Step index of the poses the command was computed from.
+    pub k: u64,
+    /// Scenario hash of the sender.
+    pub scenario_hash: u64,
+    /// Linear speed command [m/s], before the plant's clamp.
+    pub v: f64,
+    /// Angular speed command [rad/s], before the plant's clamp.
+    pub w: f64,
+    /// When the agent woke up with the poses of step k [ns, CLOCK_MONOTONIC].
+    pub t_wake_ns: u64,
+    /// When the agent published this command [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+    /// Sender's agent id, `0..n`.
+    pub agent_id: u32,
+    /// Zero; explicit padding.
+    pub _reserved: u32,
+}
+
+/// How a [`PerturbMsg`] moves the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PerturbKind {
+    /// Add `(x, y, theta)` to the current pose.
+    By = 0,
+    /// Replace the pose with `(x, y, theta)`.
+    To = 1,
+}
+
+impl TryFrom<u32> for PerturbKind {
+    type Error = u32;
+
+    fn try_from(value: u32) -> Result<Self, u32> {
+        match value {
+            0 => Ok(Self::By),
+            1 => Ok(Self::To),
+            other => Err(other),
+        }
+    }
+}
+
+/// A disturbance request from the monitor, applied by the plant at the start of its next step.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PerturbMsgV1")]
+#[repr(C)]
+pub struct PerturbMsg {
+    /// Scenario hash of the sender.
+    pub scenario_hash: u64,
+    /// `dx` for [`PerturbKind::By`], `x` for [`PerturbKind::To`] [m].
+    pub x: f64,
+    /// `dy` for [`PerturbKind::By`], `y` for [`PerturbKind::To`] [m].
+    pub y: f64,
+    /// `dθ` for [`PerturbKind::By`], `θ` for [`PerturbKind::To`] [rad].
+    pub theta: f64,
+    /// When the request was published [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+    /// Target robot, `0..n`.
+    pub agent_id: u32,
+    /// [`PerturbKind`] as `u32` (an enum field would make every foreign bit pattern UB).
+    pub kind: u32,
+}
+
+impl PerturbMsg {
+    /// A relative disturbance: pose += (dx, dy, dθ).
+    pub fn by(agent_id: u32, dx: f64, dy: f64, dtheta: f64) -> Self {
+        Self::new(agent_id, PerturbKind::By, dx, dy, dtheta)
+    }
+
+    /// An absolute disturbance: pose = (x, y, θ).
+    pub fn to(agent_id: u32, x: f64, y: f64, theta: f64) -> Self {
+        Self::new(agent_id, PerturbKind::To, x, y, theta)
+    }
+
+    fn new(agent_id: u32, kind: PerturbKind, x: f64, y: f64, theta: f64) -> Self {
+        Self {
+            scenario_hash: 0,
+            x,
+            y,
+            theta,
+            t_publish_ns: 0,
+            agent_id,
+            kind: kind as u32,
+        }
+    }
+
+    /// The decoded kind, or the raw value when it is none of the known ones.
+    pub fn kind(&self) -> Result<PerturbKind, u32> {
+        PerturbKind::try_from(self.kind)
+    }
+}
+
+/// User header of the per-step telemetry sample; the payload is a slice of `n`
+/// [`StepRobotEntry`], index = agent id.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::StepRecordHeaderV1")]
+#[repr(C)]
+pub struct StepRecordHeader {
+    /// Step index.
+    pub k: u64,
+    /// Scenario hash of the plant.
+    pub scenario_hash: u64,
+    /// Simulation time of step k [s].
+    pub t: f64,
+    /// When the plant published this record [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+    /// Plant loop latency of step k: poses published → commands collected [ns].
+    pub loop_latency_ns: u64,
+    /// Number of robots, equal to the slice length.
+    pub n: u32,
+    /// How many robots missed the deadline in step k.
+    pub misses: u32,
+}
+
+/// The plant's view of one robot in step k.
+#[allow(unsafe_code)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::StepRobotEntryV1")]
+#[repr(C)]
+pub struct StepRobotEntry {
+    /// Pose after disturbances, the one the agents saw [m, m, rad].
+    pub pose: PoseEntry,
+    /// Applied (clamped) linear speed [m/s].
+    pub v: f64,
+    /// Applied (clamped) angular speed [rad/s].
+    pub w: f64,
+    /// Poses published → this robot's command received [ns]; 0 when missed.
+    pub cmd_latency_ns: u64,
+    /// 1 when no command of step k arrived before the deadline, else 0.
+    pub missed: u32,
+    /// Zero; explicit padding.
+    pub _reserved: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn layouts_are_padding_free_and_stable() {
+        assert_eq!((size_of::<PoseEntry>(), align_of::<PoseEntry>()), (24, 8));
+        assert_eq!(offset_of!(PoseEntry, theta), 16);
+
+        assert_eq!(
+            (size_of::<PosesHeader>(), align_of::<PosesHeader>()),
+            (40, 8)
+        );
+        assert_eq!(offset_of!(PosesHeader, scenario_hash), 8);
+        assert_eq!(offset_of!(PosesHeader, t), 16);
+        assert_eq!(offset_of!(PosesHeader, t_publish_ns), 24);
+        assert_eq!(offset_of!(PosesHeader, n), 32);
+        assert_eq!(offset_of!(PosesHeader, _reserved), 36);
+
+        assert_eq!((size_of::<CommandMsg>(), align_of::<CommandMsg>()), (56, 8));
+        assert_eq!(offset_of!(CommandMsg, v), 16);
+        assert_eq!(offset_of!(CommandMsg, w), 24);
+        assert_eq!(offset_of!(CommandMsg, t_wake_ns), 32);
+        assert_eq!(offset_of!(CommandMsg, t_publish_ns), 40);
+        assert_eq!(offset_of!(CommandMsg, agent_id), 48);
+        assert_eq!(offset_of!(CommandMsg, _reserved), 52);
+
+        assert_eq!((size_of::<PerturbMsg>(), align_of::<PerturbMsg>()), (48, 8));
+        assert_eq!(offset_of!(PerturbMsg, x), 8);
+        assert_eq!(offset_of!(PerturbMsg, t_publish_ns), 32);
+        assert_eq!(offset_of!(PerturbMsg, agent_id), 40);
+        assert_eq!(offset_of!(PerturbMsg, kind), 44);
+
+        assert_eq!(
+            (
+                size_of::<StepRecordHeader>(),
+                align_of::<StepRecordHeader>()
+            ),
+            (48, 8)
+        );
+        assert_eq!(offset_of!(StepRecordHeader, loop_latency_ns), 32);
+        assert_eq!(offset_of!(StepRecordHeader, n), 40);
+        assert_eq!(offset_of!(StepRecordHeader, misses), 44);
+
+        assert_eq!(
+            (size_of::<StepRobotEntry>(), align_of::<StepRobotEntry>()),
+            (56, 8)
+        );
+        assert_eq!(offset_of!(StepRobotEntry, v), 24);
+        assert_eq!(offset_of!(StepRobotEntry, w), 32);
+        assert_eq!(offset_of!(StepRobotEntry, cmd_latency_ns), 40);
+        assert_eq!(offset_of!(StepRobotEntry, missed), 48);
+        assert_eq!(offset_of!(StepRobotEntry, _reserved), 52);
+    }
+
+    #[test]
+    #[allow(unsafe_code)] // `type_name` is an unsafe trait fn; it only returns a &'static str.
+    fn type_names_are_explicit() {
+        // SAFETY: reading the name has no preconditions; the unsafety is the implementor's.
+        let names = unsafe {
+            [
+                <PoseEntry as ZeroCopySend>::type_name(),
+                <PosesHeader as ZeroCopySend>::type_name(),
+                <CommandMsg as ZeroCopySend>::type_name(),
+                <PerturbMsg as ZeroCopySend>::type_name(),
+                <StepRecordHeader as ZeroCopySend>::type_name(),
+                <StepRobotEntry as ZeroCopySend>::type_name(),
+            ]
+        };
+        assert_eq!(
+            names,
+            [
+                "formation::PoseEntryV1",
+                "formation::PosesHeaderV1",
+                "formation::CommandMsgV1",
+                "formation::PerturbMsgV1",
+                "formation::StepRecordHeaderV1",
+                "formation::StepRobotEntryV1",
+            ]
+        );
+    }
+
+    #[test]
+    fn perturb_kind_round_trips_and_rejects_unknown() {
+        assert_eq!(PerturbMsg::by(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::By));
+        assert_eq!(PerturbMsg::to(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::To));
+        let bad = PerturbMsg {
+            kind: 7,
+            ..PerturbMsg::default()
+        };
+        assert_eq!(bad.kind(), Err(7));
+    }
+
+    #[test]
+    fn monotonic_clock_advances() {
+        let a = monotonic_ns();
+        let b = monotonic_ns();
+        assert!(a > 0 && b >= a);
+    }
+}
