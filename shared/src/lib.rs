@@ -7,6 +7,7 @@
 //! no clocks. The in-process run and every fleet process call the same code.
 
 pub mod control;
+pub mod ipc;
 pub mod kinematics;
 pub mod msg;
 pub mod record;

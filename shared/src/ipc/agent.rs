@@ -1,0 +1,200 @@
+//! One agent's side: wait for the poses of a new step, answer with a command.
+
+use super::{
+    accept_step, boxed, create_node, io_err, open_commands, open_event, open_poses, port_err,
+    wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service, ServiceKind,
+    ServiceLimits,
+};
+use crate::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::Node;
+use std::time::{Duration, Instant};
+
+/// Ports of one agent process.
+pub struct AgentPorts {
+    // Ports before the node: fields drop in declaration order.
+    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
+    poses_listener: Listener<Service>,
+    cmd_pub: Publisher<Service, CommandMsg, ()>,
+    cmd_notifier: Notifier<Service>,
+    node: Node<Service>,
+    spec: FleetSpec,
+    agent_id: u32,
+    poses_name: String,
+    poses_event_name: String,
+    commands_name: String,
+    frame: PosesFrame,
+    last_k: Option<u64>,
+    stats: RejectStats,
+    wakeups: u64,
+}
+
+impl AgentPorts {
+    /// Creates agent `agent_id`'s node and ports. The command port is created last: its
+    /// appearance is what tells the plant this agent is ready (see
+    /// [`super::PlantPorts::wait_for_agents`]).
+    pub fn create(spec: &FleetSpec, agent_id: u32) -> Result<Self, IpcError> {
+        if agent_id >= spec.n {
+            return Err(IpcError::InvalidAgentId {
+                agent_id,
+                n: spec.n,
+            });
+        }
+        let node = create_node(spec, &format!("agent-{agent_id}"))?;
+        let lim = ServiceLimits::for_fleet(spec.n);
+        let poses_name = spec.name(Channel::Poses, ServiceKind::Data);
+        let poses_event_name = spec.name(Channel::Poses, ServiceKind::Event);
+        let commands_name = spec.name(Channel::Commands, ServiceKind::Data);
+        let commands_event = spec.name(Channel::Commands, ServiceKind::Event);
+
+        let poses_sub = open_poses(&node, &poses_name, &lim)?
+            .subscriber_builder()
+            .buffer_size(lim.agent_poses_buffer)
+            .create()
+            .map_err(|e| port_err("subscriber", &poses_name)(boxed(e)))?;
+        let poses_listener = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("listener", &poses_event_name)(boxed(e)))?;
+        let cmd_pub = open_commands(&node, &commands_name, &lim)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_err("publisher", &commands_name)(boxed(e)))?;
+        let cmd_notifier = open_event(&node, &commands_event, &lim.commands, lim.max_nodes)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("notifier", &commands_event)(boxed(e)))?;
+
+        Ok(Self {
+            poses_sub,
+            poses_listener,
+            cmd_pub,
+            cmd_notifier,
+            node,
+            spec: spec.clone(),
+            agent_id,
+            poses_name,
+            poses_event_name,
+            commands_name,
+            frame: PosesFrame::default(),
+            last_k: None,
+            stats: RejectStats::default(),
+            wakeups: 0,
+        })
+    }
+
+    /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
+    /// passes (`None`: wait forever). Returns `None` on timeout.
+    ///
+    /// One plant publish + one notify per step means one wake-up per step, whatever n is.
+    /// Pending wake-ups are cleared *before* the buffer is drained: the plant sends before it
+    /// notifies, so a cleared wake-up's sample is always already in the buffer, and a wake-up
+    /// that arrives after the drain is kept for the next step's sample.
+    pub fn wait_poses(
+        &mut self,
+        timeout: Option<Duration>,
+    ) -> Result<Option<&PosesFrame>, IpcError> {
+        let end = timeout.map(|t| Instant::now() + t);
+        loop {
+            self.poses_listener
+                .try_wait(|_| {})
+                .map_err(|e| wait_err(&self.poses_event_name, e))?;
+            if self.drain_newest()? {
+                return Ok(Some(&self.frame));
+            }
+            let res = match end {
+                None => self.poses_listener.blocking_wait(|_| {}),
+                Some(end) => match end.checked_duration_since(Instant::now()) {
+                    Some(left) if !left.is_zero() => self.poses_listener.timed_wait(|_| {}, left),
+                    _ => return Ok(None),
+                },
+            };
+            res.map_err(|e| wait_err(&self.poses_event_name, e))?;
+            self.wakeups += 1;
+        }
+    }
+
+    /// Takes every buffered sample and keeps the newest acceptable one; true if there was one.
+    fn drain_newest(&mut self) -> Result<bool, IpcError> {
+        let mut found = false;
+        while let Some(sample) = self
+            .poses_sub
+            .receive()
+            .map_err(|e| io_err("receive", &self.poses_name)(boxed(e)))?
+        {
+            let h = *sample.user_header();
+            let poses = sample.payload();
+            if !accept_step(
+                &mut self.stats,
+                &self.poses_name,
+                self.last_k,
+                (h.k, h.scenario_hash, h.n, poses.len()),
+                &self.spec,
+            ) {
+                continue;
+            }
+            if found {
+                // An agent that fell behind acts on the newest poses, not on a backlog.
+                self.stats.superseded += 1;
+            }
+            self.frame.header = h;
+            self.frame.poses.clear();
+            self.frame.poses.extend_from_slice(poses);
+            self.frame.t_receive_ns = monotonic_ns();
+            self.last_k = Some(h.k);
+            found = true;
+        }
+        Ok(found)
+    }
+
+    /// The poses returned by the last successful [`Self::wait_poses`].
+    pub fn last_poses(&self) -> Option<&PosesFrame> {
+        self.last_k.map(|_| &self.frame)
+    }
+
+    /// Publishes this agent's command `(v [m/s], w [rad/s])` for step `k` and wakes the plant.
+    /// The wake timestamp is the receive time of the last poses frame.
+    pub fn publish_command(&mut self, k: u64, v: f64, w: f64) -> Result<(), IpcError> {
+        let t_wake_ns = self.frame.t_receive_ns;
+        let cmd = CommandMsg {
+            k,
+            scenario_hash: self.spec.scenario_hash,
+            v,
+            w,
+            t_wake_ns,
+            t_publish_ns: monotonic_ns(),
+            agent_id: self.agent_id,
+            _reserved: 0,
+        };
+        self.cmd_pub
+            .send_copy(cmd)
+            .map_err(|e| io_err("send", &self.commands_name)(boxed(e)))?;
+        self.cmd_notifier
+            .notify()
+            .map_err(|e| io_err("notify", &self.commands_name)(boxed(e)))?;
+        Ok(())
+    }
+
+    /// This agent's id.
+    pub fn agent_id(&self) -> u32 {
+        self.agent_id
+    }
+
+    /// Rejections so far.
+    pub fn stats(&self) -> RejectStats {
+        self.stats
+    }
+
+    /// How often the poses wait woke up from a sleep (≈ one per step when healthy).
+    pub fn wakeups(&self) -> u64 {
+        self.wakeups
+    }
+
+    /// The iceoryx2 node.
+    pub fn node(&self) -> &Node<Service> {
+        &self.node
+    }
+}

@@ -1,0 +1,704 @@
+//! Transport of the fleet over iceoryx2 0.10 zero-copy shared memory.
+//!
+//! One run = four publish-subscribe services plus one paired event service each, all named by
+//! [`service_name`] from the run name, all living under one iceoryx2 [`Config`] whose
+//! `global.prefix` keeps two fleets (or two tests) apart ([`config`]):
+//!
+//! | channel   | payload                                   | publishers  | subscribers        |
+//! |-----------|-------------------------------------------|-------------|--------------------|
+//! | poses     | `[PoseEntry]` + `PosesHeader`             | plant       | n agents, monitor  |
+//! | commands  | `CommandMsg`                              | n agents    | plant, monitor     |
+//! | perturb   | `PerturbMsg`                              | monitor     | plant              |
+//! | telemetry | `[StepRobotEntry]` + `StepRecordHeader`   | plant       | monitor            |
+//!
+//! Data moves on the pub-sub service; the paired `.event` service only wakes the receiver, so
+//! nobody polls. Every service enables safe overflow: a full receive buffer drops its oldest
+//! sample instead of blocking the publisher, so a slow monitor can never stall the plant.
+//!
+//! The port structs ([`PlantPorts`], [`AgentPorts`], [`MonitorPorts`]) all open the services with
+//! `open_or_create` and the same [`ServiceLimits`], so processes may start in any order; they
+//! filter out samples of a foreign scenario and out-of-order steps, counting each reason in
+//! [`RejectStats`].
+
+mod agent;
+mod monitor;
+mod plant;
+
+pub use agent::AgentPorts;
+pub use monitor::MonitorPorts;
+pub use plant::{CommandSet, PlantPorts};
+
+use crate::msg::{PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
+use core::fmt::Debug;
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{
+    EventId, FileName, IceoryxSend, LogLevel, NodeBuilder, NodeName, SemanticString, ServiceName,
+    ZeroCopySend,
+};
+use iceoryx2::service::ipc;
+use std::sync::Once;
+use std::time::Duration;
+
+/// The iceoryx2 service flavour used by every fleet process: inter-process, single-threaded ports.
+pub type Service = ipc::Service;
+
+/// Boxed iceoryx2 error: its many error enums share no type, and callers only print them.
+pub type Iox2Error = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Everything that can go wrong while setting up or using the transport.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The run name cannot become part of a service name.
+    #[error("invalid run name {run:?}: use 1..=64 characters of [A-Za-z0-9_-]")]
+    InvalidRunName {
+        /// The rejected name.
+        run: String,
+    },
+    /// The prefix is not a valid file name for iceoryx2.
+    #[error("invalid iceoryx2 prefix {prefix:?}: use 1..=64 characters of [A-Za-z0-9_-]")]
+    InvalidPrefix {
+        /// The rejected prefix.
+        prefix: String,
+    },
+    /// The fleet size is outside what the layer supports.
+    #[error("fleet size n = {n} is not supported (1..={max})")]
+    InvalidFleetSize {
+        /// Requested size.
+        n: u32,
+        /// Largest supported size.
+        max: u32,
+    },
+    /// The agent id is not below the fleet size.
+    #[error("agent id {agent_id} is out of range for a fleet of n = {n}")]
+    InvalidAgentId {
+        /// Requested id.
+        agent_id: u32,
+        /// Fleet size.
+        n: u32,
+    },
+    /// Creating the iceoryx2 node failed.
+    #[error("cannot create iceoryx2 node {node:?}: {source}")]
+    Node {
+        /// Node name.
+        node: String,
+        /// iceoryx2's reason.
+        source: Iox2Error,
+    },
+    /// Opening or creating a service failed.
+    #[error("cannot open or create service {service:?}: {source}")]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        source: Iox2Error,
+    },
+    /// Creating a port (publisher, subscriber, listener, notifier) failed.
+    #[error("cannot create {port} on service {service:?}: {source}")]
+    Port {
+        /// Port kind.
+        port: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        source: Iox2Error,
+    },
+    /// Loaning, sending, receiving, notifying or waiting failed.
+    #[error("{op} on service {service:?} failed: {source}")]
+    Io {
+        /// Operation.
+        op: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason.
+        source: Iox2Error,
+    },
+    /// A blocking wait was interrupted by SIGINT/SIGTERM: the process should shut down.
+    #[error("wait on service {service:?} interrupted by a signal")]
+    Interrupted {
+        /// Service name.
+        service: String,
+    },
+    /// A slice passed to a publish call does not have one entry per robot.
+    #[error("{what} has {got} entries but the fleet has n = {n}")]
+    WrongLength {
+        /// What was being published.
+        what: &'static str,
+        /// Entries given.
+        got: usize,
+        /// Fleet size.
+        n: u32,
+    },
+}
+
+fn boxed<E: std::error::Error + Send + Sync + 'static>(e: E) -> Iox2Error {
+    Box::new(e)
+}
+
+/// Largest fleet the limits are validated for; beyond it the `/dev/shm` footprint of the poses
+/// service (quadratic in n) stops being negligible.
+pub const MAX_FLEET: u32 = 256;
+
+/// The four data channels of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Channel {
+    /// Plant → agents, monitor: all poses of step k.
+    Poses,
+    /// Agents → plant, monitor: one command per agent per step.
+    Commands,
+    /// Monitor → plant: disturbance requests.
+    Perturb,
+    /// Plant → monitor: the plant's record of step k.
+    Telemetry,
+}
+
+impl Channel {
+    /// All channels, for tools that list or clean a run.
+    pub const ALL: [Channel; 4] = [
+        Channel::Poses,
+        Channel::Commands,
+        Channel::Perturb,
+        Channel::Telemetry,
+    ];
+
+    fn as_str(self) -> &'static str {
+        match self {
+            Channel::Poses => "poses",
+            Channel::Commands => "commands",
+            Channel::Perturb => "perturb",
+            Channel::Telemetry => "telemetry",
+        }
+    }
+}
+
+/// Which of a channel's two services.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ServiceKind {
+    /// The publish-subscribe service carrying the samples.
+    Data,
+    /// The event service that wakes receivers after a publish.
+    Event,
+}
+
+/// The one place service names are built: `formation/{run}/{channel}` for data and
+/// `formation/{run}/{channel}.event` for the paired event service.
+pub fn service_name(run: &str, channel: Channel, kind: ServiceKind) -> String {
+    let suffix = match kind {
+        ServiceKind::Data => "",
+        ServiceKind::Event => ".event",
+    };
+    format!("formation/{run}/{}{suffix}", channel.as_str())
+}
+
+fn valid_token(s: &str) -> bool {
+    (1..=64).contains(&s.len())
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// Sets iceoryx2's own log level once per process.
+///
+/// iceoryx2 prints to stderr through its own logger, outside `tracing`. Its `warn` level reports
+/// things this layer already handles and reports itself (dead nodes cleaned up, services being
+/// created concurrently), and its failures are returned to us as errors that we wrap in
+/// [`IpcError`] and log via `tracing`. So the default here is `Error`: only iceoryx2-internal
+/// faults reach the terminal. `IOX2_LOG_LEVEL=trace|debug|info|warn|error|fatal` overrides it
+/// for debugging iceoryx2 itself.
+pub fn init_iceoryx2_logging() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error));
+}
+
+/// The iceoryx2 configuration of one fleet: defaults, except `global.prefix`, which iceoryx2
+/// prepends to every file it creates in `/dev/shm` and `/tmp/iceoryx2`. Processes with
+/// different prefixes cannot see each other's nodes or services.
+///
+/// Built from `Config::default()` rather than `Config::global_config()` on purpose: the latter
+/// reads `/etc/iceoryx2` and `~/.config/iceoryx2`, and a fleet must not change behaviour with
+/// whatever a machine has lying around there.
+pub fn config(prefix: &str) -> Result<Config, IpcError> {
+    let invalid = || IpcError::InvalidPrefix {
+        prefix: prefix.to_owned(),
+    };
+    if !valid_token(prefix) {
+        return Err(invalid());
+    }
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| invalid())?;
+    Ok(config)
+}
+
+/// Limits of one pub-sub service and its paired event service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChannelLimits {
+    /// Publishers (and notifiers on the event service).
+    pub max_publishers: usize,
+    /// Subscribers (and listeners on the event service).
+    pub max_subscribers: usize,
+    /// Largest receive buffer a subscriber may ask for, in samples per publisher.
+    pub max_buffer: usize,
+    /// Samples a late subscriber receives on connect.
+    pub history: usize,
+}
+
+/// Service limits of a whole run, derived from the fleet size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceLimits {
+    /// Fleet size n.
+    pub n: u32,
+    /// Nodes that may open any one service.
+    pub max_nodes: usize,
+    /// Poses channel.
+    pub poses: ChannelLimits,
+    /// Commands channel.
+    pub commands: ChannelLimits,
+    /// Perturb channel.
+    pub perturb: ChannelLimits,
+    /// Telemetry channel.
+    pub telemetry: ChannelLimits,
+    /// Receive buffer of an agent on poses: it only ever wants the newest.
+    pub agent_poses_buffer: usize,
+    /// Receive buffer of the plant on commands, per agent.
+    pub plant_commands_buffer: usize,
+    /// Receive buffer of the monitor on poses, commands and telemetry.
+    pub monitor_buffer: usize,
+}
+
+/// Room beyond the roles we know of: a second monitor, a plant restarting while its dead
+/// predecessor's ports are not yet reclaimed, a debugging tool.
+const SPARE: usize = 2;
+
+impl ServiceLimits {
+    /// Limits for a fleet of `n` robots, one plant, one monitor and [`SPARE`] extra participants
+    /// per role.
+    pub fn for_fleet(n: u32) -> Self {
+        let n_us = n as usize;
+        // The monitor's buffer bounds how many steps it may lag before it loses data; the data
+        // segment the plant preallocates grows with max_subscribers × max_buffer, so it stays
+        // modest on the quadratic poses service and larger on the small telemetry service.
+        let monitor_buffer = 16;
+        Self {
+            n,
+            max_nodes: n_us + 2 + SPARE,
+            poses: ChannelLimits {
+                max_publishers: 1 + SPARE,
+                max_subscribers: n_us + 1 + SPARE,
+                max_buffer: monitor_buffer,
+                history: 1,
+            },
+            commands: ChannelLimits {
+                max_publishers: n_us + SPARE,
+                max_subscribers: 2 + SPARE,
+                max_buffer: monitor_buffer,
+                history: 0,
+            },
+            perturb: ChannelLimits {
+                max_publishers: 1 + SPARE,
+                max_subscribers: 1 + SPARE,
+                max_buffer: 64,
+                history: 0,
+            },
+            telemetry: ChannelLimits {
+                max_publishers: 1 + SPARE,
+                max_subscribers: 1 + SPARE,
+                max_buffer: 64,
+                history: 1,
+            },
+            agent_poses_buffer: 2,
+            plant_commands_buffer: 4,
+            monitor_buffer,
+        }
+    }
+}
+
+/// Identity of one run, shared by every process of the fleet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FleetSpec {
+    /// iceoryx2 prefix (see [`config`]).
+    pub prefix: String,
+    /// Run name (see [`service_name`]).
+    pub run: String,
+    /// Number of robots.
+    pub n: u32,
+    /// Hash of the scenario; samples carrying another hash are rejected.
+    pub scenario_hash: u64,
+}
+
+impl FleetSpec {
+    fn validate(&self) -> Result<(), IpcError> {
+        if !valid_token(&self.run) {
+            return Err(IpcError::InvalidRunName {
+                run: self.run.clone(),
+            });
+        }
+        if self.n == 0 || self.n > MAX_FLEET {
+            return Err(IpcError::InvalidFleetSize {
+                n: self.n,
+                max: MAX_FLEET,
+            });
+        }
+        Ok(())
+    }
+
+    fn name(&self, channel: Channel, kind: ServiceKind) -> String {
+        service_name(&self.run, channel, kind)
+    }
+}
+
+/// Why samples were dropped by a port; each counter only grows.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RejectStats {
+    /// Carried another scenario hash: a stale or foreign fleet on the same services.
+    pub foreign_scenario: u64,
+    /// Step k not newer than the last accepted one (duplicate or out of order).
+    pub stale_step: u64,
+    /// A command for an earlier step that arrived after its step was closed (plant only).
+    pub late: u64,
+    /// Malformed: agent id out of range, wrong slice length, unknown perturb kind, non-finite.
+    pub invalid: u64,
+    /// Newer samples skipped because an even newer one was already buffered.
+    pub superseded: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Reject {
+    Foreign,
+    Stale,
+    Late,
+    Invalid,
+}
+
+impl RejectStats {
+    /// Counts a rejection and logs it. Logs at `warn` on the 1st, 2nd, 4th, 8th, … occurrence of
+    /// a reason, so a misconfigured peer publishing at 1 kHz cannot flood the log, yet every
+    /// reason is visible.
+    fn reject(&mut self, reason: Reject, service: &str, detail: core::fmt::Arguments) {
+        let (counter, label) = match reason {
+            Reject::Foreign => (&mut self.foreign_scenario, "foreign scenario"),
+            Reject::Stale => (&mut self.stale_step, "stale or duplicate step"),
+            Reject::Late => (&mut self.late, "late command"),
+            Reject::Invalid => (&mut self.invalid, "invalid sample"),
+        };
+        *counter += 1;
+        let count = *counter;
+        if count.is_power_of_two() {
+            tracing::warn!(service, count, "rejected sample ({label}): {detail}");
+        } else {
+            tracing::debug!(service, count, "rejected sample ({label}): {detail}");
+        }
+    }
+}
+
+/// Result of [`cleanup_dead_nodes`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeadNodeCleanup {
+    /// Dead nodes whose stale resources were removed.
+    pub removed: u64,
+    /// Dead nodes that could not be removed (permissions, or another cleaner timed out).
+    pub failed: u64,
+}
+
+/// Removes the shared-memory and socket leftovers of crashed processes of this prefix.
+///
+/// Without it a crashed agent keeps occupying a publisher slot (and its node file) until
+/// someone cleans up; a restarted fleet could then exceed `max_publishers`. iceoryx2 also
+/// cleans dead nodes when a node is created, but only opportunistically; the plant calls this
+/// explicitly at start so the run begins from a clean slate.
+pub fn cleanup_dead_nodes(node: &Node<Service>) -> DeadNodeCleanup {
+    let state = node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
+    let result = DeadNodeCleanup {
+        removed: state.cleanups,
+        failed: state.failed_cleanups,
+    };
+    if result.removed > 0 || result.failed > 0 {
+        tracing::info!(
+            removed = result.removed,
+            failed = result.failed,
+            "cleaned up dead iceoryx2 nodes"
+        );
+    }
+    result
+}
+
+fn create_node(spec: &FleetSpec, name: &str) -> Result<Node<Service>, IpcError> {
+    init_iceoryx2_logging();
+    spec.validate()?;
+    let cfg = config(&spec.prefix)?;
+    let node_err = |source| IpcError::Node {
+        node: name.to_owned(),
+        source,
+    };
+    let node_name = NodeName::new(name).map_err(|e| node_err(boxed(e)))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&cfg)
+        .create::<Service>()
+        .map_err(|e| node_err(boxed(e)))
+}
+
+fn iox_service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::Service {
+        service: name.to_owned(),
+        source: boxed(e),
+    })
+}
+
+type PubSubBuilder<P, H> = iceoryx2::service::builder::publish_subscribe::Builder<P, H, Service>;
+
+/// Applies one channel's limits. Every participant applies the same values, which is what lets
+/// `open_or_create` succeed in any start order (iceoryx2 rejects an open that asks for more
+/// than the creator configured).
+fn with_limits<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    builder: PubSubBuilder<P, H>,
+    limits: &ChannelLimits,
+    max_nodes: usize,
+) -> PubSubBuilder<P, H> {
+    builder
+        .max_publishers(limits.max_publishers)
+        .max_subscribers(limits.max_subscribers)
+        .subscriber_max_buffer_size(limits.max_buffer)
+        .history_size(limits.history)
+        .subscriber_max_borrowed_samples(2)
+        .max_nodes(max_nodes)
+        // Overwrite the oldest sample of a full buffer instead of blocking the publisher.
+        .enable_safe_overflow(true)
+}
+
+/// Event id iceoryx2 emits on an event service when a notifier is created. Data notifications
+/// use the default id 0; receivers treat every wake-up alike and re-check their state.
+const NOTIFIER_CREATED_EVENT: usize = 1;
+
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Service>;
+
+fn open_event(
+    node: &Node<Service>,
+    name: &str,
+    limits: &ChannelLimits,
+    max_nodes: usize,
+) -> Result<EventFactory, IpcError> {
+    node.service_builder(&iox_service_name(name)?)
+        .event()
+        .max_notifiers(limits.max_publishers)
+        .max_listeners(limits.max_subscribers)
+        .max_nodes(max_nodes)
+        // Lets a receiver sleep until a peer's notifier appears (see
+        // `PlantPorts::wait_for_agents`) instead of polling the port count.
+        .notifier_created_event(EventId::new(NOTIFIER_CREATED_EVENT))
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.to_owned(),
+            source: boxed(e),
+        })
+}
+
+type PosesFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    [PoseEntry],
+    PosesHeader,
+>;
+type TelemetryFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    [StepRobotEntry],
+    StepRecordHeader,
+>;
+type CommandsFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    crate::msg::CommandMsg,
+    (),
+>;
+type PerturbFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    crate::msg::PerturbMsg,
+    (),
+>;
+
+fn service_err(name: &str) -> impl FnOnce(Iox2Error) -> IpcError + '_ {
+    move |source| IpcError::Service {
+        service: name.to_owned(),
+        source,
+    }
+}
+
+fn open_poses(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<PosesFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<[PoseEntry]>()
+        .user_header::<PosesHeader>();
+    with_limits(b, &lim.poses, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+fn open_telemetry(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<TelemetryFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<[StepRobotEntry]>()
+        .user_header::<StepRecordHeader>();
+    with_limits(b, &lim.telemetry, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+fn open_commands(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<CommandsFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<crate::msg::CommandMsg>();
+    with_limits(b, &lim.commands, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+fn open_perturb(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<PerturbFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<crate::msg::PerturbMsg>();
+    with_limits(b, &lim.perturb, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+fn port_err<'a>(port: &'static str, service: &'a str) -> impl FnOnce(Iox2Error) -> IpcError + 'a {
+    move |source| IpcError::Port {
+        port,
+        service: service.to_owned(),
+        source,
+    }
+}
+
+fn io_err<'a>(op: &'static str, service: &'a str) -> impl FnOnce(Iox2Error) -> IpcError + 'a {
+    move |source| IpcError::Io {
+        op,
+        service: service.to_owned(),
+        source,
+    }
+}
+
+/// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.
+fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitError) -> IpcError {
+    match e {
+        iceoryx2::port::listener::ListenerWaitError::InterruptSignal => IpcError::Interrupted {
+            service: service.to_owned(),
+        },
+        other => io_err("wait", service)(boxed(other)),
+    }
+}
+
+/// A received poses sample, copied out of shared memory.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PosesFrame {
+    /// Header as published by the plant.
+    pub header: PosesHeader,
+    /// One pose per robot, index = agent id.
+    pub poses: Vec<PoseEntry>,
+    /// When this process took the sample [ns, CLOCK_MONOTONIC].
+    pub t_receive_ns: u64,
+}
+
+/// A received telemetry sample, copied out of shared memory.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepRecordFrame {
+    /// Header as published by the plant.
+    pub header: StepRecordHeader,
+    /// One entry per robot, index = agent id.
+    pub robots: Vec<StepRobotEntry>,
+}
+
+/// Checks a slice sample's scenario, step order and length; shared by every receiver of
+/// poses and telemetry. Returns whether to accept.
+fn accept_step(
+    stats: &mut RejectStats,
+    service: &str,
+    last_k: Option<u64>,
+    (k, hash, n_header, len): (u64, u64, u32, usize),
+    spec: &FleetSpec,
+) -> bool {
+    if hash != spec.scenario_hash {
+        stats.reject(
+            Reject::Foreign,
+            service,
+            format_args!(
+                "step {k} has scenario hash {hash:#018x}, expected {:#018x}",
+                spec.scenario_hash
+            ),
+        );
+        return false;
+    }
+    if n_header != spec.n || len != spec.n as usize {
+        stats.reject(
+            Reject::Invalid,
+            service,
+            format_args!(
+                "step {k} has n = {n_header} and {len} entries, expected {}",
+                spec.n
+            ),
+        );
+        return false;
+    }
+    if let Some(last) = last_k {
+        if k <= last {
+            stats.reject(
+                Reject::Stale,
+                service,
+                format_args!("step {k} is not newer than step {last}"),
+            );
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn service_names_come_from_one_function() {
+        assert_eq!(
+            service_name("r1", Channel::Poses, ServiceKind::Data),
+            "formation/r1/poses"
+        );
+        assert_eq!(
+            service_name("r1", Channel::Commands, ServiceKind::Event),
+            "formation/r1/commands.event"
+        );
+        for ch in Channel::ALL {
+            assert!(ServiceName::new(&service_name("r-1_x", ch, ServiceKind::Event)).is_ok());
+        }
+    }
+
+    #[test]
+    fn config_sets_prefix_and_rejects_bad_ones() {
+        let cfg = config("fmtest_1").expect("valid prefix");
+        assert_eq!(cfg.global.prefix.as_bytes(), b"fmtest_1");
+        assert!(matches!(config("a/b"), Err(IpcError::InvalidPrefix { .. })));
+        assert!(matches!(config(""), Err(IpcError::InvalidPrefix { .. })));
+    }
+
+    #[test]
+    fn limits_fit_a_fleet_of_64_plus_monitor() {
+        let l = ServiceLimits::for_fleet(64);
+        assert!(l.poses.max_subscribers > 64 + 1);
+        assert!(l.commands.max_publishers > 64);
+        assert!(l.max_nodes > 64 + 2);
+        assert!(l.agent_poses_buffer <= l.poses.max_buffer);
+        assert!(l.plant_commands_buffer <= l.commands.max_buffer);
+        assert!(l.monitor_buffer <= l.poses.max_buffer);
+        assert!(l.monitor_buffer <= l.telemetry.max_buffer);
+    }
+}

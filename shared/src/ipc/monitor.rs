@@ -1,0 +1,239 @@
+//! The monitor's side: watch everything, inject disturbances. Never slows the plant down.
+
+use super::{
+    accept_step, boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses,
+    open_telemetry, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reject,
+    RejectStats, Service, ServiceKind, ServiceLimits, StepRecordFrame,
+};
+use crate::msg::{
+    monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::Node;
+use std::time::Duration;
+
+struct Names {
+    poses: String,
+    commands: String,
+    perturb: String,
+    telemetry: String,
+    telemetry_event: String,
+}
+
+/// Ports of the monitor process.
+///
+/// All its subscriptions overflow: when the monitor falls more than its buffer behind, it
+/// loses the oldest samples (visible as gaps in `k`), and the plant never waits for it.
+pub struct MonitorPorts {
+    // Ports before the node: fields drop in declaration order.
+    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
+    cmd_sub: Subscriber<Service, CommandMsg, ()>,
+    telem_sub: Subscriber<Service, [StepRobotEntry], StepRecordHeader>,
+    telem_listener: Listener<Service>,
+    perturb_pub: Publisher<Service, PerturbMsg, ()>,
+    perturb_notifier: Notifier<Service>,
+    node: Node<Service>,
+    spec: FleetSpec,
+    names: Names,
+    poses: PosesFrame,
+    telemetry: StepRecordFrame,
+    last_poses_k: Option<u64>,
+    last_telemetry_k: Option<u64>,
+    last_cmd_k: Vec<Option<u64>>,
+    stats: RejectStats,
+}
+
+impl MonitorPorts {
+    /// Creates the monitor's node and ports.
+    pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
+        let node = create_node(spec, "monitor")?;
+        let lim = ServiceLimits::for_fleet(spec.n);
+        let names = Names {
+            poses: spec.name(Channel::Poses, ServiceKind::Data),
+            commands: spec.name(Channel::Commands, ServiceKind::Data),
+            perturb: spec.name(Channel::Perturb, ServiceKind::Data),
+            telemetry: spec.name(Channel::Telemetry, ServiceKind::Data),
+            telemetry_event: spec.name(Channel::Telemetry, ServiceKind::Event),
+        };
+        let poses_sub = open_poses(&node, &names.poses, &lim)?
+            .subscriber_builder()
+            .buffer_size(lim.monitor_buffer)
+            .create()
+            .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))?;
+        let cmd_sub = open_commands(&node, &names.commands, &lim)?
+            .subscriber_builder()
+            .buffer_size(lim.monitor_buffer)
+            .create()
+            .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
+        let telem_sub = open_telemetry(&node, &names.telemetry, &lim)?
+            .subscriber_builder()
+            .buffer_size(lim.telemetry.max_buffer)
+            .create()
+            .map_err(|e| port_err("subscriber", &names.telemetry)(boxed(e)))?;
+        let telem_listener =
+            open_event(&node, &names.telemetry_event, &lim.telemetry, lim.max_nodes)?
+                .listener_builder()
+                .create()
+                .map_err(|e| port_err("listener", &names.telemetry_event)(boxed(e)))?;
+        let perturb_pub = open_perturb(&node, &names.perturb, &lim)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_err("publisher", &names.perturb)(boxed(e)))?;
+        let perturb_event = spec.name(Channel::Perturb, ServiceKind::Event);
+        let perturb_notifier = open_event(&node, &perturb_event, &lim.perturb, lim.max_nodes)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("notifier", &perturb_event)(boxed(e)))?;
+        Ok(Self {
+            poses_sub,
+            cmd_sub,
+            telem_sub,
+            telem_listener,
+            perturb_pub,
+            perturb_notifier,
+            node,
+            spec: spec.clone(),
+            names,
+            poses: PosesFrame::default(),
+            telemetry: StepRecordFrame::default(),
+            last_poses_k: None,
+            last_telemetry_k: None,
+            last_cmd_k: vec![None; spec.n as usize],
+            stats: RejectStats::default(),
+        })
+    }
+
+    /// Sleeps until the plant signals a new telemetry record or `timeout` passes; returns
+    /// whether it was woken. The plant publishes telemetry once per step, so this is the
+    /// monitor's step clock; drain the `try_recv_*` methods after it.
+    pub fn wait(&mut self, timeout: Duration) -> Result<bool, IpcError> {
+        let woken = self
+            .telem_listener
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| wait_err(&self.names.telemetry_event, e))?;
+        Ok(woken > 0)
+    }
+
+    /// The next in-order poses sample, if any.
+    pub fn try_recv_poses(&mut self) -> Result<Option<&PosesFrame>, IpcError> {
+        while let Some(sample) = self
+            .poses_sub
+            .receive()
+            .map_err(|e| io_err("receive", &self.names.poses)(boxed(e)))?
+        {
+            let h = *sample.user_header();
+            let payload = sample.payload();
+            if accept_step(
+                &mut self.stats,
+                &self.names.poses,
+                self.last_poses_k,
+                (h.k, h.scenario_hash, h.n, payload.len()),
+                &self.spec,
+            ) {
+                self.poses.header = h;
+                self.poses.poses.clear();
+                self.poses.poses.extend_from_slice(payload);
+                self.poses.t_receive_ns = monotonic_ns();
+                self.last_poses_k = Some(h.k);
+                return Ok(Some(&self.poses));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The next in-order telemetry record, if any.
+    pub fn try_recv_telemetry(&mut self) -> Result<Option<&StepRecordFrame>, IpcError> {
+        while let Some(sample) = self
+            .telem_sub
+            .receive()
+            .map_err(|e| io_err("receive", &self.names.telemetry)(boxed(e)))?
+        {
+            let h = *sample.user_header();
+            let payload = sample.payload();
+            if accept_step(
+                &mut self.stats,
+                &self.names.telemetry,
+                self.last_telemetry_k,
+                (h.k, h.scenario_hash, h.n, payload.len()),
+                &self.spec,
+            ) {
+                self.telemetry.header = h;
+                self.telemetry.robots.clear();
+                self.telemetry.robots.extend_from_slice(payload);
+                self.last_telemetry_k = Some(h.k);
+                return Ok(Some(&self.telemetry));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The next command, in order per agent, if any.
+    pub fn try_recv_command(&mut self) -> Result<Option<CommandMsg>, IpcError> {
+        let service = self.names.commands.as_str();
+        while let Some(sample) = self
+            .cmd_sub
+            .receive()
+            .map_err(|e| io_err("receive", service)(boxed(e)))?
+        {
+            let c = *sample.payload();
+            drop(sample);
+            if c.scenario_hash != self.spec.scenario_hash {
+                self.stats.reject(
+                    Reject::Foreign,
+                    service,
+                    format_args!(
+                        "agent {} step {} has scenario hash {:#018x}",
+                        c.agent_id, c.k, c.scenario_hash
+                    ),
+                );
+                continue;
+            }
+            let Some(last) = self.last_cmd_k.get_mut(c.agent_id as usize) else {
+                self.stats.reject(
+                    Reject::Invalid,
+                    service,
+                    format_args!("agent id {} (n = {})", c.agent_id, self.spec.n),
+                );
+                continue;
+            };
+            if last.is_some_and(|l| c.k <= l) {
+                self.stats.reject(
+                    Reject::Stale,
+                    service,
+                    format_args!("agent {} step {} after step {last:?}", c.agent_id, c.k),
+                );
+                continue;
+            }
+            *last = Some(c.k);
+            return Ok(Some(c));
+        }
+        Ok(None)
+    }
+
+    /// Sends a disturbance request (built with [`PerturbMsg::by`] / [`PerturbMsg::to`]) to the
+    /// plant, stamped with this fleet's scenario hash and the current time.
+    pub fn perturb(&mut self, mut request: PerturbMsg) -> Result<(), IpcError> {
+        request.scenario_hash = self.spec.scenario_hash;
+        request.t_publish_ns = monotonic_ns();
+        self.perturb_pub
+            .send_copy(request)
+            .map_err(|e| io_err("send", &self.names.perturb)(boxed(e)))?;
+        self.perturb_notifier
+            .notify()
+            .map_err(|e| io_err("notify", &self.names.perturb)(boxed(e)))?;
+        Ok(())
+    }
+
+    /// Rejections so far.
+    pub fn stats(&self) -> RejectStats {
+        self.stats
+    }
+
+    /// The iceoryx2 node.
+    pub fn node(&self) -> &Node<Service> {
+        &self.node
+    }
+}

@@ -1,0 +1,442 @@
+//! The plant's side: owns time, publishes poses, collects commands, serves the monitor.
+
+use super::{
+    boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
+    open_poses, open_telemetry, port_err, wait_err, Channel, CommandsFactory, DeadNodeCleanup,
+    FleetSpec, IpcError, PosesFactory, Reject, RejectStats, Service, ServiceKind, ServiceLimits,
+};
+use crate::msg::{
+    monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{Node, PortFactory};
+use std::time::{Duration, Instant};
+
+/// The commands of one step as collected by [`PlantPorts::wait_commands`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CommandSet {
+    /// Step the commands belong to.
+    pub k: u64,
+    /// Command of each agent, index = agent id; `None` = not (yet) received.
+    pub commands: Vec<Option<CommandMsg>>,
+    /// When the plant took each command out of shared memory [ns, CLOCK_MONOTONIC]; 0 if none.
+    pub t_receive_ns: Vec<u64>,
+    received: usize,
+}
+
+impl CommandSet {
+    fn reset(&mut self, k: u64, n: usize) {
+        self.k = k;
+        self.commands.clear();
+        self.commands.resize(n, None);
+        self.t_receive_ns.clear();
+        self.t_receive_ns.resize(n, 0);
+        self.received = 0;
+    }
+
+    /// Number of agents whose command of step `k` arrived.
+    pub fn received(&self) -> usize {
+        self.received
+    }
+
+    /// Whether every agent's command arrived.
+    pub fn is_complete(&self) -> bool {
+        self.received == self.commands.len()
+    }
+
+    /// Ids of the agents whose command is missing.
+    pub fn missing(&self) -> impl Iterator<Item = u32> + '_ {
+        self.commands
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.is_none())
+            .map(|(i, _)| i as u32)
+    }
+}
+
+struct Names {
+    poses: String,
+    commands: String,
+    commands_event: String,
+    perturb: String,
+    telemetry: String,
+}
+
+/// Ports of the plant process.
+pub struct PlantPorts {
+    // Ports before the node: fields drop in declaration order, and ports belong to the node.
+    poses_pub: Publisher<Service, [PoseEntry], PosesHeader>,
+    poses_notifier: Notifier<Service>,
+    cmd_sub: Subscriber<Service, CommandMsg, ()>,
+    cmd_listener: Listener<Service>,
+    perturb_sub: Subscriber<Service, PerturbMsg, ()>,
+    perturb_listener: Listener<Service>,
+    telem_pub: Publisher<Service, [StepRobotEntry], StepRecordHeader>,
+    telem_notifier: Notifier<Service>,
+    poses_service: PosesFactory,
+    commands_service: CommandsFactory,
+    node: Node<Service>,
+    spec: FleetSpec,
+    names: Names,
+    set: CommandSet,
+    stats: RejectStats,
+    wakeups: u64,
+    cleanup: DeadNodeCleanup,
+}
+
+impl PlantPorts {
+    /// Creates the plant's node and ports; removes dead nodes' leftovers of this prefix first.
+    pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
+        let node = create_node(spec, "plant")?;
+        let cleanup = cleanup_dead_nodes(&node);
+        let lim = ServiceLimits::for_fleet(spec.n);
+        let n = spec.n as usize;
+        let name = |c, k| spec.name(c, k);
+        let names = Names {
+            poses: name(Channel::Poses, ServiceKind::Data),
+            commands: name(Channel::Commands, ServiceKind::Data),
+            commands_event: name(Channel::Commands, ServiceKind::Event),
+            perturb: name(Channel::Perturb, ServiceKind::Data),
+            telemetry: name(Channel::Telemetry, ServiceKind::Data),
+        };
+
+        let poses_service = open_poses(&node, &names.poses, &lim)?;
+        let poses_pub = poses_service
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(|e| port_err("publisher", &names.poses)(boxed(e)))?;
+        let poses_event = name(Channel::Poses, ServiceKind::Event);
+        let poses_notifier = open_event(&node, &poses_event, &lim.poses, lim.max_nodes)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("notifier", &poses_event)(boxed(e)))?;
+
+        let commands_service = open_commands(&node, &names.commands, &lim)?;
+        let cmd_sub = commands_service
+            .subscriber_builder()
+            .buffer_size(lim.plant_commands_buffer)
+            .create()
+            .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
+        let cmd_listener = open_event(&node, &names.commands_event, &lim.commands, lim.max_nodes)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("listener", &names.commands_event)(boxed(e)))?;
+
+        let perturb_sub = open_perturb(&node, &names.perturb, &lim)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err("subscriber", &names.perturb)(boxed(e)))?;
+        let perturb_event = name(Channel::Perturb, ServiceKind::Event);
+        let perturb_listener = open_event(&node, &perturb_event, &lim.perturb, lim.max_nodes)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("listener", &perturb_event)(boxed(e)))?;
+
+        let telem_pub = open_telemetry(&node, &names.telemetry, &lim)?
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(|e| port_err("publisher", &names.telemetry)(boxed(e)))?;
+        let telem_event = name(Channel::Telemetry, ServiceKind::Event);
+        let telem_notifier = open_event(&node, &telem_event, &lim.telemetry, lim.max_nodes)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("notifier", &telem_event)(boxed(e)))?;
+
+        let mut set = CommandSet::default();
+        set.reset(0, n);
+        Ok(Self {
+            poses_pub,
+            poses_notifier,
+            cmd_sub,
+            cmd_listener,
+            perturb_sub,
+            perturb_listener,
+            telem_pub,
+            telem_notifier,
+            poses_service,
+            commands_service,
+            node,
+            spec: spec.clone(),
+            names,
+            set,
+            stats: RejectStats::default(),
+            wakeups: 0,
+            cleanup,
+        })
+    }
+
+    /// Number of agents that are ready: they subscribe to poses and have a command notifier.
+    /// Counts ports, so it includes a connected monitor on the poses side; the command
+    /// notifiers are agents only.
+    pub fn agents_connected(&self) -> usize {
+        let subscribers = self.poses_service.dynamic_config().number_of_subscribers();
+        let publishers = self
+            .commands_service
+            .dynamic_config()
+            .number_of_publishers();
+        subscribers.min(publishers)
+    }
+
+    /// Blocks until all n agents are connected or `timeout` passes; returns whether they are.
+    ///
+    /// Publishing step 0 before an agent subscribed would leave that agent without poses
+    /// (history only reaches a subscriber when the plant publishes again), so lockstep runs
+    /// rendezvous here first. Agents create their command port last, and every new command
+    /// notifier wakes the plant's command listener, so this sleeps on the listener; the 50 ms
+    /// re-check only covers an agent that attached before the listener existed.
+    pub fn wait_for_agents(&mut self, timeout: Duration) -> Result<bool, IpcError> {
+        let end = Instant::now() + timeout;
+        loop {
+            if self.agents_connected() >= self.spec.n as usize {
+                return Ok(true);
+            }
+            let now = Instant::now();
+            if now >= end {
+                return Ok(false);
+            }
+            let slice = (end - now).min(Duration::from_millis(50));
+            self.cmd_listener
+                .timed_wait(|_| {}, slice)
+                .map_err(|e| wait_err(&self.names.commands_event, e))?;
+        }
+    }
+
+    /// Publishes the poses of step `k` at simulation time `t` [s] in one sample and wakes every
+    /// agent with one notify. Opens step `k` for [`Self::wait_commands`]. Returns the publish
+    /// timestamp [ns, CLOCK_MONOTONIC].
+    pub fn publish_poses(&mut self, k: u64, t: f64, poses: &[PoseEntry]) -> Result<u64, IpcError> {
+        let n = self.spec.n;
+        if poses.len() != n as usize {
+            return Err(IpcError::WrongLength {
+                what: "poses",
+                got: poses.len(),
+                n,
+            });
+        }
+        let mut sample = self
+            .poses_pub
+            .loan_slice_uninit(poses.len())
+            .map_err(|e| io_err("loan", &self.names.poses)(boxed(e)))?;
+        let t_publish_ns = monotonic_ns();
+        *sample.user_header_mut() = PosesHeader {
+            k,
+            scenario_hash: self.spec.scenario_hash,
+            t,
+            t_publish_ns,
+            n,
+            _reserved: 0,
+        };
+        sample
+            .write_from_slice(poses)
+            .send()
+            .map_err(|e| io_err("send", &self.names.poses)(boxed(e)))?;
+        self.set.reset(k, n as usize);
+        self.poses_notifier
+            .notify()
+            .map_err(|e| io_err("notify", &self.names.poses)(boxed(e)))?;
+        Ok(t_publish_ns)
+    }
+
+    /// Collects the commands of the step opened by the last [`Self::publish_poses`] until all
+    /// n are there or `deadline` passes (`None`: lockstep, wait for all).
+    ///
+    /// Sleeps in the command listener between arrivals (one `recvfrom` with timeout on a unix
+    /// datagram socket in 0.10): it wakes per notify, never spins. Samples are drained before
+    /// every sleep, and agents send before they notify, so a notify that raced the drain only
+    /// causes one extra, harmless wake-up, never a lost command.
+    pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
+        loop {
+            self.drain_commands()?;
+            if self.set.is_complete() {
+                break;
+            }
+            let wait = match deadline {
+                None => None,
+                Some(d) => match d.checked_duration_since(Instant::now()) {
+                    Some(left) if !left.is_zero() => Some(left),
+                    _ => break,
+                },
+            };
+            let res = match wait {
+                Some(left) => self.cmd_listener.timed_wait(|_| {}, left),
+                None => self.cmd_listener.blocking_wait(|_| {}),
+            };
+            res.map_err(|e| wait_err(&self.names.commands_event, e))?;
+            self.wakeups += 1;
+        }
+        Ok(&self.set)
+    }
+
+    /// The commands collected so far for the current step.
+    pub fn commands(&self) -> &CommandSet {
+        &self.set
+    }
+
+    fn drain_commands(&mut self) -> Result<(), IpcError> {
+        let service = self.names.commands.as_str();
+        while let Some(sample) = self
+            .cmd_sub
+            .receive()
+            .map_err(|e| io_err("receive", service)(boxed(e)))?
+        {
+            let cmd = *sample.payload();
+            drop(sample);
+            let set = &mut self.set;
+            if cmd.scenario_hash != self.spec.scenario_hash {
+                self.stats.reject(
+                    Reject::Foreign,
+                    service,
+                    format_args!(
+                        "agent {} step {} has scenario hash {:#018x}, expected {:#018x}",
+                        cmd.agent_id, cmd.k, cmd.scenario_hash, self.spec.scenario_hash
+                    ),
+                );
+                continue;
+            }
+            if cmd.agent_id >= self.spec.n || !cmd.v.is_finite() || !cmd.w.is_finite() {
+                self.stats.reject(
+                    Reject::Invalid,
+                    service,
+                    format_args!(
+                        "agent {} step {}: v = {}, w = {} (n = {})",
+                        cmd.agent_id, cmd.k, cmd.v, cmd.w, self.spec.n
+                    ),
+                );
+                continue;
+            }
+            if cmd.k < set.k {
+                self.stats.reject(
+                    Reject::Late,
+                    service,
+                    format_args!(
+                        "agent {} step {} arrived during step {}",
+                        cmd.agent_id, cmd.k, set.k
+                    ),
+                );
+                continue;
+            }
+            let slot = &mut set.commands[cmd.agent_id as usize];
+            if cmd.k > set.k || slot.is_some() {
+                self.stats.reject(
+                    Reject::Stale,
+                    service,
+                    format_args!(
+                        "agent {} step {} during step {} (duplicate or from the future)",
+                        cmd.agent_id, cmd.k, set.k
+                    ),
+                );
+                continue;
+            }
+            *slot = Some(cmd);
+            set.t_receive_ns[cmd.agent_id as usize] = monotonic_ns();
+            set.received += 1;
+        }
+        Ok(())
+    }
+
+    /// Moves every pending, valid perturb request into `out`; returns how many were added.
+    pub fn recv_perturbs(&mut self, out: &mut Vec<PerturbMsg>) -> Result<usize, IpcError> {
+        let service = self.names.perturb.as_str();
+        // Only clears the wake-ups; the samples are the truth.
+        self.perturb_listener
+            .try_wait(|_| {})
+            .map_err(|e| wait_err(service, e))?;
+        let before = out.len();
+        while let Some(sample) = self
+            .perturb_sub
+            .receive()
+            .map_err(|e| io_err("receive", service)(boxed(e)))?
+        {
+            let p = *sample.payload();
+            drop(sample);
+            if p.scenario_hash != self.spec.scenario_hash {
+                self.stats.reject(
+                    Reject::Foreign,
+                    service,
+                    format_args!(
+                        "perturb of agent {} has scenario hash {:#018x}",
+                        p.agent_id, p.scenario_hash
+                    ),
+                );
+                continue;
+            }
+            let finite = p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
+            if p.agent_id >= self.spec.n || p.kind().is_err() || !finite {
+                self.stats.reject(
+                    Reject::Invalid,
+                    service,
+                    format_args!("perturb {p:?} (n = {})", self.spec.n),
+                );
+                continue;
+            }
+            out.push(p);
+        }
+        Ok(out.len() - before)
+    }
+
+    /// Publishes the plant's record of step `k` (one entry per robot) and wakes the monitor.
+    /// Never blocks: a monitor that does not keep up loses its oldest records.
+    pub fn publish_telemetry(
+        &mut self,
+        k: u64,
+        t: f64,
+        loop_latency_ns: u64,
+        robots: &[StepRobotEntry],
+    ) -> Result<(), IpcError> {
+        let n = self.spec.n;
+        if robots.len() != n as usize {
+            return Err(IpcError::WrongLength {
+                what: "telemetry",
+                got: robots.len(),
+                n,
+            });
+        }
+        let service = self.names.telemetry.as_str();
+        let mut sample = self
+            .telem_pub
+            .loan_slice_uninit(robots.len())
+            .map_err(|e| io_err("loan", service)(boxed(e)))?;
+        *sample.user_header_mut() = StepRecordHeader {
+            k,
+            scenario_hash: self.spec.scenario_hash,
+            t,
+            t_publish_ns: monotonic_ns(),
+            loop_latency_ns,
+            n,
+            misses: robots.iter().filter(|r| r.missed != 0).count() as u32,
+        };
+        sample
+            .write_from_slice(robots)
+            .send()
+            .map_err(|e| io_err("send", service)(boxed(e)))?;
+        self.telem_notifier
+            .notify()
+            .map_err(|e| io_err("notify", service)(boxed(e)))?;
+        Ok(())
+    }
+
+    /// Rejections so far.
+    pub fn stats(&self) -> RejectStats {
+        self.stats
+    }
+
+    /// How often the command wait woke up (for checking that the plant does not spin).
+    pub fn wakeups(&self) -> u64 {
+        self.wakeups
+    }
+
+    /// What the start-up dead-node cleanup did.
+    pub fn dead_node_cleanup(&self) -> DeadNodeCleanup {
+        self.cleanup
+    }
+
+    /// The iceoryx2 node, e.g. for `node.wait(..)` signal handling in the plant's loop.
+    pub fn node(&self) -> &Node<Service> {
+        &self.node
+    }
+}
