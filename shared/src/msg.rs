@@ -12,9 +12,9 @@
 //! seconds, timestamps in nanoseconds of `CLOCK_MONOTONIC` (see [`monotonic_ns`]); that clock
 //! is shared by all processes of one machine, so stamps from different processes subtract.
 //!
-//! The derive of `ZeroCopySend` expands to an `unsafe impl`; the workspace denies unsafe code,
-//! so each payload carries a narrow `#[allow(unsafe_code)]`. The derive's safety contract
-//! (`repr(C)`, self-contained, no pointers) is what the layout test at the bottom pins down.
+//! The derive of `ZeroCopySend` expands to an `unsafe impl` (the `unsafe_code` lint does not
+//! fire on the macro's output, so no `allow` is needed). Its safety contract (`repr(C)`,
+//! self-contained, no pointers) is what the layout test at the bottom pins down.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -38,7 +38,6 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// Pose of one robot: one element of the poses slice.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::PoseEntryV1")]
 #[repr(C)]
@@ -52,7 +51,6 @@ pub struct PoseEntry {
 }
 
 /// User header of the poses sample; the payload is a slice of `n` [`PoseEntry`], index = agent id.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::PosesHeaderV1")]
 #[repr(C)]
@@ -72,7 +70,6 @@ pub struct PosesHeader {
 }
 
 /// Command of one agent for step k.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::CommandMsgV1")]
 #[repr(C)]
@@ -118,7 +115,6 @@ impl TryFrom<u32> for PerturbKind {
 }
 
 /// A disturbance request from the monitor, applied by the plant at the start of its next step.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::PerturbMsgV1")]
 #[repr(C)]
@@ -170,7 +166,6 @@ impl PerturbMsg {
 
 /// User header of the per-step telemetry sample; the payload is a slice of `n`
 /// [`StepRobotEntry`], index = agent id.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::StepRecordHeaderV1")]
 #[repr(C)]
@@ -192,7 +187,6 @@ pub struct StepRecordHeader {
 }
 
 /// The plant's view of one robot in step k.
-#[allow(unsafe_code)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::StepRobotEntryV1")]
 #[repr(C)]

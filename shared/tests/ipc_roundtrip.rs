@@ -1,0 +1,398 @@
+//! Round trips over real iceoryx2 shared memory, with threads standing in for the processes.
+//!
+//! Every test gets its own iceoryx2 prefix, so tests running in parallel (and fleets running on
+//! the same machine) never see each other, and checks at the end that nothing with that prefix
+//! is left in `/dev/shm` or `/tmp/iceoryx2`.
+
+use formation::ipc::{AgentPorts, FleetSpec, IpcError, MonitorPorts, PlantPorts};
+use formation::msg::{PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::thread;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+const HASH: u64 = 0x5ce7_a210_0000_0001;
+const STEPS: u64 = 200;
+/// Generous for a debug build on two shared cores; only a hang would hit it.
+const STEP_TIMEOUT: Duration = Duration::from_secs(20);
+
+fn unique_prefix(tag: &str) -> String {
+    let nanos = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!("fmtest_{}_{nanos}_{tag}_", std::process::id())
+}
+
+fn spec(prefix: &str, n: u32) -> FleetSpec {
+    FleetSpec {
+        prefix: prefix.to_owned(),
+        run: "roundtrip".to_owned(),
+        n,
+        scenario_hash: HASH,
+    }
+}
+
+/// Test double for the control law: plain arithmetic whose result encodes who answered which
+/// step from which poses, so the plant can check every command exactly.
+fn test_double_law(agent_id: u32, k: u64, poses: &[PoseEntry]) -> (f64, f64) {
+    (k as f64 + 0.5 * agent_id as f64, poses[agent_id as usize].x)
+}
+
+fn poses_of_step(n: u32, k: u64) -> Vec<PoseEntry> {
+    (0..n)
+        .map(|i| PoseEntry {
+            x: k as f64 * 10.0 + i as f64,
+            y: -(i as f64),
+            theta: 0.01 * k as f64,
+        })
+        .collect()
+}
+
+fn leftovers(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if entry.file_name().to_string_lossy().contains(prefix) {
+                out.push(path.clone());
+            }
+            if path.is_dir() {
+                walk(&path, prefix, out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
+/// Removes the one file iceoryx2 keeps per prefix on purpose, then asserts nothing else is left.
+///
+/// iceoryx2 0.10 keeps a persistent per-prefix "global management segment" (a node counter,
+/// `/dev/shm/<prefix>…node.0_10_0.global_mgmt`) that no node owns, so no drop removes it; the
+/// hidden `iceoryx2::testing` helper does. Everything else (node files, service configs, data
+/// segments, event sockets) must have been removed by the drops.
+fn assert_clean(prefix: &str) {
+    let config = formation::ipc::config(prefix).expect("prefix");
+    // SAFETY: the prefix is unique to this test and every node of it has been dropped, which
+    // is the precondition of removing the segment.
+    #[allow(unsafe_code)]
+    let removed = unsafe {
+        iceoryx2::testing::remove_global_mgmt_segment::<formation::ipc::Service>(&config)
+    };
+    assert!(removed.is_ok(), "removing the global segment: {removed:?}");
+    let left = leftovers(prefix);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+}
+
+struct AgentReport {
+    steps: u64,
+    wakeups: u64,
+}
+
+fn run_agent(spec: FleetSpec, id: u32, steps: u64) -> Result<AgentReport, IpcError> {
+    let mut agent = AgentPorts::create(&spec, id)?;
+    for _ in 0..steps {
+        let frame = agent
+            .wait_poses(Some(STEP_TIMEOUT))?
+            .unwrap_or_else(|| panic!("agent {id}: no poses within {STEP_TIMEOUT:?}"));
+        let k = frame.header.k;
+        let (v, w) = test_double_law(id, k, &frame.poses);
+        agent.publish_command(k, v, w)?;
+    }
+    let stats = agent.stats();
+    assert_eq!(stats, Default::default(), "agent {id} rejected samples");
+    Ok(AgentReport {
+        steps,
+        wakeups: agent.wakeups(),
+    })
+}
+
+fn lockstep(n: u32) {
+    let prefix = unique_prefix(&format!("lock{n}"));
+    let spec = spec(&prefix, n);
+    {
+        // The monitor exists from the start and then reads nothing until the plant is done:
+        // the plant must finish anyway, and the monitor must find the newest records.
+        let mut monitor = MonitorPorts::create(&spec).expect("monitor ports");
+
+        let plant_spec = spec.clone();
+        // The plant keeps its ports until the monitor has read: a subscriber maps a
+        // publisher's data segment only while that publisher is alive.
+        let (done_tx, done_rx) = mpsc::channel::<()>();
+        let (read_tx, read_rx) = mpsc::channel::<()>();
+        let plant = thread::spawn(move || -> Result<(u64, u64), IpcError> {
+            let mut plant = PlantPorts::create(&plant_spec)?;
+            assert!(
+                plant.wait_for_agents(STEP_TIMEOUT)?,
+                "only {} of {n} agents connected",
+                plant.agents_connected()
+            );
+            let mut latency_sum = 0u64;
+            for k in 0..STEPS {
+                let poses = poses_of_step(n, k);
+                let t_pub = plant.publish_poses(k, k as f64 * 0.01, &poses)?;
+                let set = plant.wait_commands(Some(Instant::now() + STEP_TIMEOUT))?;
+                assert!(
+                    set.is_complete(),
+                    "step {k}: missing {:?}",
+                    set.missing().collect::<Vec<_>>()
+                );
+                let mut robots = Vec::with_capacity(n as usize);
+                for (i, cmd) in set.commands.iter().enumerate() {
+                    let cmd = cmd.expect("complete set");
+                    assert_eq!((cmd.k, cmd.agent_id as usize), (k, i));
+                    assert_eq!((cmd.v, cmd.w), test_double_law(i as u32, k, &poses));
+                    assert!(cmd.t_wake_ns >= t_pub && cmd.t_publish_ns >= cmd.t_wake_ns);
+                    robots.push(StepRobotEntry {
+                        pose: poses[i],
+                        v: cmd.v,
+                        w: cmd.w,
+                        cmd_latency_ns: set.t_receive_ns[i] - t_pub,
+                        ..Default::default()
+                    });
+                }
+                let latency = set.t_receive_ns.iter().max().copied().unwrap_or(t_pub) - t_pub;
+                latency_sum += latency;
+                plant.publish_telemetry(k, k as f64 * 0.01, latency, &robots)?;
+            }
+            assert_eq!(plant.stats(), Default::default(), "plant rejected samples");
+            let _ = done_tx.send(());
+            let _ = read_rx.recv_timeout(STEP_TIMEOUT);
+            Ok((latency_sum / STEPS, plant.wakeups()))
+        });
+
+        let agents: Vec<_> = (0..n)
+            .map(|id| {
+                let s = spec.clone();
+                thread::spawn(move || run_agent(s, id, STEPS))
+            })
+            .collect();
+        for (id, a) in agents.into_iter().enumerate() {
+            let report = a.join().expect("agent thread panicked").expect("agent ipc");
+            assert_eq!(report.steps, STEPS);
+            // One wake-up per step; a few spare for notifier-created events at start-up.
+            assert!(
+                report.wakeups <= STEPS + 4,
+                "agent {id} woke {} times in {STEPS} steps",
+                report.wakeups
+            );
+        }
+        done_rx
+            .recv_timeout(STEP_TIMEOUT * 2)
+            .expect("plant finished its steps");
+
+        // The monitor lagged by the whole run: it keeps the newest records, in order, and the
+        // plant was never held up by it.
+        let mut ks = Vec::new();
+        while let Some(rec) = monitor.try_recv_telemetry().expect("telemetry") {
+            assert_eq!(rec.robots.len(), n as usize);
+            ks.push(rec.header.k);
+        }
+        assert_eq!(ks.last(), Some(&(STEPS - 1)), "monitor saw {ks:?}");
+        assert!(ks.windows(2).all(|w| w[1] == w[0] + 1), "gaps: {ks:?}");
+        assert!((ks.len() as u64) < STEPS, "buffer should have overflowed");
+        let mut last_poses = None;
+        while let Some(p) = monitor.try_recv_poses().expect("poses") {
+            last_poses = Some(p.header.k);
+        }
+        assert_eq!(last_poses, Some(STEPS - 1));
+        assert_eq!(monitor.stats(), Default::default());
+        let _ = read_tx.send(());
+
+        let (mean_latency, plant_wakeups) = plant
+            .join()
+            .expect("plant thread panicked")
+            .expect("plant ipc");
+        // At most one wake-up per command notify (+ start-up), i.e. no spinning.
+        assert!(plant_wakeups <= STEPS * n as u64 + 4 * n as u64 + 8);
+        eprintln!(
+            "n = {n}: mean poses→last command latency {:.1} µs over {STEPS} steps (debug build), \
+             plant wake-ups {plant_wakeups}",
+            mean_latency as f64 / 1e3
+        );
+    }
+    assert_clean(&prefix);
+}
+
+#[test]
+fn lockstep_1_agent() {
+    lockstep(1);
+}
+
+#[test]
+fn lockstep_4_agents() {
+    lockstep(4);
+}
+
+#[test]
+fn lockstep_16_agents() {
+    lockstep(16);
+}
+
+#[test]
+fn lockstep_64_agents() {
+    lockstep(64);
+}
+
+#[test]
+fn foreign_scenario_is_rejected_and_counted() {
+    let prefix = unique_prefix("hash");
+    let spec = spec(&prefix, 2);
+    {
+        let mut plant = PlantPorts::create(&spec).expect("plant");
+        let good = {
+            let s = spec.clone();
+            thread::spawn(move || run_agent(s, 0, 1))
+        };
+        let foreign = {
+            let s = FleetSpec {
+                scenario_hash: HASH ^ 0xdead,
+                ..spec.clone()
+            };
+            thread::spawn(move || -> Result<u64, IpcError> {
+                let mut agent = AgentPorts::create(&s, 1)?;
+                // The plant's poses carry the other hash: this agent must not act on them.
+                let got = agent
+                    .wait_poses(Some(Duration::from_millis(300)))?
+                    .is_some();
+                assert!(!got, "foreign agent accepted poses of another scenario");
+                // Answer anyway, as a stale process of another run would.
+                agent.publish_command(0, 1.0, 1.0)?;
+                Ok(agent.stats().foreign_scenario)
+            })
+        };
+        assert!(plant.wait_for_agents(STEP_TIMEOUT).expect("wait"));
+        plant
+            .publish_poses(0, 0.0, &poses_of_step(2, 0))
+            .expect("publish");
+        let set = plant
+            .wait_commands(Some(Instant::now() + Duration::from_millis(1500)))
+            .expect("wait");
+        assert_eq!(set.missing().collect::<Vec<_>>(), vec![1]);
+        assert!(set.commands[0].is_some());
+        let agent_rejections = foreign.join().expect("thread").expect("ipc");
+        assert!(agent_rejections >= 1);
+        good.join().expect("thread").expect("ipc");
+        assert_eq!(plant.stats().foreign_scenario, 1);
+    }
+    assert_clean(&prefix);
+}
+
+#[test]
+fn real_time_deadline_returns_with_silent_agent_missing() {
+    const N: u32 = 4;
+    const SILENT: u32 = 3;
+    const RT_STEPS: u64 = 5;
+    let deadline = Duration::from_millis(100);
+    let prefix = unique_prefix("rt");
+    let spec = spec(&prefix, N);
+    {
+        let mut plant = PlantPorts::create(&spec).expect("plant");
+        let (stop_tx, stop_rx) = mpsc::channel::<()>();
+        let silent = {
+            let s = spec.clone();
+            thread::spawn(move || -> Result<(), IpcError> {
+                let _agent = AgentPorts::create(&s, SILENT)?;
+                // Connected, never answers: a hung controller.
+                let _ = stop_rx.recv();
+                Ok(())
+            })
+        };
+        let agents: Vec<_> = (0..N - 1)
+            .map(|id| {
+                let s = spec.clone();
+                thread::spawn(move || run_agent(s, id, RT_STEPS))
+            })
+            .collect();
+        assert!(plant.wait_for_agents(STEP_TIMEOUT).expect("wait"));
+        for k in 0..RT_STEPS {
+            plant
+                .publish_poses(k, 0.0, &poses_of_step(N, k))
+                .expect("publish");
+            let start = Instant::now();
+            let set = plant.wait_commands(Some(start + deadline)).expect("wait");
+            let waited = start.elapsed();
+            assert_eq!(set.missing().collect::<Vec<_>>(), vec![SILENT]);
+            assert_eq!(set.received(), (N - 1) as usize);
+            assert!(waited >= deadline, "returned early after {waited:?}");
+            assert!(
+                waited < deadline + Duration::from_millis(500),
+                "overslept: {waited:?}"
+            );
+        }
+        // Woken per command notify, not spinning until the deadline.
+        assert!(plant.wakeups() <= RT_STEPS * (N as u64 + 2) + 8);
+        for a in agents {
+            a.join().expect("thread").expect("ipc");
+        }
+        stop_tx.send(()).expect("silent agent alive");
+        silent.join().expect("thread").expect("ipc");
+    }
+    assert_clean(&prefix);
+}
+
+#[test]
+fn monitor_perturbs_reach_the_plant_and_monitor_sees_commands() {
+    let prefix = unique_prefix("perturb");
+    let spec = spec(&prefix, 3);
+    {
+        let mut plant = PlantPorts::create(&spec).expect("plant");
+        let mut monitor = MonitorPorts::create(&spec).expect("monitor");
+        monitor
+            .perturb(PerturbMsg::by(1, 0.5, -0.5, 0.1))
+            .expect("send");
+        monitor
+            .perturb(PerturbMsg::to(2, 1.0, 2.0, 3.0))
+            .expect("send");
+        monitor
+            .perturb(PerturbMsg::by(9, 0.0, 0.0, 0.0))
+            .expect("send");
+        monitor
+            .perturb(PerturbMsg {
+                kind: 7,
+                ..PerturbMsg::by(0, 0.0, 0.0, 0.0)
+            })
+            .expect("send");
+        let mut got = Vec::new();
+        assert_eq!(plant.recv_perturbs(&mut got).expect("recv"), 2);
+        assert_eq!((got[0].agent_id, got[0].kind()), (1, Ok(PerturbKind::By)));
+        assert_eq!(got[0].scenario_hash, HASH);
+        assert_eq!((got[1].agent_id, got[1].kind()), (2, Ok(PerturbKind::To)));
+        assert_eq!((got[1].x, got[1].y, got[1].theta), (1.0, 2.0, 3.0));
+        assert_eq!(plant.stats().invalid, 2);
+
+        // The monitor sees commands in order per agent and drops a repeated step.
+        let mut agent = AgentPorts::create(&spec, 1).expect("agent");
+        for k in [0, 1, 1] {
+            agent.publish_command(k, 0.1, 0.2).expect("command");
+        }
+        let mut seen = Vec::new();
+        while let Some(c) = monitor.try_recv_command().expect("receive") {
+            seen.push((c.agent_id, c.k));
+        }
+        assert_eq!(seen, vec![(1, 0), (1, 1)]);
+        assert_eq!(monitor.stats().stale_step, 1);
+    }
+    assert_clean(&prefix);
+}
+
+#[test]
+fn fleets_with_different_prefixes_do_not_see_each_other() {
+    let a = unique_prefix("iso_a");
+    let b = unique_prefix("iso_b");
+    {
+        let mut plant = PlantPorts::create(&spec(&a, 1)).expect("plant");
+        let _agent = AgentPorts::create(&spec(&b, 1), 0).expect("agent");
+        assert!(!plant
+            .wait_for_agents(Duration::from_millis(100))
+            .expect("wait"));
+        assert_eq!(plant.agents_connected(), 0);
+    }
+    assert_clean(&a);
+    assert_clean(&b);
+}
