@@ -7,8 +7,10 @@
 //! no clocks. The in-process run and every fleet process call the same code.
 
 pub mod control;
+pub mod ipc;
 pub mod jet;
 pub mod kinematics;
+pub mod msg;
 pub mod record;
 pub mod reference;
 pub mod scenario;
