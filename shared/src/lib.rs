@@ -6,6 +6,7 @@
 //! The math modules ([`kinematics`], [`mod@reference`], [`control`]) are pure functions: no I/O,
 //! no clocks. The in-process run and every fleet process call the same code.
 
+pub mod app;
 pub mod control;
 pub mod ipc;
 pub mod jet;

@@ -201,9 +201,19 @@ pub struct StepRobotEntry {
     pub cmd_latency_ns: u64,
     /// 1 when no command of step k arrived before the deadline, else 0.
     pub missed: u32,
-    /// Zero; explicit padding.
-    pub _reserved: u32,
+    /// Bit set of what the plant did to this robot in step k: [`FLAG_REPOSITIONED`],
+    /// [`FLAG_CLAMPED_V`], [`FLAG_CLAMPED_W`], [`FLAG_STOPPED`].
+    pub flags: u32,
 }
+
+/// The robot was repositioned (scheduled disturbance or `perturb`) at t_k.
+pub const FLAG_REPOSITIONED: u32 = 1;
+/// The actuator clamp changed v.
+pub const FLAG_CLAMPED_V: u32 = 2;
+/// The actuator clamp changed ω.
+pub const FLAG_CLAMPED_W: u32 = 4;
+/// The robot is stopped (v = ω = 0) after too many consecutive deadline misses.
+pub const FLAG_STOPPED: u32 = 8;
 
 #[cfg(test)]
 mod tests {
@@ -258,7 +268,7 @@ mod tests {
         assert_eq!(offset_of!(StepRobotEntry, w), 32);
         assert_eq!(offset_of!(StepRobotEntry, cmd_latency_ns), 40);
         assert_eq!(offset_of!(StepRobotEntry, missed), 48);
-        assert_eq!(offset_of!(StepRobotEntry, _reserved), 52);
+        assert_eq!(offset_of!(StepRobotEntry, flags), 52);
     }
 
     #[test]

@@ -9,6 +9,7 @@ use crate::control::{self, FleetErrors, Gains};
 use crate::kinematics::{clamp, step_exact, Command, Limits, Pose, Reposition};
 use crate::record::StepRow;
 use crate::reference::{RefSample, Trajectory};
+use crate::scenario::{Disturbance, Scenario, ScenarioError};
 
 /// The controllers' side: references, gains and limits of every agent.
 #[derive(Debug)]
@@ -24,6 +25,21 @@ pub struct FleetModel {
 }
 
 impl FleetModel {
+    /// The model of a scenario, and the plant state at t = 0.
+    pub fn from_scenario(s: &Scenario) -> Result<(Self, PlantState), ScenarioError> {
+        let trajectories = s.trajectories()?;
+        let poses = s.initial_poses(&trajectories);
+        Ok((
+            Self {
+                trajectories,
+                gains: s.gains,
+                limits: s.limits,
+                h: s.h,
+            },
+            PlantState::new(poses),
+        ))
+    }
+
     /// Number of agents.
     pub fn n(&self) -> usize {
         self.trajectories.len()
@@ -114,24 +130,13 @@ impl PlantState {
     }
 }
 
-/// A disturbance on the step grid: at step `step`, robot `agent` (0-based) is repositioned.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ScheduledDisturbance {
-    /// Step index k at which it is applied.
-    pub step: u64,
-    /// Robot index (0-based).
-    pub agent: usize,
-    /// The repositioning.
-    pub reposition: Reposition,
-}
-
 /// Runs steps 0..=`steps` in this process, handing every recorded row to `sink`.
 ///
 /// `disturbances` must be sorted by step. Returns the final plant state (with clamp counts).
 pub fn run_in_process(
     model: &FleetModel,
     mut plant: PlantState,
-    disturbances: &[ScheduledDisturbance],
+    disturbances: &[Disturbance],
     steps: u64,
     mut sink: impl FnMut(StepRow),
 ) -> PlantState {
@@ -141,7 +146,7 @@ pub fn run_in_process(
         while next < disturbances.len() && disturbances[next].step <= k {
             let d = &disturbances[next];
             if d.step == k {
-                plant.reposition(d.agent, &d.reposition);
+                plant.reposition(d.agent - 1, &d.push);
             }
             next += 1;
         }

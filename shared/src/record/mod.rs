@@ -2,6 +2,7 @@
 
 pub mod csv;
 pub mod errors;
+pub mod output;
 pub mod plot;
 pub mod summary;
 

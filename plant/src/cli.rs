@@ -1,0 +1,60 @@
+//! Command line of `formation-plant`.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+
+/// The plant: owns time, integrates every unicycle exactly at the control period, clamps the
+/// actuators, applies disturbances, and publishes each robot's pose every step.
+///
+/// With `--in-process` it runs the whole fleet inside this process (the same law and plant
+/// step the fleet processes use) as fast as it can and writes the run directory.
+#[derive(Debug, Parser)]
+#[command(name = "formation-plant", version)]
+pub struct Cli {
+    /// Scenario file (TOML), e.g. scenarios/paper-ellipse.toml.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+
+    /// Run the whole fleet in this process instead of serving agent processes.
+    #[arg(long)]
+    pub in_process: bool,
+
+    /// Output directory of an in-process run [default: runs/<scenario name>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+
+    /// Run even if the scenario breaks an assumption of Theorem 1.
+    #[arg(long)]
+    pub allow_violations: bool,
+
+    /// Fleet run name, part of every service name [default: the scenario's name].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+
+    /// Lockstep: wait for all n commands of each step, as fast as the fleet allows.
+    #[arg(long, conflicts_with = "in_process")]
+    pub lockstep: bool,
+
+    /// Wall-clock tick rate in real-time mode [default: 1/h]. The simulated period stays h,
+    /// so at another rate simulated time runs rate·h times faster than the wall clock.
+    #[arg(long, value_name = "HZ", conflicts_with_all = ["in_process", "lockstep"])]
+    pub rate_hz: Option<f64>,
+
+    /// Consecutive deadline misses after which a robot is stopped (v = ω = 0) until its
+    /// controller is back.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub stop_after_misses: u32,
+
+    /// Seconds to wait for every agent (and the recorder) to connect before time starts.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub connect_timeout: f64,
+
+    /// Also wait for a recorder (formation-monitor record) before time starts.
+    #[arg(long)]
+    pub wait_recorder: bool,
+
+    /// iceoryx2 resource prefix isolating this fleet [env: FORMATION_PREFIX, default: formation_].
+    #[arg(long, value_name = "PREFIX")]
+    pub prefix: Option<String>,
+}

@@ -1,0 +1,68 @@
+//! The in-process run: the whole fleet in one process, as fast as it goes.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use formation::app::Loaded;
+use formation::record::output::{write_run, Extras};
+use formation::record::AppliedDisturbance;
+use formation::sim::run_in_process;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Runs `loaded` to its end and writes the run directory `out`.
+pub fn run(loaded: Loaded, out: PathBuf) -> anyhow::Result<()> {
+    let Loaded {
+        scenario,
+        model,
+        plant,
+    } = loaded;
+    let steps = scenario.steps();
+    let bar = ProgressBar::new(steps + 1);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} steps ({eta})")
+            .context("progress bar template")?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(scenario.name.clone());
+    let mut rows = Vec::with_capacity(usize::try_from(steps + 1).unwrap_or(0));
+    let started = Instant::now();
+    let end = run_in_process(&model, plant, &scenario.disturbances, steps, |row| {
+        if row.k % 256 == 0 {
+            bar.set_position(row.k);
+        }
+        rows.push(row);
+    });
+    bar.finish_and_clear();
+    let elapsed = started.elapsed();
+    tracing::info!(
+        "{} steps of {} agents in {:.3} s ({:.0} steps/s)",
+        steps + 1,
+        model.n(),
+        elapsed.as_secs_f64(),
+        (steps + 1) as f64 / elapsed.as_secs_f64().max(1e-9)
+    );
+    let disturbances: Vec<AppliedDisturbance> = scenario
+        .disturbances
+        .iter()
+        .map(|d| AppliedDisturbance {
+            t: model.t(d.step),
+            agent: d.agent,
+        })
+        .collect();
+    let (files, summary) = write_run(
+        &out,
+        &rows,
+        &Extras::default(),
+        &disturbances,
+        end.clamps_v,
+        end.clamps_w,
+    )
+    .with_context(|| format!("writing the run to {}", out.display()))?;
+    println!("{summary}");
+    println!("run recorded in {}", out.display());
+    for f in [&files.csv, &files.paths, &files.errors, &files.summary] {
+        println!("  {}", f.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,4 @@
+//! The plant process: time, the exact integrator, actuator clamps and disturbances.
+
+pub mod cli;
+pub mod in_process;

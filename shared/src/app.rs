@@ -1,0 +1,93 @@
+//! What every binary of the fleet does before its loop: logging, loading and vetting the
+//! scenario, and mapping failures to exit codes (2: the input is wrong; 1: the run failed).
+
+use std::path::Path;
+
+use crate::scenario::{Scenario, ScenarioError};
+use crate::sim::{FleetModel, PlantState};
+use crate::validate::{self, Report};
+
+/// Exit code for input that is wrong: a malformed scenario, a refused assumption, a bad flag.
+pub const EXIT_BAD_INPUT: i32 = 2;
+
+/// An error that carries its exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// The user's input is wrong (exit code 2).
+    #[error("{0}")]
+    BadInput(String),
+    /// The scenario file could not be read or is invalid (exit code 2).
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+}
+
+impl AppError {
+    /// The process exit code for this error.
+    pub fn exit_code(&self) -> i32 {
+        EXIT_BAD_INPUT
+    }
+}
+
+/// Logs through `tracing` to stderr; `FORMATION_LOG` (or `RUST_LOG`) sets the filter, default
+/// `info`. iceoryx2's own logger is quietened unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn init_logging() {
+    let filter = std::env::var("FORMATION_LOG")
+        .or_else(|_| std::env::var("RUST_LOG"))
+        .unwrap_or_else(|_| "info".into());
+    use std::io::IsTerminal;
+    // No timestamps: these are command-line tools; launch.sh prefixes each process's name.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_target(false)
+        .without_time()
+        .try_init();
+    crate::ipc::init_iceoryx2_logging();
+}
+
+/// A loaded scenario with its model and initial plant state.
+#[derive(Debug)]
+pub struct Loaded {
+    /// The scenario as parsed.
+    pub scenario: Scenario,
+    /// References, gains and limits.
+    pub model: FleetModel,
+    /// The robots at t = 0.
+    pub plant: PlantState,
+}
+
+/// Loads `path` and builds its model.
+pub fn load(path: &Path) -> Result<Loaded, AppError> {
+    let scenario = Scenario::load(path)?;
+    let (model, plant) = FleetModel::from_scenario(&scenario)?;
+    Ok(Loaded {
+        scenario,
+        model,
+        plant,
+    })
+}
+
+/// Checks Theorem 1's assumptions, logs the report, and refuses a scenario that breaks one
+/// unless `allow_violations` is set.
+pub fn vet(loaded: &Loaded, allow_violations: bool) -> Result<Report, AppError> {
+    let report = validate::check(&loaded.scenario, &loaded.model.trajectories);
+    for line in report.to_string().lines() {
+        tracing::info!("{line}");
+    }
+    let errors = report.errors().count();
+    if errors > 0 {
+        if allow_violations {
+            tracing::warn!(
+                "{errors} assumption(s) of Theorem 1 fail; running anyway (--allow-violations)"
+            );
+        } else {
+            return Err(AppError::BadInput(format!(
+                "{}: {errors} assumption(s) of Theorem 1 fail (listed above); refusing to run. \
+                 Pass --allow-violations to run it anyway.",
+                loaded.scenario.origin()
+            )));
+        }
+    }
+    Ok(report)
+}
