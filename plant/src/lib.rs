@@ -1,4 +1,5 @@
 //! The plant process: time, the exact integrator, actuator clamps and disturbances.
 
 pub mod cli;
+pub mod fleet;
 pub mod in_process;

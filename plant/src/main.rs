@@ -2,7 +2,11 @@
 
 use clap::Parser;
 use formation::app::{self, AppError};
+use anyhow::Context;
+use formation::ipc::FleetSpec;
 use formation_plant::cli::Cli;
+use formation_plant::fleet::FleetOptions;
+use std::time::Duration;
 
 fn main() {
     app::init_logging();
@@ -24,5 +28,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .unwrap_or_else(|| ["runs", &loaded.scenario.name].iter().collect());
         return formation_plant::in_process::run(loaded, out);
     }
-    anyhow::bail!("fleet mode is not available yet; use --in-process")
+    let spec = FleetSpec {
+        prefix: app::prefix(cli.prefix.as_deref()),
+        run: cli.run.clone().unwrap_or_else(|| loaded.scenario.name.clone()),
+        n: u32::try_from(loaded.model.n()).context("fleet size")?,
+        scenario_hash: loaded.scenario.hash(),
+    };
+    let rate = cli.rate_hz.unwrap_or(1.0 / loaded.scenario.h);
+    if !(rate.is_finite() && rate > 0.0 && rate <= 100_000.0) {
+        return Err(AppError::BadInput(format!(
+            "--rate-hz {rate}: must be a positive rate of at most 100 kHz"
+        ))
+        .into());
+    }
+    let connect_timeout = Duration::try_from_secs_f64(cli.connect_timeout).map_err(|_| {
+        AppError::BadInput(format!(
+            "--connect-timeout {}: must be a non-negative number of seconds",
+            cli.connect_timeout
+        ))
+    })?;
+    let opts = FleetOptions {
+        spec,
+        lockstep: cli.lockstep,
+        period: Duration::from_secs_f64(1.0 / rate),
+        stop_after_misses: cli.stop_after_misses,
+        connect_timeout,
+        wait_recorder: cli.wait_recorder,
+        lockstep_timeout: Duration::from_secs(5),
+        max_perturb: (1.0, std::f64::consts::PI),
+    };
+    formation_plant::fleet::run(loaded, opts)
 }

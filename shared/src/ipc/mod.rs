@@ -264,6 +264,9 @@ pub struct ServiceLimits {
     pub monitor_buffer: usize,
 }
 
+/// Telemetry samples a recorder may lag behind the plant before it loses one.
+pub const TELEMETRY_BUFFER: usize = 4096;
+
 /// Room beyond the roles we know of: a second monitor, a plant restarting while its dead
 /// predecessor's ports are not yet reclaimed, a debugging tool.
 const SPARE: usize = 2;
@@ -301,7 +304,10 @@ impl ServiceLimits {
             telemetry: ChannelLimits {
                 max_publishers: 1 + SPARE,
                 max_subscribers: 1 + SPARE,
-                max_buffer: 64,
+                // The recorder must keep every step of a lockstep run, which goes as fast as
+                // the fleet allows; 4096 steps of slack (272 B per sample at n = 4, 3.6 kB at
+                // n = 64) absorb a recorder descheduled for a while on a loaded machine.
+                max_buffer: TELEMETRY_BUFFER,
                 history: 1,
             },
             agent_poses_buffer: 2,

@@ -4,6 +4,7 @@ use super::{
     boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
     open_poses, open_telemetry, port_err, wait_err, Channel, CommandsFactory, DeadNodeCleanup,
     FleetSpec, IpcError, PosesFactory, Reject, RejectStats, Service, ServiceKind, ServiceLimits,
+    TelemetryFactory,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
@@ -78,6 +79,7 @@ pub struct PlantPorts {
     telem_notifier: Notifier<Service>,
     poses_service: PosesFactory,
     commands_service: CommandsFactory,
+    telemetry_service: TelemetryFactory,
     node: Node<Service>,
     spec: FleetSpec,
     names: Names,
@@ -136,7 +138,8 @@ impl PlantPorts {
             .create()
             .map_err(|e| port_err("listener", &perturb_event)(boxed(e)))?;
 
-        let telem_pub = open_telemetry(&node, &names.telemetry, &lim)?
+        let telemetry_service = open_telemetry(&node, &names.telemetry, &lim)?;
+        let telem_pub = telemetry_service
             .publisher_builder()
             .initial_max_slice_len(n)
             .create()
@@ -160,6 +163,7 @@ impl PlantPorts {
             telem_notifier,
             poses_service,
             commands_service,
+            telemetry_service,
             node,
             spec: spec.clone(),
             names,
@@ -180,6 +184,13 @@ impl PlantPorts {
             .dynamic_config()
             .number_of_publishers();
         subscribers.min(publishers)
+    }
+
+    /// Number of telemetry subscribers (recorders and watchers) attached.
+    pub fn recorders_connected(&self) -> usize {
+        self.telemetry_service
+            .dynamic_config()
+            .number_of_subscribers()
     }
 
     /// Blocks until all n agents are connected or `timeout` passes; returns whether they are.

@@ -1,0 +1,109 @@
+//! One robot's controller process: the thin adapter between iceoryx2 and the law in
+//! `formation::control`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use formation::app::{self, AppError};
+use formation::ipc::{AgentPorts, FleetSpec, IpcError};
+use formation::kinematics::Pose;
+
+/// One robot's controller: waits for the poses of each step, computes the command (24) of
+/// robot `--id` from the poses of the whole fleet, and publishes it to the plant.
+#[derive(Debug, Parser)]
+#[command(name = "formation-agent", version)]
+pub struct Cli {
+    /// Scenario file (TOML): the same file the plant runs.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+
+    /// This robot's id, as in the scenario (1..=n).
+    #[arg(long, value_name = "I")]
+    pub id: usize,
+
+    /// Fleet run name [default: the scenario's name].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+
+    /// iceoryx2 resource prefix isolating this fleet [env: FORMATION_PREFIX, default: formation_].
+    #[arg(long, value_name = "PREFIX")]
+    pub prefix: Option<String>,
+
+    /// Seconds without poses after which the plant is taken to be gone and the agent exits.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    pub plant_timeout: f64,
+
+    /// Seconds to wait for the first poses (the plant may start after the agents).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub start_timeout: f64,
+}
+
+fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds")))
+}
+
+/// Runs the agent until the scenario's last step, the plant's disappearance, or a signal.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let plant_timeout = seconds("--plant-timeout", cli.plant_timeout)?;
+    let start_timeout = seconds("--start-timeout", cli.start_timeout)?;
+    let loaded = app::load(&cli.scenario)?;
+    let n = loaded.model.n();
+    if cli.id == 0 || cli.id > n {
+        return Err(AppError::BadInput(format!(
+            "--id {}: no such robot; {} has robots 1..={n}",
+            cli.id,
+            loaded.scenario.origin()
+        ))
+        .into());
+    }
+    let i = cli.id - 1;
+    let spec = FleetSpec {
+        prefix: app::prefix(cli.prefix.as_deref()),
+        run: cli.run.clone().unwrap_or_else(|| loaded.scenario.name.clone()),
+        n: u32::try_from(n).context("fleet size")?,
+        scenario_hash: loaded.scenario.hash(),
+    };
+    let mut ports = AgentPorts::create(&spec, i as u32)
+        .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
+    tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);
+
+    let model = &loaded.model;
+    let last_step = loaded.scenario.steps();
+    let mut poses: Vec<Pose> = Vec::with_capacity(n);
+    let mut refs = Vec::with_capacity(n);
+    let mut timeout = start_timeout;
+    loop {
+        let frame = match ports.wait_poses(Some(timeout)) {
+            Ok(Some(f)) => f,
+            Ok(None) => anyhow::bail!(
+                "agent {}: no poses from the plant of fleet '{}' for {:.1} s; the plant is gone",
+                cli.id,
+                spec.run,
+                timeout.as_secs_f64()
+            ),
+            Err(IpcError::Interrupted { .. }) => {
+                tracing::info!("agent {}: interrupted, leaving the fleet", cli.id);
+                return Ok(());
+            }
+            Err(e) => return Err(e).context("waiting for poses"),
+        };
+        timeout = plant_timeout;
+        let k = frame.header.k;
+        poses.clear();
+        poses.extend(frame.poses.iter().map(|p| Pose::new(p.x, p.y, p.theta)));
+        model.references_into(k, &mut refs);
+        let cmd = model.command_for(i, &poses, &refs);
+        ports
+            .publish_command(k, cmd.v, cmd.w)
+            .context("publishing the command")?;
+        if k >= last_step {
+            tracing::info!("agent {}: last step {k} done", cli.id);
+            return Ok(());
+        }
+    }
+}

@@ -1,0 +1,347 @@
+//! The plant serving a fleet of agent processes: lockstep or real time.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use formation::app::Loaded;
+use formation::ipc::{FleetSpec, IpcError, PlantPorts};
+use formation::kinematics::{clamp, Command, Pose, Reposition};
+use formation::msg::{
+    PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
+    FLAG_REPOSITIONED, FLAG_STOPPED,
+};
+
+/// How the plant keeps time and treats late commands.
+#[derive(Clone, Debug)]
+pub struct FleetOptions {
+    /// iceoryx2 prefix and run name.
+    pub spec: FleetSpec,
+    /// Wait for all n commands of every step instead of ticking on the wall clock.
+    pub lockstep: bool,
+    /// Wall-clock tick period in real time.
+    pub period: Duration,
+    /// Consecutive misses after which a robot is stopped.
+    pub stop_after_misses: u32,
+    /// How long to wait for the agents (and the recorder) before time starts.
+    pub connect_timeout: Duration,
+    /// Whether a recorder must be attached before time starts.
+    pub wait_recorder: bool,
+    /// In lockstep, how long one step may wait for its commands before the run fails.
+    pub lockstep_timeout: Duration,
+    /// Largest accepted repositioning: distance (m) and heading change (rad).
+    pub max_perturb: (f64, f64),
+}
+
+/// Per-robot bookkeeping of late controllers.
+#[derive(Clone, Debug, Default)]
+struct Robot {
+    last: Command,
+    consecutive_misses: u32,
+    misses: u64,
+    stopped: bool,
+}
+
+/// What the run saw, for the closing report.
+#[derive(Debug, Default)]
+struct Stats {
+    latencies_ns: Vec<u64>,
+    overruns: u64,
+    perturbs_applied: u64,
+    perturbs_refused: u64,
+}
+
+fn reposition_of(p: &PerturbMsg) -> Option<Reposition> {
+    match p.kind() {
+        Ok(PerturbKind::By) => Some(Reposition::By {
+            dx: p.x,
+            dy: p.y,
+            dtheta: p.theta,
+        }),
+        Ok(PerturbKind::To) => Some(Reposition::To {
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+        }),
+        Err(_) => None,
+    }
+}
+
+/// Why a repositioning request is refused, if it is.
+fn refuse(p: &PerturbMsg, n: usize, current: &[Pose], max: (f64, f64)) -> Result<Reposition, String> {
+    let i = p.agent_id as usize;
+    if i >= n {
+        return Err(format!("robot {} does not exist (the fleet has 1..={n})", i + 1));
+    }
+    let r = reposition_of(p).ok_or_else(|| format!("unknown kind {}", p.kind))?;
+    if !r.is_finite() {
+        return Err(format!("robot {}: non-finite values {r:?}", i + 1));
+    }
+    let after = r.apply(current[i]);
+    let dist = (after.x - current[i].x).hypot(after.y - current[i].y);
+    let turn = (after.theta - current[i].theta).abs();
+    if dist > max.0 || turn > max.1 {
+        return Err(format!(
+            "robot {}: moves {dist:.3} m and turns {turn:.3} rad, beyond the bound of {} m, {} rad",
+            i + 1,
+            max.0,
+            max.1
+        ));
+    }
+    Ok(r)
+}
+
+fn percentile(sorted: &[u64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let idx = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[idx] as f64 / 1e3
+}
+
+/// Serves the fleet until the scenario's last step; returns when it is done or interrupted.
+pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
+    let Loaded {
+        scenario,
+        model,
+        mut plant,
+    } = loaded;
+    let n = model.n();
+    let steps = scenario.steps();
+    let mut ports = PlantPorts::create(&opts.spec)
+        .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
+    let cleaned = ports.dead_node_cleanup();
+    if cleaned.removed > 0 || cleaned.failed > 0 {
+        tracing::info!(
+            "removed the resources of {} dead node(s) ({} could not be removed)",
+            cleaned.removed,
+            cleaned.failed
+        );
+    }
+    tracing::info!(
+        "fleet '{}' (prefix {}): waiting for {n} agent(s)…",
+        opts.spec.run,
+        opts.spec.prefix
+    );
+    match ports.wait_for_agents(opts.connect_timeout) {
+        Ok(true) => {}
+        Ok(false) => bail!(
+            "only {} of {n} agents connected within {:.0} s",
+            ports.agents_connected(),
+            opts.connect_timeout.as_secs_f64()
+        ),
+        Err(IpcError::Interrupted { .. }) => {
+            tracing::info!("interrupted before time started");
+            return Ok(());
+        }
+        Err(e) => return Err(e).context("waiting for agents"),
+    }
+    if opts.wait_recorder {
+        let end = Instant::now() + opts.connect_timeout;
+        while ports.recorders_connected() == 0 {
+            if Instant::now() >= end {
+                bail!("no recorder attached within {:.0} s", opts.connect_timeout.as_secs_f64());
+            }
+            if ports.node().wait(Duration::from_millis(10)).is_err() {
+                return Ok(());
+            }
+        }
+    }
+    let mode = if opts.lockstep {
+        "lockstep".to_owned()
+    } else {
+        format!("real time at {:.1} Hz", 1.0 / opts.period.as_secs_f64())
+    };
+    tracing::info!("all {n} agents connected; time starts ({mode}, {} steps)", steps + 1);
+
+    let mut robots = vec![Robot::default(); n];
+    let mut stats = Stats::default();
+    let mut entries = vec![PoseEntry::default(); n];
+    let mut telemetry = vec![StepRobotEntry::default(); n];
+    let mut flags = vec![0u32; n];
+    let mut perturbs = Vec::new();
+    let mut next_disturbance = 0;
+    let t0 = Instant::now();
+    let mut interrupted = false;
+
+    for k in 0..=steps {
+        flags.iter_mut().for_each(|f| *f = 0);
+        while let Some(d) = scenario.disturbances.get(next_disturbance) {
+            if d.step > k {
+                break;
+            }
+            if d.step == k {
+                plant.reposition(d.agent - 1, &d.push);
+                flags[d.agent - 1] |= FLAG_REPOSITIONED;
+            }
+            next_disturbance += 1;
+        }
+        perturbs.clear();
+        ports.recv_perturbs(&mut perturbs).context("receiving perturb requests")?;
+        for p in &perturbs {
+            match refuse(p, n, &plant.poses, opts.max_perturb) {
+                Ok(r) => {
+                    let i = p.agent_id as usize;
+                    plant.reposition(i, &r);
+                    flags[i] |= FLAG_REPOSITIONED;
+                    stats.perturbs_applied += 1;
+                    tracing::info!("step {k}: robot {} repositioned by request ({r:?})", i + 1);
+                }
+                Err(why) => {
+                    stats.perturbs_refused += 1;
+                    tracing::warn!("step {k}: refused a perturb request: {why}");
+                }
+            }
+        }
+
+        let tick = t0 + opts.period.mul_f64(k as f64);
+        if !opts.lockstep {
+            let now = Instant::now();
+            if let Some(left) = tick.checked_duration_since(now) {
+                if ports.node().wait(left).is_err() {
+                    interrupted = true;
+                    break;
+                }
+            } else if now - tick > opts.period {
+                stats.overruns += 1;
+            }
+        }
+
+        for (e, p) in entries.iter_mut().zip(&plant.poses) {
+            *e = PoseEntry {
+                x: p.x,
+                y: p.y,
+                theta: p.theta,
+            };
+        }
+        let t_pub = ports
+            .publish_poses(k, model.t(k), &entries)
+            .context("publishing poses")?;
+        let deadline = if opts.lockstep {
+            Instant::now() + opts.lockstep_timeout
+        } else {
+            tick + opts.period
+        };
+        let set = match ports.wait_commands(Some(deadline)) {
+            Ok(s) => s,
+            Err(IpcError::Interrupted { .. }) => {
+                interrupted = true;
+                break;
+            }
+            Err(e) => return Err(e).context("collecting commands"),
+        };
+        if opts.lockstep && !set.is_complete() {
+            let missing: Vec<String> = set.missing().map(|i| (i + 1).to_string()).collect();
+            bail!(
+                "lockstep step {k}: no command from agent(s) {} within {:.1} s",
+                missing.join(", "),
+                opts.lockstep_timeout.as_secs_f64()
+            );
+        }
+        let mut latest = t_pub;
+        for i in 0..n {
+            let r = &mut robots[i];
+            let entry = &mut telemetry[i];
+            let raw = match set.commands[i] {
+                Some(c) => {
+                    if r.stopped {
+                        tracing::info!("step {k}: robot {}'s controller is back", i + 1);
+                    }
+                    r.consecutive_misses = 0;
+                    r.stopped = false;
+                    r.last = Command::new(c.v, c.w);
+                    latest = latest.max(set.t_receive_ns[i]);
+                    entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
+                    entry.missed = 0;
+                    r.last
+                }
+                None => {
+                    r.misses += 1;
+                    r.consecutive_misses += 1;
+                    entry.cmd_latency_ns = 0;
+                    entry.missed = 1;
+                    if r.consecutive_misses > opts.stop_after_misses {
+                        if !r.stopped {
+                            tracing::warn!(
+                                "step {k}: robot {} stopped after {} consecutive deadline misses",
+                                i + 1,
+                                opts.stop_after_misses
+                            );
+                        }
+                        r.stopped = true;
+                        Command::default()
+                    } else {
+                        // Zero-order hold: the robot keeps its last command.
+                        r.last
+                    }
+                }
+            };
+            let (applied, hit) = clamp(raw, &model.limits);
+            plant.clamps_v[i] += u64::from(hit.v);
+            plant.clamps_w[i] += u64::from(hit.w);
+            let p = plant.poses[i];
+            *entry = StepRobotEntry {
+                pose: PoseEntry {
+                    x: p.x,
+                    y: p.y,
+                    theta: p.theta,
+                },
+                v: applied.v,
+                w: applied.w,
+                flags: flags[i]
+                    | if hit.v { FLAG_CLAMPED_V } else { 0 }
+                    | if hit.w { FLAG_CLAMPED_W } else { 0 }
+                    | if r.stopped { FLAG_STOPPED } else { 0 },
+                ..*entry
+            };
+        }
+        let loop_latency = latest - t_pub;
+        stats.latencies_ns.push(loop_latency);
+        ports
+            .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
+            .context("publishing telemetry")?;
+        if k < steps {
+            let applied: Vec<Command> = telemetry.iter().map(|e| Command::new(e.v, e.w)).collect();
+            plant.integrate(&applied, model.h);
+        }
+    }
+
+    let elapsed = t0.elapsed().as_secs_f64();
+    let done = stats.latencies_ns.len();
+    let mut sorted = stats.latencies_ns.clone();
+    sorted.sort_unstable();
+    tracing::info!(
+        "{} {done} of {} steps in {elapsed:.2} s ({:.0} steps/s); loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+        if interrupted { "interrupted after" } else { "ran" },
+        steps + 1,
+        done as f64 / elapsed.max(1e-9),
+        percentile(&sorted, 0.5),
+        percentile(&sorted, 0.99),
+        percentile(&sorted, 1.0),
+    );
+    let misses: Vec<String> = robots
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.misses > 0)
+        .map(|(i, r)| format!("robot {}: {}", i + 1, r.misses))
+        .collect();
+    if misses.is_empty() {
+        tracing::info!("deadline misses: none");
+    } else {
+        tracing::warn!("deadline misses: {}", misses.join(", "));
+    }
+    if stats.overruns > 0 {
+        tracing::warn!("{} tick(s) started more than one period late", stats.overruns);
+    }
+    let rejects = ports.stats();
+    if rejects != Default::default() {
+        tracing::warn!("rejected samples: {rejects:?}");
+    }
+    tracing::info!(
+        "clamps: {} v, {} ω; perturb requests: {} applied, {} refused",
+        plant.clamps_v.iter().sum::<u64>(),
+        plant.clamps_w.iter().sum::<u64>(),
+        stats.perturbs_applied,
+        stats.perturbs_refused
+    );
+    Ok(())
+}
