@@ -24,6 +24,11 @@ pub struct Cli {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 
+    /// Vet the scenario, print `name=`, `n=`, `steps=`, `h=`, `hash=` lines and exit (for
+    /// launch.sh and scripts).
+    #[arg(long, conflicts_with_all = ["in_process", "lockstep"])]
+    pub describe: bool,
+
     /// Run even if the scenario breaks an assumption of Theorem 1.
     #[arg(long)]
     pub allow_violations: bool,

@@ -21,6 +21,15 @@ fn main() {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
     app::vet(&loaded, cli.allow_violations)?;
+    if cli.describe {
+        let s = &loaded.scenario;
+        println!("name={}", s.name);
+        println!("n={}", s.n());
+        println!("steps={}", s.steps());
+        println!("h={}", s.h);
+        println!("hash={:016x}", s.hash());
+        return Ok(());
+    }
     if cli.in_process {
         let out = cli
             .out

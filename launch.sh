@@ -1,0 +1,129 @@
+#!/usr/bin/env bash
+# Spawns a whole fleet from one scenario file: the recorder, one agent per robot, the plant.
+#
+#   ./launch.sh [SCENARIO] [--lockstep] [--out DIR] [--rate-hz R] [--run NAME]
+#               [--prefix PREFIX] [--allow-violations] [--no-record]
+#
+# Time starts once every agent and the recorder are connected. The fleet stops cleanly at the
+# end of the scenario, on Ctrl-C (SIGINT) or SIGTERM, or as soon as any process fails; then
+# the failing process is named and the exit status is non-zero. No process is left behind.
+#
+# Environment: FORMATION_BIN_DIR (use these binaries, do not build), FORMATION_PREFIX
+# (iceoryx2 resource prefix, default formation_), FORMATION_LOG (log filter, default info).
+set -uo pipefail
+
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+usage() { sed -n '2,13p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+die() { echo "launch.sh: $*" >&2; exit 2; }
+
+scenario="" lockstep=0 out="" rate="" run="" allow=() record=1
+while (($#)); do
+  case $1 in
+    -h|--help) usage; exit 0 ;;
+    --lockstep) lockstep=1 ;;
+    --out) [[ $# -ge 2 ]] || die "--out needs a directory"; out=$2; shift ;;
+    --rate-hz) [[ $# -ge 2 ]] || die "--rate-hz needs a rate"; rate=$2; shift ;;
+    --run) [[ $# -ge 2 ]] || die "--run needs a name"; run=$2; shift ;;
+    --prefix) [[ $# -ge 2 ]] || die "--prefix needs a value"; export FORMATION_PREFIX=$2; shift ;;
+    --allow-violations) allow=(--allow-violations) ;;
+    --no-record) record=0 ;;
+    -*) die "unknown option $1 (see --help)" ;;
+    *) [[ -z $scenario ]] || die "more than one scenario given: $scenario, $1"; scenario=$1 ;;
+  esac
+  shift
+done
+scenario=${scenario:-$here/scenarios/paper-ellipse.toml}
+[[ -f $scenario ]] || die "scenario file not found: $scenario"
+if [[ -n $rate && $lockstep == 1 ]]; then die "--rate-hz and --lockstep exclude each other"; fi
+export IOX2_LOG_LEVEL=${IOX2_LOG_LEVEL:-Error}
+
+if [[ -n ${FORMATION_BIN_DIR:-} ]]; then
+  bin=$FORMATION_BIN_DIR
+else
+  echo "launch.sh: building (cargo build --release)…" >&2
+  (cd "$here" && cargo build --release --quiet --bins) || { echo "launch.sh: build failed" >&2; exit 1; }
+  bin=$here/target/release
+fi
+needed=(formation-plant formation-agent); ((record)) && needed+=(formation-monitor)
+for b in "${needed[@]}"; do
+  [[ -x $bin/$b ]] || { echo "launch.sh: missing binary $bin/$b" >&2; exit 1; }
+done
+
+# Vet the scenario before anything starts: a refused scenario exits 2 here.
+desc=$("$bin/formation-plant" --scenario "$scenario" --describe "${allow[@]}") || exit $?
+name=$(sed -n 's/^name=//p' <<<"$desc")
+n=$(sed -n 's/^n=//p' <<<"$desc")
+# A unique run name by default, so that two fleets of one scenario never share a service.
+run=${run:-$name-$(date +%Y%m%d-%H%M%S)-$$}
+out=${out:-$here/runs/$run}
+mkdir -p "$out" || die "cannot create output directory $out"
+
+pids=() names=()
+spawn() { # spawn LABEL CMD...: runs CMD with its output prefixed by LABEL
+  local label=$1; shift
+  "$@" > >(sed -u "s/^/[$label] /") 2> >(sed -u "s/^/[$label] /" >&2) &
+  pids+=($!) names+=("$label")
+}
+
+stop_all() { # stop_all SIGNAL: signal every live child, give them 5 s, then SIGKILL
+  local sig=$1 p
+  for p in "${pids[@]}"; do kill "-$sig" "$p" 2>/dev/null; done
+  for _ in $(seq 50); do
+    local alive=0
+    for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
+    ((alive)) || return 0
+    sleep 0.1
+  done
+  for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
+}
+
+on_signal() {
+  echo "launch.sh: interrupted; stopping the fleet" >&2
+  stop_all INT
+  wait 2>/dev/null
+  echo "launch.sh: run recorded in $out (interrupted)" >&2
+  exit 130
+}
+trap on_signal INT TERM
+
+mode=(); [[ $lockstep == 1 ]] && mode=(--lockstep)
+rate_arg=(); [[ -n $rate ]] && rate_arg=(--rate-hz "$rate")
+echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time")" >&2
+
+if ((record)); then
+  spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" "${mode[@]}"
+fi
+for ((i = 1; i <= n; i++)); do
+  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run"
+done
+wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
+spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
+  "${wait_rec[@]}" "${allow[@]}"
+
+# Wait for every child; the first failure stops the rest.
+status=0 remaining=${#pids[@]}
+while ((remaining > 0)); do
+  finished=""
+  wait -n -p finished "${pids[@]}" 2>/dev/null
+  rc=$?
+  [[ -n $finished ]] || break
+  remaining=$((remaining - 1))
+  for idx in "${!pids[@]}"; do
+    [[ ${pids[$idx]} == "$finished" ]] || continue
+    if ((rc != 0)); then
+      echo "launch.sh: ${names[$idx]} (pid $finished) exited with status $rc; stopping the fleet" >&2
+      status=1
+      unset 'pids[idx]' 'names[idx]'
+      stop_all INT
+      wait 2>/dev/null
+      remaining=0
+    else
+      unset 'pids[idx]' 'names[idx]'
+    fi
+  done
+done
+wait 2>/dev/null
+if ((record)); then
+  echo "launch.sh: run recorded in $out" >&2
+fi
+exit $status
