@@ -44,7 +44,9 @@ fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
     Duration::try_from_secs_f64(s)
         .ok()
         .filter(|d| !d.is_zero())
-        .ok_or_else(|| AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds")))
+        .ok_or_else(|| {
+            AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds"))
+        })
 }
 
 /// Runs the agent until the scenario's last step, the plant's disappearance, or a signal.
@@ -64,7 +66,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let i = cli.id - 1;
     let spec = FleetSpec {
         prefix: app::prefix(cli.prefix.as_deref()),
-        run: cli.run.clone().unwrap_or_else(|| loaded.scenario.name.clone()),
+        run: cli
+            .run
+            .clone()
+            .unwrap_or_else(|| loaded.scenario.name.clone()),
         n: u32::try_from(n).context("fleet size")?,
         scenario_hash: loaded.scenario.hash(),
     };

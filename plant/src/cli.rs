@@ -59,6 +59,10 @@ pub struct Cli {
     #[arg(long)]
     pub wait_recorder: bool,
 
+    /// Write the loop's latency statistics (HDR percentiles per hop) as JSON to FILE at the end.
+    #[arg(long, value_name = "FILE")]
+    pub stats_json: Option<PathBuf>,
+
     /// iceoryx2 resource prefix isolating this fleet [env: FORMATION_PREFIX, default: formation_].
     #[arg(long, value_name = "PREFIX")]
     pub prefix: Option<String>,

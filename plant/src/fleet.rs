@@ -1,5 +1,6 @@
 //! The plant serving a fleet of agent processes: lockstep or real time.
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -10,6 +11,7 @@ use formation::msg::{
     PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
     FLAG_REPOSITIONED, FLAG_STOPPED,
 };
+use formation::stats::{LatencyHistogram, LoopStats};
 
 /// How the plant keeps time and treats late commands.
 #[derive(Clone, Debug)]
@@ -30,6 +32,8 @@ pub struct FleetOptions {
     pub lockstep_timeout: Duration,
     /// Largest accepted repositioning: distance (m) and heading change (rad).
     pub max_perturb: (f64, f64),
+    /// Where to write the run's [`LoopStats`] as JSON.
+    pub stats_json: Option<PathBuf>,
 }
 
 /// Per-robot bookkeeping of late controllers.
@@ -44,7 +48,11 @@ struct Robot {
 /// What the run saw, for the closing report.
 #[derive(Debug, Default)]
 struct Stats {
-    latencies_ns: Vec<u64>,
+    loop_latency: LatencyHistogram,
+    wake: LatencyHistogram,
+    compute: LatencyHistogram,
+    ret: LatencyHistogram,
+    steps: u64,
     overruns: u64,
     perturbs_applied: u64,
     perturbs_refused: u64,
@@ -67,10 +75,18 @@ fn reposition_of(p: &PerturbMsg) -> Option<Reposition> {
 }
 
 /// Why a repositioning request is refused, if it is.
-fn refuse(p: &PerturbMsg, n: usize, current: &[Pose], max: (f64, f64)) -> Result<Reposition, String> {
+fn refuse(
+    p: &PerturbMsg,
+    n: usize,
+    current: &[Pose],
+    max: (f64, f64),
+) -> Result<Reposition, String> {
     let i = p.agent_id as usize;
     if i >= n {
-        return Err(format!("robot {} does not exist (the fleet has 1..={n})", i + 1));
+        return Err(format!(
+            "robot {} does not exist (the fleet has 1..={n})",
+            i + 1
+        ));
     }
     let r = reposition_of(p).ok_or_else(|| format!("unknown kind {}", p.kind))?;
     if !r.is_finite() {
@@ -88,14 +104,6 @@ fn refuse(p: &PerturbMsg, n: usize, current: &[Pose], max: (f64, f64)) -> Result
         ));
     }
     Ok(r)
-}
-
-fn percentile(sorted: &[u64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let idx = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[idx] as f64 / 1e3
 }
 
 /// Serves the fleet until the scenario's last step; returns when it is done or interrupted.
@@ -139,7 +147,10 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         let end = Instant::now() + opts.connect_timeout;
         while ports.recorders_connected() == 0 {
             if Instant::now() >= end {
-                bail!("no recorder attached within {:.0} s", opts.connect_timeout.as_secs_f64());
+                bail!(
+                    "no recorder attached within {:.0} s",
+                    opts.connect_timeout.as_secs_f64()
+                );
             }
             if ports.node().wait(Duration::from_millis(10)).is_err() {
                 return Ok(());
@@ -151,7 +162,10 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     } else {
         format!("real time at {:.1} Hz", 1.0 / opts.period.as_secs_f64())
     };
-    tracing::info!("all {n} agents connected; time starts ({mode}, {} steps)", steps + 1);
+    tracing::info!(
+        "all {n} agents connected; time starts ({mode}, {} steps)",
+        steps + 1
+    );
 
     let mut robots = vec![Robot::default(); n];
     let mut stats = Stats::default();
@@ -176,7 +190,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             next_disturbance += 1;
         }
         perturbs.clear();
-        ports.recv_perturbs(&mut perturbs).context("receiving perturb requests")?;
+        ports
+            .recv_perturbs(&mut perturbs)
+            .context("receiving perturb requests")?;
         for p in &perturbs {
             match refuse(p, n, &plant.poses, opts.max_perturb) {
                 Ok(r) => {
@@ -250,6 +266,13 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     r.stopped = false;
                     r.last = Command::new(c.v, c.w);
                     latest = latest.max(set.t_receive_ns[i]);
+                    stats.wake.record(c.t_wake_ns.saturating_sub(t_pub));
+                    stats
+                        .compute
+                        .record(c.t_publish_ns.saturating_sub(c.t_wake_ns));
+                    stats
+                        .ret
+                        .record(set.t_receive_ns[i].saturating_sub(c.t_publish_ns));
                     entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
                     entry.missed = 0;
                     r.last
@@ -295,7 +318,8 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             };
         }
         let loop_latency = latest - t_pub;
-        stats.latencies_ns.push(loop_latency);
+        stats.loop_latency.record(loop_latency);
+        stats.steps += 1;
         ports
             .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
             .context("publishing telemetry")?;
@@ -306,18 +330,41 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     }
 
     let elapsed = t0.elapsed().as_secs_f64();
-    let done = stats.latencies_ns.len();
-    let mut sorted = stats.latencies_ns.clone();
-    sorted.sort_unstable();
+    let done = stats.steps;
+    let lat = stats.loop_latency.percentiles();
     tracing::info!(
         "{} {done} of {} steps in {elapsed:.2} s ({:.0} steps/s); loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
         if interrupted { "interrupted after" } else { "ran" },
         steps + 1,
         done as f64 / elapsed.max(1e-9),
-        percentile(&sorted, 0.5),
-        percentile(&sorted, 0.99),
-        percentile(&sorted, 1.0),
+        lat.p50,
+        lat.p99,
+        lat.max,
     );
+    if let Some(path) = &opts.stats_json {
+        let report = LoopStats {
+            n,
+            steps: done,
+            mode: if opts.lockstep {
+                "lockstep"
+            } else {
+                "realtime"
+            }
+            .into(),
+            rate_hz: (!opts.lockstep).then(|| 1.0 / opts.period.as_secs_f64()),
+            elapsed_s: elapsed,
+            steps_per_s: done as f64 / elapsed.max(1e-9),
+            loop_latency_us: lat,
+            hop_wake_us: stats.wake.percentiles(),
+            hop_compute_us: stats.compute.percentiles(),
+            hop_return_us: stats.ret.percentiles(),
+            misses: robots.iter().map(|r| r.misses).collect(),
+            overruns: stats.overruns,
+            plant_wakeups: ports.wakeups(),
+        };
+        let json = serde_json::to_string_pretty(&report).context("encoding loop stats")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
     let misses: Vec<String> = robots
         .iter()
         .enumerate()
@@ -330,7 +377,10 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         tracing::warn!("deadline misses: {}", misses.join(", "));
     }
     if stats.overruns > 0 {
-        tracing::warn!("{} tick(s) started more than one period late", stats.overruns);
+        tracing::warn!(
+            "{} tick(s) started more than one period late",
+            stats.overruns
+        );
     }
     let rejects = ports.stats();
     if rejects != Default::default() {

@@ -1,8 +1,8 @@
 //! `formation-plant`: see `formation-plant --help`.
 
+use anyhow::Context;
 use clap::Parser;
 use formation::app::{self, AppError};
-use anyhow::Context;
 use formation::ipc::FleetSpec;
 use formation_plant::cli::Cli;
 use formation_plant::fleet::FleetOptions;
@@ -39,7 +39,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     let spec = FleetSpec {
         prefix: app::prefix(cli.prefix.as_deref()),
-        run: cli.run.clone().unwrap_or_else(|| loaded.scenario.name.clone()),
+        run: cli
+            .run
+            .clone()
+            .unwrap_or_else(|| loaded.scenario.name.clone()),
         n: u32::try_from(loaded.model.n()).context("fleet size")?,
         scenario_hash: loaded.scenario.hash(),
     };
@@ -65,6 +68,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         wait_recorder: cli.wait_recorder,
         lockstep_timeout: Duration::from_secs(5),
         max_perturb: (1.0, std::f64::consts::PI),
+        stats_json: cli.stats_json.clone(),
     };
     formation_plant::fleet::run(loaded, opts)
 }

@@ -16,4 +16,5 @@ pub mod record;
 pub mod reference;
 pub mod scenario;
 pub mod sim;
+pub mod stats;
 pub mod validate;
