@@ -198,3 +198,101 @@ pub fn temp_dir(test: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("create temp dir");
     d
 }
+
+/// Path of a scenario file: `scenarios/NAME` of the repository, or `tests/scenarios/NAME`.
+pub fn scenario(name: &str) -> PathBuf {
+    let shipped = repo_root().join("scenarios").join(name);
+    if shipped.exists() {
+        return shipped;
+    }
+    repo_root().join("tests").join("scenarios").join(name)
+}
+
+/// `launch.sh ARGS` with this test's prefix and prebuilt binaries (no cargo inside the test).
+pub fn launch(prefix: &str, args: &[&str]) -> Command {
+    let dir = bin("formation-plant")
+        .parent()
+        .expect("binaries sit in a directory")
+        .to_path_buf();
+    let mut cmd = Command::new(repo_root().join("launch.sh"));
+    cmd.args(args)
+        .env("FORMATION_PREFIX", prefix)
+        .env("FORMATION_BIN_DIR", dir)
+        .env("IOX2_LOG_LEVEL", "Error");
+    cmd
+}
+
+/// Runs `formation-plant --in-process` on `scenario` into `out` and returns run.csv's bytes.
+pub fn in_process_csv(scenario: &Path, out: &Path) -> Vec<u8> {
+    let status = Command::new(bin("formation-plant"))
+        .arg("--scenario")
+        .arg(scenario)
+        .arg("--in-process")
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .expect("formation-plant runs");
+    assert!(
+        status.success(),
+        "in-process run of {} failed",
+        scenario.display()
+    );
+    std::fs::read(out.join("run.csv")).expect("in-process run.csv")
+}
+
+/// Processes whose command line mentions `needle` (e.g. a run name), other than this test.
+pub fn processes_mentioning(needle: &str) -> Vec<String> {
+    let me = std::process::id().to_string();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .chars()
+                .all(|c| c.is_ascii_digit())
+        })
+        .filter(|e| e.file_name().to_string_lossy() != me)
+        .filter_map(|e| {
+            let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            cmd.contains(needle)
+                .then(|| format!("{}: {cmd}", e.file_name().to_string_lossy()))
+        })
+        .collect()
+}
+
+/// Removes the one iceoryx2 file a prefix keeps after every node is gone (its node counter,
+/// `…global_mgmt`), and returns every other file of the prefix: those are leaks.
+pub fn remove_prefix_files(prefix: &str) -> Vec<PathBuf> {
+    let mut leaks = Vec::new();
+    for f in iox2_files(prefix) {
+        let name = f
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if name.ends_with("global_mgmt") {
+            let _ = std::fs::remove_file(&f);
+        } else {
+            leaks.push(f);
+        }
+    }
+    leaks
+}
+
+/// Reads a run.csv into its header and rows.
+pub fn read_run(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    formation::record::read_csv(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
+}
+
+/// Index of column `name` in a run.csv header.
+pub fn column(header: &[String], name: &str) -> usize {
+    header
+        .iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column {name} in run.csv"))
+}

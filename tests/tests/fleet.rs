@@ -1,0 +1,234 @@
+//! The fleet as users run it: launch.sh starting real plant, agent and monitor processes.
+
+use std::process::Output;
+use std::time::Duration;
+
+use formation::record::errors::{max_formation_error, max_tracking_error};
+use formation_tests::*;
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// Asserts the run left no process and no iceoryx2 file behind.
+fn assert_clean(prefix: &str, run: &str) {
+    let procs = processes_mentioning(run);
+    assert!(procs.is_empty(), "processes left behind: {procs:#?}");
+    let leaks = remove_prefix_files(prefix);
+    assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+}
+
+#[test]
+fn lockstep_fleet_records_the_in_process_run_byte_for_byte() {
+    watchdog(Duration::from_secs(240));
+    let prefix = unique_prefix("lockstep");
+    let dir = temp_dir("lockstep");
+    let s = scenario("paper-ellipse.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let run = format!("lockstep-{}", std::process::id());
+    let out = dir.join("fleet");
+    let fleet = Proc::spawn(
+        "launch.sh --lockstep",
+        launch(
+            &prefix,
+            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
+        )
+        .arg("--out")
+        .arg(&out),
+    );
+    let res = fleet.wait_output(Duration::from_secs(180));
+    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    assert_eq!(got.len(), expected.len(), "run.csv sizes differ");
+    assert!(got == expected, "run.csv differs from the in-process run");
+    for f in ["paths.png", "errors.png", "run.mcap", "summary.txt"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert_clean(&prefix, &run);
+}
+
+#[test]
+fn real_time_fleet_at_100_hz_stays_within_a_millimetre_of_the_in_process_run() {
+    watchdog(Duration::from_secs(240));
+    let prefix = unique_prefix("realtime");
+    let dir = temp_dir("realtime");
+    let s = scenario("ellipse-10s.toml");
+    in_process_csv(&s, &dir.join("in-process"));
+    let run = format!("realtime-{}", std::process::id());
+    let out = dir.join("fleet");
+    let fleet = Proc::spawn(
+        "launch.sh (real time)",
+        launch(&prefix, &[s.to_str().expect("utf-8 path"), "--run", &run])
+            .arg("--out")
+            .arg(&out),
+    );
+    let res = fleet.wait_output(Duration::from_secs(120));
+    let log = text(&res);
+    assert!(res.status.success(), "launch.sh failed:\n{log}");
+    assert!(
+        log.contains("deadline misses:"),
+        "the plant reports its deadline misses:\n{log}"
+    );
+
+    let (h_ip, ip) = read_run(&dir.join("in-process").join("run.csv"));
+    let (h_rt, rt) = read_run(&out.join("run.csv"));
+    assert_eq!(ip.len(), rt.len(), "one row per step in both runs");
+    assert!(
+        h_rt.starts_with(&h_ip),
+        "the fleet's columns extend the in-process schema"
+    );
+    assert!(
+        h_rt.iter().any(|c| c.starts_with("missed_")),
+        "deadline-miss columns"
+    );
+    let misses: f64 = (1..=4)
+        .map(|i| column(&h_rt, &format!("missed_{i}")))
+        .map(|c| rt.iter().map(|r| r[c]).sum::<f64>())
+        .sum();
+    eprintln!("deadline misses in 10 s at 100 Hz: {misses}");
+    let t = column(&h_ip, "t");
+    let mut worst: f64 = 0.0;
+    for (a, b) in ip.iter().zip(&rt).filter(|(a, _)| a[t] < 6.0) {
+        for i in 1..=4 {
+            let (x, y) = (
+                column(&h_ip, &format!("x_{i}")),
+                column(&h_ip, &format!("y_{i}")),
+            );
+            worst = worst.max((a[x] - b[x]).hypot(a[y] - b[y]));
+        }
+    }
+    assert!(
+        worst < 1e-3,
+        "real-time poses drift {worst} m from the in-process run before 6 s"
+    );
+    assert_clean(&prefix, &run);
+}
+
+#[test]
+fn perturb_moves_a_robot_of_a_running_fleet_and_the_formation_recovers() {
+    watchdog(Duration::from_secs(240));
+    let prefix = unique_prefix("perturb");
+    let dir = temp_dir("perturb");
+    let s = scenario("ellipse-perturb.toml");
+    let run = format!("perturb-{}", std::process::id());
+    let out = dir.join("fleet");
+    let fleet = Proc::spawn(
+        "launch.sh (perturb)",
+        launch(&prefix, &[s.to_str().expect("utf-8 path"), "--run", &run])
+            .arg("--out")
+            .arg(&out),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    let poke = std::process::Command::new(bin("formation-monitor"))
+        .args(["perturb", "--run", &run, "--agent", "2", "--by", "0,0.12"])
+        .env("FORMATION_PREFIX", &prefix)
+        .output()
+        .expect("formation-monitor perturb runs");
+    assert!(poke.status.success(), "perturb failed:\n{}", text(&poke));
+    let res = fleet.wait_output(Duration::from_secs(120));
+    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+
+    let (h, rows) = read_run(&out.join("run.csv"));
+    let y2 = column(&h, "y_2");
+    let t = column(&h, "t");
+    let jump = rows
+        .windows(2)
+        .position(|w| (w[1][y2] - w[0][y2]).abs() > 0.1)
+        .expect("robot 2 jumped by the requested 0.12 m");
+    let t_jump = rows[jump + 1][t];
+    assert!((2.0..10.0).contains(&t_jump), "the jump came at {t_jump} s");
+    let rows = formation::record::csv::rows_from_csv(&h, &rows).expect("rows");
+    let after = &rows[jump + 1];
+    assert!(max_tracking_error(after) > 0.1);
+    let last = rows.last().expect("rows");
+    let delta = max_formation_error(last);
+    assert!(
+        delta < 5e-3,
+        "formation error {delta} m at the end: not recovered"
+    );
+    assert_clean(&prefix, &run);
+}
+
+#[test]
+fn sigint_stops_launch_sh_and_leaves_nothing_behind() {
+    watchdog(Duration::from_secs(120));
+    let prefix = unique_prefix("sigint");
+    let dir = temp_dir("sigint");
+    let s = scenario("paper-ellipse.toml");
+    let run = format!("sigint-{}", std::process::id());
+    let fleet = Proc::spawn(
+        "launch.sh (SIGINT)",
+        launch(&prefix, &[s.to_str().expect("utf-8 path"), "--run", &run])
+            .arg("--out")
+            .arg(dir.join("fleet")),
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    assert!(
+        !processes_mentioning(&run).is_empty(),
+        "the fleet is running"
+    );
+    fleet.signal(2);
+    let res = fleet.wait_output(Duration::from_secs(30));
+    assert!(
+        !res.status.success(),
+        "an interrupted launch.sh reports it in its status"
+    );
+    assert!(
+        text(&res).contains("interrupted"),
+        "says it was interrupted:\n{}",
+        text(&res)
+    );
+    assert_clean(&prefix, &run);
+}
+
+#[test]
+fn two_fleets_of_one_scenario_run_side_by_side_without_crosstalk() {
+    watchdog(Duration::from_secs(240));
+    // One prefix for both, like two users' default launches: only the run names differ.
+    let prefix = unique_prefix("side");
+    let dir = temp_dir("side");
+    let s = scenario("paper-ellipse.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let fleets: Vec<(String, Proc)> = ["a", "b"]
+        .iter()
+        .map(|tag| {
+            let run = format!("side-{tag}-{}", std::process::id());
+            let p = Proc::spawn(
+                &format!("fleet {tag}"),
+                launch(
+                    &prefix,
+                    &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
+                )
+                .arg("--out")
+                .arg(dir.join(tag)),
+            );
+            (run, p)
+        })
+        .collect();
+    let mut runs = Vec::new();
+    for (run, p) in fleets {
+        let res = p.wait_output(Duration::from_secs(180));
+        let log = text(&res);
+        assert!(res.status.success(), "{run} failed:\n{log}");
+        assert!(
+            !log.contains("rejected samples"),
+            "{run} saw foreign samples:\n{log}"
+        );
+        runs.push(run);
+    }
+    for tag in ["a", "b"] {
+        let got = std::fs::read(dir.join(tag).join("run.csv")).expect("run.csv");
+        assert!(
+            got == expected,
+            "fleet {tag}'s run.csv differs from the in-process run"
+        );
+    }
+    for run in &runs {
+        assert!(processes_mentioning(run).is_empty());
+    }
+    assert!(remove_prefix_files(&prefix).is_empty());
+}
