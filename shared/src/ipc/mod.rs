@@ -21,10 +21,12 @@
 //! [`RejectStats`].
 
 mod agent;
+mod discover;
 mod monitor;
 mod plant;
 
 pub use agent::AgentPorts;
+pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use monitor::MonitorPorts;
 pub use plant::{CommandSet, PlantPorts};
 
@@ -358,6 +360,9 @@ pub struct RejectStats {
     pub invalid: u64,
     /// Newer samples skipped because an even newer one was already buffered.
     pub superseded: u64,
+    /// Scenario hash of the last poses or telemetry sample rejected as foreign, so a tool can
+    /// name the scenario the other fleet runs.
+    pub last_foreign_hash: Option<u64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -629,6 +634,7 @@ fn accept_step(
     spec: &FleetSpec,
 ) -> bool {
     if hash != spec.scenario_hash {
+        stats.last_foreign_hash = Some(hash);
         stats.reject(
             Reject::Foreign,
             service,
