@@ -1,0 +1,221 @@
+//! Command line of `formation-monitor`, and the dispatch to the subcommands.
+
+use crate::error::MonitorError;
+use crate::perturb::{self, Request, Target};
+use crate::record::{self, RecordOptions};
+use crate::watch::{self, WatchEnd, WatchOptions};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The fleet's monitor: records a run, shows a live fleet, repositions robots.
+///
+/// Talks to the fleet over iceoryx2 shared memory; fleets are told apart by the prefix and the
+/// run name (`formation/{run}/…` services).
+#[derive(Debug, Parser)]
+#[command(name = "formation-monitor", version)]
+pub struct Cli {
+    /// iceoryx2 resource prefix of the fleet [env: FORMATION_PREFIX, default: formation_].
+    #[arg(long, value_name = "PREFIX", global = true)]
+    pub prefix: Option<String>,
+
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Record a run: run.csv (byte-identical to the in-process run's for a lockstep fleet),
+    /// run.mcap, paths.png, errors.png and summary.txt.
+    ///
+    /// Start it before the plant starts time (launch.sh does). Ends when the last step is
+    /// recorded (exit 0), when the plant goes silent for --idle-timeout seconds (exit 1), or
+    /// on Ctrl-C/SIGTERM (files finished, exit 0). Lost telemetry is counted: the files are
+    /// still written, the summary says "incomplete", and the exit code is 1.
+    Record(RecordArgs),
+    /// Show a running fleet live: tracking error |e_i| per robot, max formation error, applied
+    /// v/ω, clamps, deadline misses and loop latency (p50/max over the last second).
+    ///
+    /// Clears the screen on every refresh when stdout is a terminal, else prints one block per
+    /// refresh. Ends when the fleet ends (its last step, or --idle-timeout of silence) or on
+    /// Ctrl-C.
+    Watch(WatchArgs),
+    /// Reposition one robot of a running fleet at its next step, and wait until the plant
+    /// reports it done.
+    ///
+    /// Needs no scenario file: the fleet's size and scenario hash are read from its poses.
+    /// Nothing is sent if a value is wrong (exit 2); exit 1 if no fleet answers.
+    Perturb(PerturbArgs),
+}
+
+/// Flags of `record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Scenario file the fleet runs (the same file the plant was given).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Fleet run name [default: the scenario's name].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Output directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// The fleet runs in lockstep: write exactly the in-process run.csv columns. Without it,
+    /// run.csv also gets missed_1..missed_n, loop_latency_us and cmd_latency_us_1..n.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Seconds without telemetry, after the first frame, that mean the plant is gone.
+    #[arg(long, value_name = "S", default_value = "5", value_parser = seconds)]
+    pub idle_timeout: Duration,
+}
+
+/// Flags of `watch`.
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    /// Scenario file the fleet runs: the references come from it (its hash must match).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Fleet run name [default: the scenario's name].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Refreshes per second, in (0, 100].
+    #[arg(long, value_name = "R", default_value_t = 4.0)]
+    pub hz: f64,
+    /// Seconds without telemetry, after the first frame, that mean the fleet has ended.
+    #[arg(long, value_name = "S", default_value = "5", value_parser = seconds)]
+    pub idle_timeout: Duration,
+}
+
+/// Flags of `perturb`.
+#[derive(Debug, Args)]
+pub struct PerturbArgs {
+    /// Fleet run name [default: the only fleet running under the prefix].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Robot to move: its id as in the scenario, 1..=n.
+    #[arg(long, value_name = "I", allow_hyphen_values = true)]
+    pub agent: String,
+    /// Move by DX,DY [m] and optionally DTHETA [rad], e.g. --by 0.15,0 or --by=-0.1,0.05,0.3.
+    #[arg(
+        long,
+        value_name = "DX,DY[,DTHETA]",
+        allow_hyphen_values = true,
+        conflicts_with = "to",
+        required_unless_present = "to"
+    )]
+    pub by: Option<String>,
+    /// Move to X,Y [m] with heading THETA [rad].
+    #[arg(long, value_name = "X,Y,THETA", allow_hyphen_values = true)]
+    pub to: Option<String>,
+    /// Seconds to wait for the fleet to answer, and again for the plant to confirm.
+    #[arg(long, value_name = "S", default_value = "3", value_parser = seconds)]
+    pub timeout: Duration,
+}
+
+/// Parses a non-negative, finite number of seconds.
+fn seconds(text: &str) -> Result<Duration, String> {
+    let s: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    Duration::try_from_secs_f64(s).map_err(|_| format!("{text}: must be finite and ≥ 0"))
+}
+
+/// Runs the subcommand; returns the exit code of a run that completed, whatever its outcome.
+pub fn run(cli: Cli) -> Result<i32, MonitorError> {
+    let prefix = cli.prefix.unwrap_or_else(formation::ipc::prefix_from_env);
+    match cli.command {
+        Command::Record(a) => {
+            let report = record::record(&RecordOptions {
+                scenario: a.scenario,
+                run: a.run,
+                out: a.out,
+                lockstep: a.lockstep,
+                idle_timeout: a.idle_timeout,
+                prefix,
+            })?;
+            print!("{report}");
+            Ok(report.exit_code())
+        }
+        Command::Watch(a) => {
+            let end = watch::watch(&WatchOptions {
+                scenario: a.scenario,
+                run: a.run,
+                hz: a.hz,
+                idle_timeout: a.idle_timeout,
+                prefix,
+            })?;
+            match end {
+                WatchEnd::Finished => println!("the fleet finished its run"),
+                WatchEnd::Silent => println!("the fleet went silent: no telemetry any more"),
+                WatchEnd::Interrupted => println!("interrupted"),
+            }
+            Ok(0)
+        }
+        Command::Perturb(a) => {
+            // Every value is checked before the fleet is contacted.
+            let request = Request::parse(&a.agent, a.by.as_deref(), a.to.as_deref())?;
+            let applied = perturb::run(
+                request,
+                &Target {
+                    prefix,
+                    run: a.run,
+                    timeout: a.timeout,
+                },
+            )?;
+            println!("{applied}");
+            Ok(0)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn perturb_takes_negative_values_and_exactly_one_move() {
+        let cli = Cli::try_parse_from([
+            "formation-monitor",
+            "perturb",
+            "--agent",
+            "2",
+            "--by",
+            "-0.1,0.2",
+        ])
+        .expect("parses");
+        match cli.command {
+            Command::Perturb(a) => assert_eq!(a.by.as_deref(), Some("-0.1,0.2")),
+            other => panic!("{other:?}"),
+        }
+        let both = Cli::try_parse_from([
+            "formation-monitor",
+            "perturb",
+            "--agent",
+            "2",
+            "--by",
+            "0,0",
+            "--to",
+            "0,0,0",
+        ]);
+        assert!(both.is_err());
+        let none = Cli::try_parse_from(["formation-monitor", "perturb", "--agent", "2"]);
+        assert!(none.is_err());
+    }
+
+    #[test]
+    fn timeouts_must_be_finite_seconds() {
+        assert_eq!(seconds("2.5"), Ok(Duration::from_millis(2500)));
+        assert!(seconds("-1").is_err());
+        assert!(seconds("inf").is_err());
+        assert!(seconds("soon").is_err());
+    }
+}

@@ -1,0 +1,24 @@
+//! # formation-monitor
+//!
+//! The fleet's monitor, one process beside the plant and the agents:
+//!
+//! - [`record`]: the recorder. Writes the run directory the in-process run writes (run.csv
+//!   byte-identical for a lockstep fleet, paths.png, errors.png, summary.txt) plus run.mcap
+//!   ([`mcap_log`]).
+//! - [`watch`]: a live terminal view of tracking and formation errors, commands, clamps,
+//!   deadline misses and loop latency.
+//! - [`perturb`]: repositions one robot at the plant's next step.
+//!
+//! The binary only parses the command line ([`cli`]) and maps errors to exit codes
+//! ([`error::MonitorError::exit_code`]).
+
+pub mod cli;
+pub mod convert;
+pub mod error;
+pub mod fleet;
+pub mod mcap_log;
+pub mod perturb;
+pub mod record;
+pub mod watch;
+
+pub use error::MonitorError;
