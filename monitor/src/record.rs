@@ -416,15 +416,11 @@ impl Writer {
             let max = latencies_us[latencies_us.len() - 1];
             notes.push(format!("loop latency: p50 {p50:.0} µs, max {max:.0} µs"));
         }
-        if missing > 0 {
-            let detail = if rows.is_empty() {
-                String::new()
-            } else {
-                format!(": k = {}", gaps.describe(8))
-            };
+        if missing > 0 && !rows.is_empty() {
             notes.push(format!(
-                "incomplete: {missing} steps missing of {}{detail}",
-                self.steps + 1
+                "incomplete: {missing} steps missing of {}: k = {}",
+                self.steps + 1,
+                gaps.describe(8)
             ));
         }
         let after = last_k.map_or("before the first step".to_owned(), |k| {
