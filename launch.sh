@@ -65,6 +65,7 @@ spawn() { # spawn LABEL CMD...: runs CMD with its output prefixed by LABEL
   pids+=($!) names+=("$label")
 }
 
+# SIGTERM, not SIGINT: children started with & by a non-interactive shell ignore SIGINT.
 stop_all() { # stop_all SIGNAL: signal every live child, give them 5 s, then SIGKILL
   local sig=$1 p
   for p in "${pids[@]}"; do kill "-$sig" "$p" 2>/dev/null; done
@@ -79,7 +80,7 @@ stop_all() { # stop_all SIGNAL: signal every live child, give them 5 s, then SIG
 
 on_signal() {
   echo "launch.sh: interrupted; stopping the fleet" >&2
-  stop_all INT
+  stop_all TERM
   wait 2>/dev/null
   echo "launch.sh: run recorded in $out (interrupted)" >&2
   exit 130
@@ -114,7 +115,7 @@ while ((remaining > 0)); do
       echo "launch.sh: ${names[$idx]} (pid $finished) exited with status $rc; stopping the fleet" >&2
       status=1
       unset 'pids[idx]' 'names[idx]'
-      stop_all INT
+      stop_all TERM
       wait 2>/dev/null
       remaining=0
     else

@@ -46,15 +46,10 @@ pub fn init_logging() {
     crate::ipc::init_iceoryx2_logging();
 }
 
-/// Default iceoryx2 prefix of every fleet; tests and side-by-side fleets override it.
-pub const DEFAULT_PREFIX: &str = "formation_";
-
-/// The iceoryx2 prefix: the flag if given, else `FORMATION_PREFIX`, else [`DEFAULT_PREFIX`].
+/// The iceoryx2 prefix: the flag if given, else [`crate::ipc::prefix_from_env`].
 pub fn prefix(flag: Option<&str>) -> String {
-    flag.map(str::to_owned)
-        .or_else(|| std::env::var("FORMATION_PREFIX").ok())
-        .filter(|p| !p.is_empty())
-        .unwrap_or_else(|| DEFAULT_PREFIX.to_owned())
+    flag.filter(|p| !p.is_empty())
+        .map_or_else(crate::ipc::prefix_from_env, str::to_owned)
 }
 
 /// A loaded scenario with its model and initial plant state.

@@ -236,6 +236,60 @@ fn parse_csv(text: &str) -> Result<(Vec<String>, Vec<Vec<f64>>), ParseError> {
     Ok((names, rows))
 }
 
+/// Rebuilds the rows of a run.csv read by [`read_csv`] (extra columns are ignored).
+///
+/// The file keeps no v_r, ω_r: the rebuilt references have `v = w = 0`. Step k is the row's
+/// position in the file.
+pub fn rows_from_csv(header: &[String], values: &[Vec<f64>]) -> Result<Vec<StepRow>, String> {
+    let n = (1..)
+        .take_while(|i| header.iter().any(|h| *h == format!("x_{i}")))
+        .count();
+    let col = |name: String| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| format!("run.csv has no column {name}"))
+    };
+    let t = col("t".into())?;
+    let mut cols = Vec::with_capacity(n);
+    for i in 1..=n {
+        let mut c = [0usize; 8];
+        for (slot, name) in c
+            .iter_mut()
+            .zip(["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r"])
+        {
+            *slot = col(format!("{name}_{i}"))?;
+        }
+        cols.push(c);
+    }
+    Ok(values
+        .iter()
+        .enumerate()
+        .map(|(k, v)| StepRow {
+            k: k as u64,
+            t: v[t],
+            poses: cols
+                .iter()
+                .map(|c| crate::kinematics::Pose::new(v[c[0]], v[c[1]], v[c[2]]))
+                .collect(),
+            commands: cols
+                .iter()
+                .map(|c| crate::kinematics::Command::new(v[c[3]], v[c[4]]))
+                .collect(),
+            refs: cols
+                .iter()
+                .map(|c| crate::reference::RefSample {
+                    x: v[c[5]],
+                    y: v[c[6]],
+                    theta: v[c[7]],
+                    v: 0.0,
+                    w: 0.0,
+                })
+                .collect(),
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -363,58 +417,4 @@ mod tests {
         assert!(matches!(e, RecordError::Io { .. }));
         let _ = fs::remove_dir_all(&dir);
     }
-}
-
-/// Rebuilds the rows of a run.csv read by [`read_csv`] (extra columns are ignored).
-///
-/// The file keeps no v_r, ω_r: the rebuilt references have `v = w = 0`. Step k is the row's
-/// position in the file.
-pub fn rows_from_csv(header: &[String], values: &[Vec<f64>]) -> Result<Vec<StepRow>, String> {
-    let n = (1..)
-        .take_while(|i| header.iter().any(|h| *h == format!("x_{i}")))
-        .count();
-    let col = |name: String| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| format!("run.csv has no column {name}"))
-    };
-    let t = col("t".into())?;
-    let mut cols = Vec::with_capacity(n);
-    for i in 1..=n {
-        let mut c = [0usize; 8];
-        for (slot, name) in c
-            .iter_mut()
-            .zip(["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r"])
-        {
-            *slot = col(format!("{name}_{i}"))?;
-        }
-        cols.push(c);
-    }
-    Ok(values
-        .iter()
-        .enumerate()
-        .map(|(k, v)| StepRow {
-            k: k as u64,
-            t: v[t],
-            poses: cols
-                .iter()
-                .map(|c| crate::kinematics::Pose::new(v[c[0]], v[c[1]], v[c[2]]))
-                .collect(),
-            commands: cols
-                .iter()
-                .map(|c| crate::kinematics::Command::new(v[c[3]], v[c[4]]))
-                .collect(),
-            refs: cols
-                .iter()
-                .map(|c| crate::reference::RefSample {
-                    x: v[c[5]],
-                    y: v[c[6]],
-                    theta: v[c[7]],
-                    v: 0.0,
-                    w: 0.0,
-                })
-                .collect(),
-        })
-        .collect())
 }
