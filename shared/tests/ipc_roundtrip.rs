@@ -187,7 +187,7 @@ fn lockstep(n: u32) {
             .expect("plant finished its steps");
 
         // The monitor lagged by the whole run: it keeps the newest records, in order, and the
-        // plant was never held up by it.
+        // plant was never held up by it (it finished while the monitor read nothing).
         let mut ks = Vec::new();
         while let Some(rec) = monitor.try_recv_telemetry().expect("telemetry") {
             assert_eq!(rec.robots.len(), n as usize);
@@ -195,7 +195,10 @@ fn lockstep(n: u32) {
         }
         assert_eq!(ks.last(), Some(&(STEPS - 1)), "monitor saw {ks:?}");
         assert!(ks.windows(2).all(|w| w[1] == w[0] + 1), "gaps: {ks:?}");
-        assert!((ks.len() as u64) < STEPS, "buffer should have overflowed");
+        // The buffer holds TELEMETRY_BUFFER records: a recorder that lags a whole short run
+        // loses none, a longer lag loses the oldest.
+        let kept = STEPS.min(formation::ipc::TELEMETRY_BUFFER as u64);
+        assert_eq!(ks.len() as u64, kept, "records kept by a monitor lagging the whole run");
         let mut last_poses = None;
         while let Some(p) = monitor.try_recv_poses().expect("poses") {
             last_poses = Some(p.header.k);
