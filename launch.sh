@@ -5,15 +5,17 @@
 #               [--prefix PREFIX] [--allow-violations] [--no-record]
 #
 # Time starts once every agent and the recorder are connected. The fleet stops cleanly at the
-# end of the scenario, on Ctrl-C (SIGINT) or SIGTERM, or as soon as any process fails; then
-# the failing process is named and the exit status is non-zero. No process is left behind.
+# end of the scenario, on Ctrl-C (SIGINT) or SIGTERM, when the plant fails, or when a process
+# refuses its input (exit 2). An agent or the recorder dying mid-run is reported with the
+# command that restarts it, and the fleet goes on without it. Any failure is named and makes
+# the exit status non-zero. No process is left behind.
 #
 # Environment: FORMATION_BIN_DIR (use these binaries, do not build), FORMATION_PREFIX
 # (iceoryx2 resource prefix, default formation_), FORMATION_LOG (log filter, default info).
 set -uo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
-usage() { sed -n '2,13p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
 scenario="" lockstep=0 out="" rate="" run="" allow=() record=1
@@ -101,8 +103,16 @@ wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
 spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
   "${wait_rec[@]}" "${allow[@]}"
 
-# Wait for every child; the first failure stops the rest.
-status=0 remaining=${#pids[@]}
+how() { # how STATUS: "status 1" or "status 137 (killed by SIGKILL)"
+  local rc=$1
+  if ((rc > 128)); then echo "status $rc (killed by SIG$(kill -l $((rc - 128)) 2>/dev/null || echo $((rc - 128))))"
+  else echo "status $rc"; fi
+}
+
+# Wait for every child. The plant owns time: its failure, or any process refusing its input
+# (status 2), stops the fleet. An agent or the recorder dying mid-run does not: the plant holds
+# and then stops that robot, the others go on, and the process may be restarted by hand.
+status=0 remaining=${#pids[@]} casualties=()
 while ((remaining > 0)); do
   finished=""
   wait -n -p finished "${pids[@]}" 2>/dev/null
@@ -111,18 +121,33 @@ while ((remaining > 0)); do
   remaining=$((remaining - 1))
   for idx in "${!pids[@]}"; do
     [[ ${pids[$idx]} == "$finished" ]] || continue
-    if ((rc != 0)); then
-      echo "launch.sh: ${names[$idx]} (pid $finished) exited with status $rc; stopping the fleet" >&2
-      status=1
-      unset 'pids[idx]' 'names[idx]'
+    label=${names[$idx]}
+    unset 'pids[idx]' 'names[idx]'
+    ((rc == 0)) && continue
+    status=1
+    if [[ $label == plant || $rc == 2 ]]; then
+      echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); stopping the fleet" >&2
       stop_all TERM
       wait 2>/dev/null
       remaining=0
     else
-      unset 'pids[idx]' 'names[idx]'
+      casualties+=("$label ($(how "$rc"))")
+      if [[ $label == agent* ]]; then
+        id=${label#agent }
+        echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
+          "(the plant holds, then stops robot $id). To rejoin: FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}" \
+          "$bin/formation-agent --scenario $scenario --id $id --run $run" >&2
+      else
+        echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
+          "unrecorded. To attach a new monitor: FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}" \
+          "$bin/formation-monitor watch --scenario $scenario --run $run" >&2
+      fi
     fi
   done
 done
+if ((${#casualties[@]})); then
+  echo "launch.sh: the run went on without: ${casualties[*]}" >&2
+fi
 wait 2>/dev/null
 if ((record)); then
   echo "launch.sh: run recorded in $out" >&2

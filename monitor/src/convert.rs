@@ -7,9 +7,10 @@
 
 use formation::ipc::StepRecordFrame;
 use formation::kinematics::{Command, Pose};
-use formation::msg::{FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_REPOSITIONED};
+use formation::msg::{FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED};
 use formation::record::{AppliedDisturbance, StepRow};
 use formation::sim::FleetModel;
+use std::fmt;
 
 /// The run.csv row of one telemetry frame.
 pub fn step_row(model: &FleetModel, frame: &StepRecordFrame) -> StepRow {
@@ -67,6 +68,42 @@ pub struct Counters {
     pub clamps_w: Vec<u64>,
     /// Deadline misses, per robot.
     pub misses: Vec<u64>,
+    /// Every run of consecutive missed steps of a robot, in the order they ended.
+    pub outages: Vec<Outage>,
+    /// The outage each robot is in now, if any.
+    open: Vec<Option<Outage>>,
+}
+
+/// A robot's run of consecutive steps without a command from its controller: a controller
+/// killed, stopped, or too slow. The plant held, then stopped, the robot meanwhile.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    /// Robot id as in the scenario (1..=n).
+    pub robot: usize,
+    /// First missed step and its t_k [s].
+    pub first: (u64, f64),
+    /// Last missed step and its t_k [s].
+    pub last: (u64, f64),
+    /// Steps missed.
+    pub steps: u64,
+    /// Of those, steps the robot spent stopped.
+    pub stopped: u64,
+    /// Whether the run ended before the controller answered again.
+    pub unfinished: bool,
+}
+
+impl fmt::Display for Outage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "outage: robot {} missed steps {}..={} (t = {:.2} s to {:.2} s), {} steps, stopped for {}",
+            self.robot, self.first.0, self.last.0, self.first.1, self.last.1, self.steps, self.stopped
+        )?;
+        if self.unfinished {
+            write!(f, "; its controller had not answered when the run ended")?;
+        }
+        Ok(())
+    }
 }
 
 impl Counters {
@@ -77,6 +114,18 @@ impl Counters {
             clamps_v: vec![0; n],
             clamps_w: vec![0; n],
             misses: vec![0; n],
+            outages: Vec::new(),
+            open: vec![None; n],
+        }
+    }
+
+    /// Closes the outages still open at the end of the recording.
+    pub fn finish(&mut self) {
+        for o in self.open.iter_mut().filter_map(Option::take) {
+            self.outages.push(Outage {
+                unfinished: true,
+                ..o
+            });
         }
     }
 
@@ -95,6 +144,29 @@ impl Counters {
             bump(&mut self.clamps_v, r.flags & FLAG_CLAMPED_V != 0);
             bump(&mut self.clamps_w, r.flags & FLAG_CLAMPED_W != 0);
             bump(&mut self.misses, r.missed != 0);
+            let Some(open) = self.open.get_mut(i) else {
+                continue;
+            };
+            let stopped = u64::from(r.flags & FLAG_STOPPED != 0);
+            match (open.as_mut(), r.missed != 0) {
+                (Some(o), true) => {
+                    o.last = (frame.header.k, t);
+                    o.steps += 1;
+                    o.stopped += stopped;
+                }
+                (None, true) => {
+                    *open = Some(Outage {
+                        robot: i + 1,
+                        first: (frame.header.k, t),
+                        last: (frame.header.k, t),
+                        steps: 1,
+                        stopped,
+                        unfinished: false,
+                    });
+                }
+                (Some(_), false) => self.outages.extend(open.take()),
+                (None, false) => {}
+            }
         }
     }
 }
@@ -269,5 +341,27 @@ reference = { type = "ellipse", center = [0.0, 0.0], a = 0.6, b = 0.3, period = 
         (0..=5).for_each(|k| none.saw(k));
         none.finish(5);
         assert_eq!(none.missing(), 0);
+    }
+
+    #[test]
+    fn runs_of_missed_steps_become_outages_listed_with_their_stopped_steps() {
+        let mut c = Counters::new(2);
+        // Robot 1 misses steps 2..=5 and is stopped for the last two; misses 8 to the end.
+        for k in 0..10u64 {
+            let mut f = frame(k);
+            let missed = (2..=5).contains(&k) || k >= 8;
+            f.robots[0].missed = u32::from(missed);
+            f.robots[0].flags = if (4..=5).contains(&k) { FLAG_STOPPED } else { 0 };
+            f.robots[1].missed = 0;
+            c.add(&f, k as f64 * 0.01);
+        }
+        c.finish();
+        assert_eq!(c.outages.len(), 2, "{:?}", c.outages);
+        let o = c.outages[0];
+        assert_eq!((o.robot, o.first.0, o.last.0, o.steps, o.stopped), (1, 2, 5, 4, 2));
+        assert!(!o.unfinished);
+        assert!(c.outages[1].unfinished);
+        let text = o.to_string();
+        assert!(text.starts_with("outage: robot 1 missed steps 2..=5"), "{text}");
     }
 }

@@ -358,7 +358,7 @@ impl Writer {
         self,
         streams: Option<Streams>,
         rows: Vec<StepRow>,
-        counters: Counters,
+        mut counters: Counters,
         mut gaps: Gaps,
         mut latencies_us: Vec<f64>,
         ending: Ending,
@@ -415,6 +415,11 @@ impl Writer {
             let p50 = latencies_us[latencies_us.len() / 2];
             let max = latencies_us[latencies_us.len() - 1];
             notes.push(format!("loop latency: p50 {p50:.0} µs, max {max:.0} µs"));
+            counters.finish();
+            if counters.outages.is_empty() {
+                notes.push("outages: none".to_owned());
+            }
+            notes.extend(counters.outages.iter().map(ToString::to_string));
         }
         if missing > 0 && !rows.is_empty() {
             notes.push(format!(

@@ -22,11 +22,13 @@
 
 mod agent;
 mod discover;
+mod inject;
 mod monitor;
 mod plant;
 
 pub use agent::AgentPorts;
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
+pub use inject::Injector;
 pub use monitor::MonitorPorts;
 pub use plant::{CommandSet, PlantPorts};
 
@@ -120,6 +122,22 @@ pub enum IpcError {
     Interrupted {
         /// Service name.
         service: String,
+    },
+    /// Another live process already holds this role in this run (a second agent with a taken
+    /// id, a second plant).
+    #[error(
+        "{role} of fleet '{run}' is already running (live iceoryx2 node {node:?} under prefix \
+         {prefix:?}); refusing to join twice. Stop the running one first."
+    )]
+    RoleTaken {
+        /// The role, as a person would name it: "agent 3", "the plant".
+        role: String,
+        /// Run name.
+        run: String,
+        /// The iceoryx2 node name.
+        node: String,
+        /// The iceoryx2 prefix.
+        prefix: String,
     },
     /// A slice passed to a publish call does not have one entry per robot.
     #[error("{what} has {got} entries but the fleet has n = {n}")]
@@ -431,20 +449,118 @@ pub fn cleanup_dead_nodes(node: &Node<Service>) -> DeadNodeCleanup {
     result
 }
 
-fn create_node(spec: &FleetSpec, name: &str) -> Result<Node<Service>, IpcError> {
+/// The iceoryx2 node name of a role in a run: `{run}/{role}`, e.g. `ellipse-1/agent-2`.
+///
+/// The run is part of the name because nodes are listed per prefix, and two runs may share
+/// one prefix: only a node of the same run holds the same role.
+pub fn node_name(run: &str, role: &str) -> String {
+    format!("{run}/{role}")
+}
+
+/// Whether a role may be held by only one live process per run: every role but the monitor's
+/// (any number of recorders and watchers may attach).
+fn is_exclusive(role: &str) -> bool {
+    role != "monitor"
+}
+
+/// A person's name for a role, for messages: "agent-2" is robot 2 of the scenario.
+fn describe_role(role: &str) -> String {
+    match role.strip_prefix("agent-").and_then(|i| i.parse::<u32>().ok()) {
+        Some(i) => format!("agent {} (--id {})", i + 1, i + 1),
+        None if role == "plant" => "the plant".to_owned(),
+        None => role.to_owned(),
+    }
+}
+
+/// Live nodes under `cfg` named `name`, other than `except`.
+fn live_nodes_named(
+    cfg: &Config,
+    name: &str,
+    except: &iceoryx2::identifiers::UniqueNodeId,
+) -> Result<usize, IpcError> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let mut found = 0;
+    Node::<Service>::list(cfg, |state| {
+        if let NodeState::Alive(view) = &state {
+            let same = view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name);
+            if same && view.id() != except {
+                found += 1;
+            }
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node {
+        node: name.to_owned(),
+        source: boxed(e),
+    })?;
+    Ok(found)
+}
+
+/// Creates the node of `role` in the run of `spec`, named by [`node_name`].
+///
+/// Node creation also removes the leftovers of dead nodes of the prefix (iceoryx2's
+/// `cleanup_dead_nodes_on_creation`, on by default), which is what lets a restarted agent
+/// take the publisher slot of its SIGKILLed predecessor.
+///
+/// An exclusive role (see [`is_exclusive`]) is refused with [`IpcError::RoleTaken`] when
+/// another live node of the same name exists. The check runs after our node exists, so of
+/// two processes racing for one role at least one is refused; rarely both, which is safe.
+fn create_node(spec: &FleetSpec, role: &str) -> Result<Node<Service>, IpcError> {
     init_iceoryx2_logging();
     spec.validate()?;
     let cfg = config(&spec.prefix)?;
+    let name = node_name(&spec.run, role);
     let node_err = |source| IpcError::Node {
-        node: name.to_owned(),
+        node: name.clone(),
         source,
     };
-    let node_name = NodeName::new(name).map_err(|e| node_err(boxed(e)))?;
-    NodeBuilder::new()
-        .name(&node_name)
+    let iox_name = NodeName::new(&name).map_err(|e| node_err(boxed(e)))?;
+    let node = NodeBuilder::new()
+        .name(&iox_name)
         .config(&cfg)
         .create::<Service>()
-        .map_err(|e| node_err(boxed(e)))
+        .map_err(|e| node_err(boxed(e)))?;
+    if is_exclusive(role) && live_nodes_named(&cfg, &name, node.id())? > 0 {
+        return Err(IpcError::RoleTaken {
+            role: describe_role(role),
+            run: spec.run.clone(),
+            node: name,
+            prefix: spec.prefix.clone(),
+        });
+    }
+    Ok(node)
+}
+
+/// Names of the dead nodes of run `run` under the prefix of `node` (processes that died
+/// without cleaning up: SIGKILL, a crash), e.g. `["agent-1"]`, as roles.
+///
+/// iceoryx2 tells a dead node from a live one by its owner lock, which the kernel releases
+/// when the process dies, so a SIGKILLed agent shows up here at once; a stopped (SIGSTOP)
+/// one is alive.
+pub fn dead_roles(node: &Node<Service>, run: &str) -> Vec<String> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let prefix = format!("{run}/");
+    let mut roles = Vec::new();
+    let listed = Node::<Service>::list(node.config(), |state| {
+        if let NodeState::Dead(view) = &state {
+            if let Some(role) = view
+                .details()
+                .as_ref()
+                .and_then(|d| d.name().as_str().strip_prefix(&prefix).map(str::to_owned))
+            {
+                roles.push(role);
+            }
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
+    }
+    roles.sort();
+    roles
 }
 
 fn iox_service_name(name: &str) -> Result<ServiceName, IpcError> {
