@@ -1,0 +1,723 @@
+//! Faults injected into real fleet processes: SIGKILL and SIGSTOP of an agent, the monitor's
+//! and the plant's death, SIGKILL of everything (20 times), intruders, bad samples, overload,
+//! and a process of another user.
+//!
+//! The fleets run one at a time ([`serial`]): on a loaded two-core machine, parallel real-time
+//! fleets would only measure each other. Every figure printed as "measured:" is what
+//! docs/faults.md reports; none is asserted, since wall-clock figures depend on the machine.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use formation::ipc::{probe, FleetSpec, Injector};
+use formation::msg::{CommandMsg, PerturbMsg, PoseEntry, PosesHeader};
+use formation::record::csv::rows_from_csv;
+use formation::record::errors::max_formation_error;
+use formation::record::StepRow;
+use formation_tests::*;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// One fleet at a time; a test that panicked while holding the lock does not block the rest.
+fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+const SCENARIO: &str = "faults-20s.toml";
+/// Steps of faults-20s.toml: 20 s at h = 0.01, k = 0..=2000.
+const STEPS: usize = 2000;
+
+struct Fleet {
+    prefix: String,
+    run: String,
+    out: PathBuf,
+    scenario: PathBuf,
+    launch: Proc,
+}
+
+fn start_fleet(tag: &str, extra: &[&str]) -> Fleet {
+    let prefix = unique_prefix(tag);
+    let run = format!("{tag}-{}", std::process::id());
+    let out = temp_dir(tag).join("fleet");
+    let scenario = scenario(SCENARIO);
+    let mut args = vec![scenario.to_str().expect("utf-8 path"), "--run", &run];
+    args.extend_from_slice(extra);
+    let launch = Proc::spawn(
+        &format!("launch.sh ({tag})"),
+        launch(&prefix, &args).arg("--out").arg(&out),
+    );
+    Fleet {
+        prefix,
+        run,
+        out,
+        scenario,
+        launch,
+    }
+}
+
+impl Fleet {
+    /// Waits until the plant publishes poses, i.e. time has started; returns that step.
+    fn wait_for_time(&self) -> u64 {
+        let end = Instant::now() + Duration::from_secs(90);
+        while Instant::now() < end {
+            if let Ok(Some(info)) = probe(&self.prefix, &self.run, Duration::from_millis(500)) {
+                return info.k;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        panic!("fleet {} never started time", self.run);
+    }
+
+    /// The step the plant is at now.
+    fn step(&self) -> u64 {
+        probe(&self.prefix, &self.run, Duration::from_secs(5))
+            .expect("probe")
+            .expect("the plant publishes poses")
+            .k
+    }
+
+    /// The pid of the fleet's `binary` whose command line contains `needle`.
+    fn pid(&self, binary: &str, needle: &str) -> u32 {
+        processes_mentioning(&self.run)
+            .iter()
+            .filter_map(|line| {
+                let (pid, cmd) = line.split_once(": ")?;
+                let exe = cmd.split_whitespace().next()?;
+                (exe.ends_with(binary) && cmd.contains(needle)).then(|| pid.parse().ok())?
+            })
+            .next()
+            .unwrap_or_else(|| panic!("no {binary} {needle} in fleet {}", self.run))
+    }
+
+    fn agent(&self, id: usize, extra: &[&str]) -> Proc {
+        let mut cmd = Command::new(bin("formation-agent"));
+        cmd.arg("--scenario")
+            .arg(&self.scenario)
+            .args(["--id", &id.to_string(), "--run", &self.run])
+            .args(extra)
+            .env("FORMATION_PREFIX", &self.prefix);
+        Proc::spawn(&format!("agent {id} (by hand)"), &mut cmd)
+    }
+
+    fn spec(&self) -> FleetSpec {
+        let loaded = formation::app::load(&self.scenario).expect("scenario");
+        FleetSpec {
+            prefix: self.prefix.clone(),
+            run: self.run.clone(),
+            n: loaded.model.n() as u32,
+            scenario_hash: loaded.scenario.hash(),
+        }
+    }
+
+    fn finish(self) -> (Output, String, PathBuf) {
+        let out = self.launch.wait_output(Duration::from_secs(180));
+        let log = text(&out);
+        let procs = processes_mentioning(&self.run);
+        assert!(procs.is_empty(), "processes left behind: {procs:#?}");
+        let leaks = remove_prefix_files(&self.prefix);
+        assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+        (out, log, self.out)
+    }
+}
+
+fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "kill {sig} {pid}");
+}
+
+struct Record {
+    header: Vec<String>,
+    raw: Vec<Vec<f64>>,
+    rows: Vec<StepRow>,
+}
+
+fn record(out: &Path) -> Record {
+    let (header, raw) = read_run(&out.join("run.csv"));
+    let rows = rows_from_csv(&header, &raw).expect("run.csv rows");
+    Record { header, raw, rows }
+}
+
+impl Record {
+    fn missed(&self, robot: usize) -> Vec<bool> {
+        let c = column(&self.header, &format!("missed_{robot}"));
+        self.raw.iter().map(|r| r[c] != 0.0).collect()
+    }
+
+    /// First and last step of the first run of misses of `robot` at or after step `from`.
+    fn outage(&self, robot: usize, from: usize) -> (usize, usize) {
+        let m = self.missed(robot);
+        let first = (from..m.len())
+            .find(|&k| m[k])
+            .unwrap_or_else(|| panic!("robot {robot} never missed after step {from}"));
+        let last = (first..m.len()).take_while(|&k| m[k]).last().unwrap_or(first);
+        (first, last)
+    }
+}
+
+/// Largest |e_i − e_j| over the robots in `which` (ids 1..=n) at one step.
+fn formation_error_among(row: &StepRow, which: &[usize]) -> f64 {
+    let e = |i: usize| {
+        let (p, r) = (row.poses[i - 1], &row.refs[i - 1]);
+        (r.x - p.x, r.y - p.y)
+    };
+    let mut worst: f64 = 0.0;
+    for &i in which {
+        for &j in which {
+            let (a, b) = (e(i), e(j));
+            worst = worst.max((a.0 - b.0).hypot(a.1 - b.1));
+        }
+    }
+    worst
+}
+
+fn every_step_recorded_and_finite(rec: &Record) {
+    assert_eq!(rec.raw.len(), STEPS + 1, "run.csv keeps every step");
+    for (k, r) in rec.raw.iter().enumerate() {
+        assert!(r.iter().all(|v| v.is_finite()), "step {k} has a non-finite value");
+    }
+}
+
+#[test]
+fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("kill", &[]);
+    fleet.wait_for_time();
+    std::thread::sleep(Duration::from_secs(3));
+    let victim = fleet.pid("formation-agent", " --id 2 ");
+    let k_kill = fleet.step();
+    signal(victim, "-KILL");
+    std::thread::sleep(Duration::from_secs(3));
+    let k_restart = fleet.step();
+    let t_restart = Instant::now();
+    let again = fleet.agent(2, &[]);
+    let again = again.wait_output(Duration::from_secs(120));
+    let rejoin_wall = t_restart.elapsed();
+    let (out, log, dir) = fleet.finish();
+    assert!(
+        again.status.success(),
+        "the restarted agent 2 ran to the end:\n{}",
+        text(&again)
+    );
+    assert!(
+        !out.status.success(),
+        "launch.sh reports the killed agent in its status"
+    );
+    assert!(
+        log.contains("agent 2 (pid") && log.contains("killed by SIGKILL"),
+        "launch.sh names the killed agent:\n{log}"
+    );
+    assert!(
+        log.contains("stopped after 10 consecutive deadline misses"),
+        "the plant stops robot 2:\n{log}"
+    );
+    assert!(
+        log.contains("robot 2's controller is back"),
+        "the plant sees agent 2 rejoin:\n{log}"
+    );
+
+    let rec = record(&dir);
+    every_step_recorded_and_finite(&rec);
+    let (first, last) = rec.outage(2, k_kill as usize);
+    eprintln!(
+        "measured: SIGKILL at step ~{k_kill}, first miss at step {first} (+{}), \
+         stopped from step {} on, restarted at step ~{k_restart}, commands again from step {} \
+         (+{} after the restart, {:.2} s wall clock for the restarted agent's whole run)",
+        first as i64 - k_kill as i64,
+        first + 10,
+        last + 1,
+        (last + 1) as i64 - k_restart as i64,
+        rejoin_wall.as_secs_f64()
+    );
+    assert!(last + 1 < STEPS, "agent 2 answered again before the end");
+    // Robot 2 stands still while stopped: its pose does not change.
+    let (x2, y2) = (column(&rec.header, "x_2"), column(&rec.header, "y_2"));
+    for k in (first + 12)..last {
+        let (a, b) = (&rec.raw[k], &rec.raw[k + 1]);
+        assert_eq!((a[x2], a[y2]), (b[x2], b[y2]), "robot 2 moved at step {k} while stopped");
+    }
+    for robot in [1, 3, 4] {
+        let misses = rec.missed(robot).iter().filter(|&&m| m).count();
+        assert!(misses < STEPS / 20, "robot {robot} missed {misses} steps");
+    }
+    let peak = rec.rows[first..=last]
+        .iter()
+        .map(max_formation_error)
+        .fold(0.0, f64::max);
+    let end = max_formation_error(rec.rows.last().expect("rows"));
+    let others = rec.rows[first..=last]
+        .iter()
+        .map(|r| formation_error_among(r, &[1, 3, 4]))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "measured: formation error peak {peak:.4} m during the outage, {end:.4} m at the end; \
+         among robots 1, 3, 4 during the outage at most {others:.4} m"
+    );
+    assert!(
+        end < peak / 4.0 && end < 0.02,
+        "formation recovers: {end} m at the end vs {peak} m peak"
+    );
+    let summary = std::fs::read_to_string(dir.join("summary.txt")).expect("summary.txt");
+    assert!(
+        summary.contains(&format!("outage: robot 2 missed steps {first}..={last}")),
+        "the summary lists the outage:\n{summary}"
+    );
+}
+
+#[test]
+fn an_agent_stopped_with_sigstop_is_held_then_stopped_and_recovers_on_sigcont() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("stop", &[]);
+    fleet.wait_for_time();
+    std::thread::sleep(Duration::from_secs(3));
+    let victim = fleet.pid("formation-agent", " --id 3 ");
+    let k_stop = fleet.step();
+    signal(victim, "-STOP");
+    std::thread::sleep(Duration::from_secs(3));
+    let k_cont = fleet.step();
+    signal(victim, "-CONT");
+    let (out, log, dir) = fleet.finish();
+    assert!(out.status.success(), "nothing died:\n{log}");
+    assert!(
+        log.contains("robot 3 stopped after 10 consecutive deadline misses")
+            && log.contains("robot 3's controller is back"),
+        "the plant stops robot 3 and sees it back:\n{log}"
+    );
+    let rec = record(&dir);
+    every_step_recorded_and_finite(&rec);
+    let (first, last) = rec.outage(3, k_stop as usize);
+    eprintln!(
+        "measured: SIGSTOP at step ~{k_stop}, first miss at step {first} (+{}), SIGCONT at \
+         step ~{k_cont}, commands again from step {} (+{})",
+        first as i64 - k_stop as i64,
+        last + 1,
+        (last + 1) as i64 - k_cont as i64
+    );
+    let end = max_formation_error(rec.rows.last().expect("rows"));
+    assert!(end < 0.02, "formation recovers: {end} m at the end");
+    let summary = std::fs::read_to_string(dir.join("summary.txt")).expect("summary.txt");
+    assert!(summary.contains("outage: robot 3"), "{summary}");
+}
+
+#[test]
+fn the_monitor_dying_does_not_disturb_the_loop_and_a_new_one_attaches() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("monitor", &[]);
+    fleet.wait_for_time();
+    std::thread::sleep(Duration::from_secs(2));
+    signal(fleet.pid("formation-monitor", " record "), "-KILL");
+    std::thread::sleep(Duration::from_secs(2));
+    let k_attach = fleet.step();
+    let mut cmd = Command::new(bin("formation-monitor"));
+    cmd.arg("watch")
+        .arg("--scenario")
+        .arg(&fleet.scenario)
+        .args(["--run", &fleet.run, "--hz", "1"])
+        .env("FORMATION_PREFIX", &fleet.prefix);
+    let watch = Proc::spawn("formation-monitor watch", &mut cmd);
+    let watched = watch.wait_output(Duration::from_secs(120));
+    let (out, log, _) = fleet.finish();
+    assert!(
+        log.contains("monitor (pid") && log.contains("the fleet goes on"),
+        "launch.sh reports the dead recorder and goes on:\n{log}"
+    );
+    assert!(!out.status.success(), "and says so in its status");
+    assert!(
+        log.contains(&format!("ran {} of {} steps", STEPS + 1, STEPS + 1)),
+        "the plant ran to the end:\n{log}"
+    );
+    let w = text(&watched);
+    assert!(watched.status.success(), "watch:\n{w}");
+    assert!(
+        w.contains("the fleet finished its run"),
+        "the new monitor (attached at step ~{k_attach}) follows the fleet to its end:\n{w}"
+    );
+    let misses = log
+        .lines()
+        .find(|l| l.contains("deadline misses:"))
+        .unwrap_or("(no line)");
+    eprintln!("measured: plant with its recorder SIGKILLed at ~2 s: {misses}");
+}
+
+#[test]
+fn agents_notice_a_dead_plant_and_launch_sh_reports_it() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    // Agents and plant by hand: launch.sh would stop the agents before they notice.
+    let prefix = unique_prefix("plantdies");
+    let run = format!("plantdies-{}", std::process::id());
+    let s = scenario(SCENARIO);
+    let agents: Vec<Proc> = (1..=4)
+        .map(|i| {
+            let mut cmd = Command::new(bin("formation-agent"));
+            cmd.arg("--scenario")
+                .arg(&s)
+                .args(["--id", &i.to_string(), "--run", &run, "--plant-timeout", "2"])
+                .env("FORMATION_PREFIX", &prefix);
+            Proc::spawn(&format!("agent {i}"), &mut cmd)
+        })
+        .collect();
+    let mut cmd = Command::new(bin("formation-plant"));
+    cmd.arg("--scenario")
+        .arg(&s)
+        .args(["--run", &run])
+        .env("FORMATION_PREFIX", &prefix);
+    let plant = Proc::spawn("plant", &mut cmd);
+    let end = Instant::now() + Duration::from_secs(90);
+    while probe(&prefix, &run, Duration::from_millis(500))
+        .ok()
+        .flatten()
+        .is_none()
+    {
+        assert!(Instant::now() < end, "time never started");
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    signal(plant.pid(), "-KILL");
+    let killed = Instant::now();
+    drop(plant);
+    for a in agents {
+        let name = a.name.clone();
+        let out = a.wait_output(Duration::from_secs(30));
+        let t = killed.elapsed();
+        assert_eq!(out.status.code(), Some(1), "{name} exits 1:\n{}", text(&out));
+        assert!(
+            text(&out).contains("the plant is gone"),
+            "{name} says why:\n{}",
+            text(&out)
+        );
+        eprintln!(
+            "measured: {name} exited {:.2} s after the plant's SIGKILL (--plant-timeout 2)",
+            t.as_secs_f64()
+        );
+    }
+    assert!(processes_mentioning(&run).is_empty());
+    assert!(remove_prefix_files(&prefix).is_empty());
+
+    let fleet = start_fleet("plantdies-launch", &["--no-record"]);
+    fleet.wait_for_time();
+    signal(fleet.pid("formation-plant", " --run "), "-KILL");
+    let (out, log, _) = fleet.finish();
+    assert!(!out.status.success(), "launch.sh exits non-zero:\n{log}");
+    assert!(
+        log.contains("plant (pid") && log.contains("killed by SIGKILL"),
+        "launch.sh names the dead plant:\n{log}"
+    );
+}
+
+/// Files of `prefix` in /dev/shm and /tmp/iceoryx2 (and /tmp itself).
+fn count_files(prefix: &str) -> usize {
+    iox2_files(prefix).len()
+}
+
+#[test]
+fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_is_clean() {
+    let _one = serial();
+    watchdog(Duration::from_secs(420));
+    let prefix = unique_prefix("killall");
+    let run = format!("killall-{}", std::process::id());
+    let dir = temp_dir("killall");
+    let s = scenario(SCENARIO);
+    let mut counts = Vec::new();
+    let t0 = Instant::now();
+    for cycle in 0..20 {
+        let fleet = Proc::spawn(
+            &format!("launch.sh cycle {cycle}"),
+            launch(&prefix, &[s.to_str().expect("utf-8"), "--run", &run])
+                .arg("--out")
+                .arg(dir.join("out")),
+        );
+        let end = Instant::now() + Duration::from_secs(90);
+        while probe(&prefix, &run, Duration::from_millis(300))
+            .ok()
+            .flatten()
+            .is_none()
+        {
+            assert!(Instant::now() < end, "cycle {cycle}: time never started");
+        }
+        // Everything at once: launch.sh, recorder, agents, plant.
+        let me = std::process::id().to_string();
+        for line in processes_mentioning(&run) {
+            if let Some((pid, _)) = line.split_once(": ") {
+                if pid != me {
+                    let _ = Command::new("kill").args(["-KILL", pid]).status();
+                }
+            }
+        }
+        let _ = fleet.wait_output(Duration::from_secs(30));
+        let end = Instant::now() + Duration::from_secs(10);
+        while !processes_mentioning(&run).is_empty() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        counts.push(count_files(&prefix));
+    }
+    eprintln!(
+        "measured: 20 SIGKILL cycles in {:.1} s; files of the prefix after each: {counts:?}",
+        t0.elapsed().as_secs_f64()
+    );
+    let first = counts[0];
+    assert!(
+        counts.iter().all(|&c| c <= first + 4),
+        "leftovers grow across cycles: {counts:?}"
+    );
+    // The next launch of the same scenario and run starts and ends cleanly.
+    let fleet = Proc::spawn(
+        "launch.sh after the kills",
+        launch(
+            &prefix,
+            &[
+                scenario("ellipse-10s.toml").to_str().expect("utf-8"),
+                "--lockstep",
+                "--run",
+                &run,
+            ],
+        )
+        .arg("--out")
+        .arg(dir.join("clean")),
+    );
+    let res = fleet.wait_output(Duration::from_secs(180));
+    assert!(res.status.success(), "clean run failed:\n{}", text(&res));
+    assert!(processes_mentioning(&run).is_empty());
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "after a clean run: {leaks:#?}");
+}
+
+#[test]
+fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("intruder", &[]);
+    fleet.wait_for_time();
+    let twin = fleet.agent(3, &[]).wait_output(Duration::from_secs(30));
+    let t = text(&twin);
+    assert_eq!(twin.status.code(), Some(1), "the twin is refused:\n{t}");
+    assert!(
+        t.contains("agent 3 (--id 3)") && t.contains(&fleet.run) && t.contains("already running"),
+        "the refusal names the id and the run:\n{t}"
+    );
+    let mut cmd = Command::new(bin("formation-agent"));
+    cmd.arg("--scenario")
+        .arg(scenario("faults-other.toml"))
+        .args(["--id", "1", "--run", &fleet.run, "--start-timeout", "20"])
+        .env("FORMATION_PREFIX", &fleet.prefix);
+    let other = Proc::spawn("agent of another scenario", &mut cmd).wait_output(Duration::from_secs(60));
+    let o = text(&other);
+    assert!(!other.status.success(), "refused:\n{o}");
+    assert!(
+        o.contains("another scenario"),
+        "the refusal says the fleet runs another scenario:\n{o}"
+    );
+    let (out, log, dir) = fleet.finish();
+    assert!(out.status.success(), "the fleet is untouched:\n{log}");
+    let rec = record(&dir);
+    every_step_recorded_and_finite(&rec);
+}
+
+#[test]
+fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("badsamples", &[]);
+    fleet.wait_for_time();
+    let spec = fleet.spec();
+    let mut inj = Injector::create(&spec).expect("injector joins");
+    let k = inj
+        .current_step(Duration::from_secs(5))
+        .expect("poses")
+        .expect("a step");
+    let cmd = |agent_id, k, v, w| CommandMsg {
+        k,
+        scenario_hash: spec.scenario_hash,
+        v,
+        w,
+        agent_id,
+        ..Default::default()
+    };
+    let mut sent_commands = 0;
+    for c in [
+        cmd(0, k + 5, f64::NAN, 0.0),
+        cmd(1, k + 5, 0.05, f64::INFINITY),
+        cmd(2, k + 5, f64::NEG_INFINITY, f64::NAN),
+        cmd(99, k + 5, 0.05, 0.0),
+        cmd(0, u64::MAX / 2, 0.05, 0.0),
+        cmd(1, 0, 0.05, 0.0),
+    ] {
+        inj.command(c).expect("command sent");
+        sent_commands += 1;
+    }
+    let header = |k| PosesHeader {
+        k,
+        scenario_hash: spec.scenario_hash,
+        t: 0.0,
+        t_publish_ns: 0,
+        n: spec.n,
+        _reserved: 0,
+    };
+    let good = vec![PoseEntry { x: 0.0, y: 0.0, theta: 0.0 }; spec.n as usize];
+    let mut nan = good.clone();
+    nan[1].x = f64::NAN;
+    let mut inf = good.clone();
+    inf[0].theta = f64::INFINITY;
+    inj.poses(header(k + 30), &nan).expect("poses sent");
+    inj.poses(header(k + 31), &inf).expect("poses sent");
+    // A step far beyond the scenario's last: accepting it would make every later real step
+    // look stale to the agents.
+    inj.poses(header(1_000_000_000), &good).expect("poses sent");
+    for p in [
+        PerturbMsg::by(0, f64::NAN, 0.0, 0.0),
+        PerturbMsg::by(1, 2.0, 0.0, 0.0),
+        PerturbMsg::by(2, 0.0, 0.0, 4.0),
+    ] {
+        let mut p = p;
+        p.scenario_hash = spec.scenario_hash;
+        inj.perturb(p).expect("perturb sent");
+    }
+    drop(inj);
+    let (out, log, dir) = fleet.finish();
+    assert!(out.status.success(), "the fleet ran to the end:\n{log}");
+    assert!(
+        log.contains("rejected samples:") && log.contains("invalid:"),
+        "the plant counts the rejected commands:\n{log}"
+    );
+    assert_eq!(
+        log.matches("refused a perturb request").count(),
+        3,
+        "the plant refuses the NaN, the 2 m and the 4 rad request:\n{log}"
+    );
+    assert!(
+        log.contains("rejected sample (invalid sample)") && log.contains("/poses"),
+        "agents reject the non-finite and out-of-range poses:\n{log}"
+    );
+    eprintln!("measured: injected {sent_commands} bad commands, 3 bad poses, 3 bad perturbs");
+    let rec = record(&dir);
+    every_step_recorded_and_finite(&rec);
+    let worst = rec.rows.iter().map(max_formation_error).fold(0.0, f64::max);
+    assert!(worst < 5e-3, "no bad sample moved a robot: formation error {worst} m");
+    for robot in 1..=4 {
+        let misses = rec.missed(robot).iter().filter(|&&m| m).count();
+        assert!(misses < STEPS / 20, "robot {robot} missed {misses} steps");
+    }
+}
+
+#[test]
+fn an_overloaded_machine_degrades_real_time_gracefully_and_recovers() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let fleet = start_fleet("overload", &[]);
+    fleet.wait_for_time();
+    std::thread::sleep(Duration::from_secs(2));
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let hogs: Vec<Proc> = (0..cores * 2)
+        .map(|i| {
+            Proc::spawn(
+                &format!("cpu hog {i}"),
+                Command::new("sh").args(["-c", "while :; do :; done"]),
+            )
+        })
+        .collect();
+    let k_load = fleet.step();
+    std::thread::sleep(Duration::from_secs(6));
+    let k_unload = fleet.step();
+    drop(hogs);
+    let (out, log, dir) = fleet.finish();
+    assert!(out.status.success(), "no crash under load:\n{log}");
+    let rec = record(&dir);
+    every_step_recorded_and_finite(&rec);
+    let misses: usize = (1..=4)
+        .map(|r| rec.missed(r).iter().filter(|&&m| m).count())
+        .sum();
+    let after: usize = (1..=4)
+        .map(|r| {
+            rec.missed(r)[k_unload as usize + 100..]
+                .iter()
+                .filter(|&&m| m)
+                .count()
+        })
+        .sum();
+    eprintln!(
+        "measured: {} CPU hogs from step ~{k_load} to ~{k_unload}: {misses} deadline misses in \
+         all, {after} from 1 s after the load went; plant: {}",
+        cores * 2,
+        log.lines()
+            .find(|l| l.contains("deadline misses:"))
+            .unwrap_or("(no line)")
+    );
+    let end = max_formation_error(rec.rows.last().expect("rows"));
+    assert!(end < 0.02, "formation recovers after the load: {end} m");
+}
+
+#[test]
+fn a_process_of_another_user_cannot_perturb_the_fleet() {
+    let _one = serial();
+    watchdog(Duration::from_secs(300));
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| o.stdout.starts_with(b"0\n"));
+    let have = |tool: &str| {
+        Command::new("sh")
+            .args(["-c", &format!("command -v {tool}")])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !is_root || !have("useradd") || !have("userdel") || !have("runuser") {
+        eprintln!("skipped: needs root, useradd, userdel and runuser to create a second user");
+        return;
+    }
+    let user = format!("fmt{}", std::process::id() % 100_000);
+    let created = Command::new("useradd")
+        .args(["--no-create-home", "--shell", "/bin/sh", &user])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !created {
+        eprintln!("skipped: useradd {user} failed");
+        return;
+    }
+    struct RemoveUser(String);
+    impl Drop for RemoveUser {
+        fn drop(&mut self) {
+            let _ = Command::new("userdel").arg(&self.0).status();
+        }
+    }
+    let _user = RemoveUser(user.clone());
+    // The other user needs a copy of the tool it may execute.
+    let tools = temp_dir("otheruser");
+    let monitor = tools.join("formation-monitor");
+    std::fs::copy(bin("formation-monitor"), &monitor).expect("copy formation-monitor");
+    let _ = Command::new("chmod").arg("-R").arg("a+rx").arg(&tools).status();
+
+    let fleet = start_fleet("otheruser", &[]);
+    fleet.wait_for_time();
+    std::thread::sleep(Duration::from_secs(1));
+    let poke = Command::new("runuser")
+        .args(["-u", &user, "--"])
+        .arg("env")
+        .arg(format!("FORMATION_PREFIX={}", fleet.prefix))
+        .arg(&monitor)
+        .args(["perturb", "--run", &fleet.run, "--agent", "1", "--by", "0.2,0", "--timeout", "2"])
+        .output()
+        .expect("runuser runs");
+    let p = text(&poke);
+    let (out, log, dir) = fleet.finish();
+    assert!(!poke.status.success(), "the other user's perturb must fail:\n{p}");
+    eprintln!("measured: other user's perturb: {}", p.lines().last().unwrap_or(""));
+    assert!(out.status.success(), "{log}");
+    let rec = record(&dir);
+    let x1 = column(&rec.header, "x_1");
+    let jump = rec.raw.windows(2).any(|w| (w[1][x1] - w[0][x1]).abs() > 0.1);
+    assert!(!jump, "robot 1 did not move by the other user's request");
+}
