@@ -93,5 +93,30 @@ fn bench_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_step);
+fn bench_paper_ellipse(c: &mut Criterion) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-ellipse.toml"
+    );
+    let scenario = formation::scenario::Scenario::load(path).expect("paper-ellipse loads");
+    let (m, plant) = FleetModel::from_scenario(&scenario).expect("model");
+    c.bench_function("paper_ellipse_60s_in_process", |b| {
+        b.iter(|| {
+            let mut rows = 0u64;
+            let end = formation::sim::run_in_process(
+                &m,
+                plant.clone(),
+                &scenario.disturbances,
+                scenario.steps(),
+                |r| {
+                    rows += 1;
+                    black_box(r);
+                },
+            );
+            black_box((rows, end))
+        })
+    });
+}
+
+criterion_group!(benches, bench_step, bench_paper_ellipse);
 criterion_main!(benches);

@@ -198,7 +198,11 @@ fn lockstep(n: u32) {
         // The buffer holds TELEMETRY_BUFFER records: a recorder that lags a whole short run
         // loses none, a longer lag loses the oldest.
         let kept = STEPS.min(formation::ipc::TELEMETRY_BUFFER as u64);
-        assert_eq!(ks.len() as u64, kept, "records kept by a monitor lagging the whole run");
+        assert_eq!(
+            ks.len() as u64,
+            kept,
+            "records kept by a monitor lagging the whole run"
+        );
         let mut last_poses = None;
         while let Some(p) = monitor.try_recv_poses().expect("poses") {
             last_poses = Some(p.header.k);
