@@ -50,7 +50,12 @@ for b in "${needed[@]}"; do
 done
 
 # Vet the scenario before anything starts: a refused scenario exits 2 here.
-desc=$("$bin/formation-plant" --scenario "$scenario" --describe "${allow[@]}") || exit $?
+# Its report is shown only on refusal here: the plant prints it again when it starts.
+report=$(mktemp)
+desc=$("$bin/formation-plant" --scenario "$scenario" --describe "${allow[@]}" 2>"$report")
+rc=$?
+if ((rc != 0)); then cat "$report" >&2; rm -f "$report"; exit $rc; fi
+rm -f "$report"
 name=$(sed -n 's/^name=//p' <<<"$desc")
 n=$(sed -n 's/^n=//p' <<<"$desc")
 # A unique run name by default, so that two fleets of one scenario never share a service.
