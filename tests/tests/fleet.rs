@@ -232,3 +232,31 @@ fn two_fleets_of_one_scenario_run_side_by_side_without_crosstalk() {
     }
     assert!(remove_prefix_files(&prefix).is_empty());
 }
+
+#[test]
+fn a_fleet_of_64_robot_processes_starts_and_matches_the_in_process_run() {
+    watchdog(Duration::from_secs(300));
+    let prefix = unique_prefix("fleet64");
+    let dir = temp_dir("fleet64");
+    let s = scenario("fleet-64.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let run = format!("fleet64-{}", std::process::id());
+    let out = dir.join("fleet");
+    let fleet = Proc::spawn(
+        "launch.sh (64 robots)",
+        launch(
+            &prefix,
+            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
+        )
+        .arg("--out")
+        .arg(&out),
+    );
+    let res = fleet.wait_output(Duration::from_secs(240));
+    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    assert!(
+        got == expected,
+        "run.csv of the 64-robot fleet differs from the in-process run"
+    );
+    assert_clean(&prefix, &run);
+}
