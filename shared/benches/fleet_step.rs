@@ -5,7 +5,7 @@
 //! integration), fast O(n) form against the literal pairwise O(n²) form.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use formation::control::{pairwise, Gains, KChi, Saturation};
+use formation::control::{pairwise, Gains};
 use formation::kinematics::{Limits, Pose};
 use formation::reference::{Direction, ReferenceSpec};
 use formation::sim::{FleetModel, PlantState};
@@ -29,16 +29,7 @@ fn model(n: usize) -> FleetModel {
         .collect();
     FleetModel {
         trajectories,
-        gains: Gains {
-            c_chi: 10.0,
-            c_theta: 1.0,
-            c_gamma: 10.0,
-            k: 10.0,
-            l: 2.0,
-            k_chi: KChi::VmaxMinusVr { margin: 0.0 },
-            k_theta: 0.4,
-            saturation: Saturation::Tanh,
-        },
+        gains: Gains::paper(),
         limits: Limits {
             v_max: 0.1,
             w_max: 1.7,

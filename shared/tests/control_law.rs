@@ -1,22 +1,13 @@
 //! The law (24)-(26) against its own proof: Theorem 1's identities and Lyapunov decrease.
 
-use formation::control::{lyapunov, pairwise, FleetErrors, Gains, KChi, Saturation};
+use formation::control::{lyapunov, pairwise, FleetErrors, Gains};
 use formation::kinematics::{Command, Limits, Pose};
 use formation::reference::{RefSample, Trajectory};
 use formation::sim::{run_in_process, FleetModel, PlantState};
 use proptest::prelude::*;
 
 fn paper_gains() -> Gains {
-    Gains {
-        c_chi: 10.0,
-        c_theta: 1.0,
-        c_gamma: 10.0,
-        k: 10.0,
-        l: 2.0,
-        k_chi: KChi::VmaxMinusVr { margin: 0.0 },
-        k_theta: 0.4,
-        saturation: Saturation::Tanh,
-    }
+    Gains::paper()
 }
 
 const LIMITS: Limits = Limits {

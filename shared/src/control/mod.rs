@@ -56,3 +56,20 @@ pub struct Gains {
     #[serde(default)]
     pub saturation: Saturation,
 }
+
+impl Gains {
+    /// The gains of the paper's experiment (Section V): c_χ = c_γ = k = 10, c_θ = 1,
+    /// k_χ = v_max − v_r(t), k_θ = 0.4, l = 2, φ = r·tanh.
+    pub fn paper() -> Self {
+        Self {
+            c_chi: 10.0,
+            c_theta: 1.0,
+            c_gamma: 10.0,
+            k: 10.0,
+            l: 2.0,
+            k_chi: KChi::VmaxMinusVr { margin: 0.0 },
+            k_theta: 0.4,
+            saturation: Saturation::Tanh,
+        }
+    }
+}
