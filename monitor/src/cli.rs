@@ -77,7 +77,7 @@ pub struct WatchArgs {
     /// Scenario file the fleet runs: the references come from it (its hash must match).
     #[arg(long, value_name = "FILE")]
     pub scenario: PathBuf,
-    /// Fleet run name [default: the scenario's name].
+    /// Fleet run name [default: the only fleet running under the prefix].
     #[arg(long, value_name = "NAME")]
     pub run: Option<String>,
     /// Refreshes per second, in (0, 100].

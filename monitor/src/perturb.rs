@@ -168,8 +168,7 @@ pub fn run(request: Request, target: &Target) -> Result<Applied, MonitorError> {
     let sent_ns = monotonic_ns();
     ports.perturb(msg)?;
     tracing::info!(
-        "sent {:?} for robot {} to fleet {run:?}",
-        msg.kind(),
+        "sent the request for robot {} to fleet {run:?}",
         request.agent
     );
     let end = Instant::now() + target.timeout;

@@ -25,7 +25,7 @@ const WINDOW: Duration = Duration::from_secs(1);
 pub struct WatchOptions {
     /// The scenario the fleet runs.
     pub scenario: PathBuf,
-    /// Run name; `None`: the scenario's name.
+    /// Run name; `None`: the only fleet running under the prefix.
     pub run: Option<String>,
     /// Refreshes per second.
     pub hz: f64,
@@ -186,7 +186,8 @@ pub fn watch(opts: &WatchOptions) -> Result<WatchEnd, MonitorError> {
     let hz = check_hz(opts.hz)?;
     let loaded = app::load(&opts.scenario)?;
     let scenario = &loaded.scenario;
-    let run = opts.run.clone().unwrap_or_else(|| scenario.name.clone());
+    // launch.sh names every run uniquely, so the scenario's name rarely is the run's.
+    let run = crate::fleet::pick_run(&opts.prefix, opts.run.as_deref())?;
     let n = scenario.n();
     let spec = FleetSpec {
         prefix: opts.prefix.clone(),
