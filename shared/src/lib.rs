@@ -15,6 +15,7 @@ pub mod msg;
 pub mod record;
 pub mod reference;
 pub mod scenario;
+pub mod sched;
 pub mod sim;
 pub mod stats;
 pub mod validate;
