@@ -38,6 +38,20 @@ pub struct Cli {
     /// Seconds to wait for the first poses (the plant may start after the agents).
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     pub start_timeout: f64,
+
+    /// Busy-poll for new samples instead of sleeping until notified: lower latency, but one
+    /// whole CPU for this process. For benchmarks with a core per process.
+    #[arg(long)]
+    pub spin: bool,
+
+    /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
+    #[arg(long, value_name = "C")]
+    pub pin_cpu: Option<usize>,
+
+    /// Run with SCHED_FIFO at priority P (1..=99; needs CAP_SYS_NICE); falls back to the
+    /// normal scheduler with a warning.
+    #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt_priority: Option<i32>,
 }
 
 fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
@@ -73,8 +87,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         n: u32::try_from(n).context("fleet size")?,
         scenario_hash: loaded.scenario.hash(),
     };
+    formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
+    ports.set_spin(cli.spin);
     tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);
 
     let model = &loaded.model;

@@ -66,4 +66,18 @@ pub struct Cli {
     /// iceoryx2 resource prefix isolating this fleet [env: FORMATION_PREFIX, default: formation_].
     #[arg(long, value_name = "PREFIX")]
     pub prefix: Option<String>,
+
+    /// Busy-poll for new samples instead of sleeping until notified: lower latency, but one
+    /// whole CPU for this process. For benchmarks with a core per process.
+    #[arg(long)]
+    pub spin: bool,
+
+    /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
+    #[arg(long, value_name = "C")]
+    pub pin_cpu: Option<usize>,
+
+    /// Run with SCHED_FIFO at priority P (1..=99; needs CAP_SYS_NICE); falls back to the
+    /// normal scheduler with a warning.
+    #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt_priority: Option<i32>,
 }

@@ -34,6 +34,8 @@ pub struct FleetOptions {
     pub max_perturb: (f64, f64),
     /// Where to write the run's [`LoopStats`] as JSON.
     pub stats_json: Option<PathBuf>,
+    /// Busy-poll for commands instead of sleeping (see [`PlantPorts::set_spin`]).
+    pub spin: bool,
 }
 
 /// Per-robot bookkeeping of late controllers.
@@ -117,6 +119,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let steps = scenario.steps();
     let mut ports = PlantPorts::create(&opts.spec)
         .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
+    ports.set_spin(opts.spin);
     let cleaned = ports.dead_node_cleanup();
     if cleaned.removed > 0 || cleaned.failed > 0 {
         tracing::info!(

@@ -69,6 +69,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         lockstep_timeout: Duration::from_secs(5),
         max_perturb: (1.0, std::f64::consts::PI),
         stats_json: cli.stats_json.clone(),
+        spin: cli.spin,
     };
+    formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     formation_plant::fleet::run(loaded, opts)
 }

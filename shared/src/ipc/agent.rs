@@ -30,6 +30,7 @@ pub struct AgentPorts {
     last_k: Option<u64>,
     stats: RejectStats,
     wakeups: u64,
+    spin: bool,
 }
 
 impl AgentPorts {
@@ -83,7 +84,16 @@ impl AgentPorts {
             last_k: None,
             stats: RejectStats::default(),
             wakeups: 0,
+            spin: false,
         })
+    }
+
+    /// Busy-polls the poses buffer instead of sleeping in the listener (`formation-agent
+    /// --spin`). Costs a whole CPU per agent; removes the wake-up (a context switch, in a VM
+    /// often an idle-vCPU wake) from the plant → agent hop. The plant still notifies, so the
+    /// two modes interoperate.
+    pub fn set_spin(&mut self, spin: bool) {
+        self.spin = spin;
     }
 
     /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
@@ -98,6 +108,9 @@ impl AgentPorts {
         timeout: Option<Duration>,
     ) -> Result<Option<&PosesFrame>, IpcError> {
         let end = timeout.map(|t| Instant::now() + t);
+        if self.spin {
+            return self.spin_poses(end);
+        }
         loop {
             self.poses_listener
                 .try_wait(|_| {})
@@ -114,6 +127,33 @@ impl AgentPorts {
             };
             res.map_err(|e| wait_err(&self.poses_event_name, e))?;
             self.wakeups += 1;
+        }
+    }
+
+    fn spin_poses(&mut self, end: Option<Instant>) -> Result<Option<&PosesFrame>, IpcError> {
+        let mut polls: u32 = 0;
+        loop {
+            if self.drain_newest()? {
+                // Clears the notification, so the plant's next notify is a real `sendto` only
+                // when someone sleeps; pending datagrams would otherwise pile up.
+                self.poses_listener
+                    .try_wait(|_| {})
+                    .map_err(|e| wait_err(&self.poses_event_name, e))?;
+                return Ok(Some(&self.frame));
+            }
+            polls = polls.wrapping_add(1);
+            // Clock and signal checks are syscalls (or vDSO calls); do them rarely.
+            if polls % 4096 == 0 {
+                if end.is_some_and(|end| Instant::now() >= end) {
+                    return Ok(None);
+                }
+                if self.node.wait(Duration::ZERO).is_err() {
+                    return Err(IpcError::Interrupted {
+                        service: self.poses_event_name.clone(),
+                    });
+                }
+            }
+            std::hint::spin_loop();
         }
     }
 

@@ -87,6 +87,7 @@ pub struct PlantPorts {
     stats: RejectStats,
     wakeups: u64,
     cleanup: DeadNodeCleanup,
+    spin: bool,
 }
 
 impl PlantPorts {
@@ -171,7 +172,15 @@ impl PlantPorts {
             stats: RejectStats::default(),
             wakeups: 0,
             cleanup,
+            spin: false,
         })
+    }
+
+    /// Busy-polls the command buffer instead of sleeping in the listener (`formation-plant
+    /// --spin`): one CPU for the plant, no wake-up on the agent → plant hop. Agents still
+    /// notify, so blocking and spinning processes interoperate.
+    pub fn set_spin(&mut self, spin: bool) {
+        self.spin = spin;
     }
 
     /// Number of agents that are ready: they subscribe to poses and have a command notifier.
@@ -261,6 +270,9 @@ impl PlantPorts {
     /// every sleep, and agents send before they notify, so a notify that raced the drain only
     /// causes one extra, harmless wake-up, never a lost command.
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
+        if self.spin {
+            return self.spin_commands(deadline);
+        }
         loop {
             self.drain_commands()?;
             if self.set.is_complete() {
@@ -281,6 +293,32 @@ impl PlantPorts {
             self.wakeups += 1;
         }
         Ok(&self.set)
+    }
+
+    fn spin_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
+        let mut polls: u32 = 0;
+        loop {
+            self.drain_commands()?;
+            if self.set.is_complete() {
+                // Keeps the notification state idle (see `AgentPorts::set_spin`).
+                self.cmd_listener
+                    .try_wait(|_| {})
+                    .map_err(|e| wait_err(&self.names.commands_event, e))?;
+                return Ok(&self.set);
+            }
+            polls = polls.wrapping_add(1);
+            // The deadline is checked often (a vDSO clock read) so a real-time step ends on
+            // time; the signal check is a syscall, so it is rare.
+            if polls % 64 == 0 && deadline.is_some_and(|d| Instant::now() >= d) {
+                return Ok(&self.set);
+            }
+            if polls % 16384 == 0 && self.node.wait(Duration::ZERO).is_err() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.commands_event.clone(),
+                });
+            }
+            std::hint::spin_loop();
+        }
     }
 
     /// The commands collected so far for the current step.
