@@ -248,6 +248,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             }
             Err(e) => return Err(e).context("collecting commands"),
         };
+        let t_done = formation::msg::monotonic_ns();
         if opts.lockstep && !set.is_complete() {
             let missing: Vec<String> = set.missing().map(|i| (i + 1).to_string()).collect();
             bail!(
@@ -319,6 +320,11 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     | if r.stopped { FLAG_STOPPED } else { 0 },
                 ..*entry
             };
+        }
+        // A step that missed commands took at least until the plant gave up on them;
+        // recording only the last arrival would make a mostly-missed run look fast.
+        if !set.is_complete() {
+            latest = latest.max(t_done);
         }
         let loop_latency = latest - t_pub;
         stats.loop_latency.record(loop_latency);
