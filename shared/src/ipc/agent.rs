@@ -143,7 +143,7 @@ impl AgentPorts {
             }
             polls = polls.wrapping_add(1);
             // Clock and signal checks are syscalls (or vDSO calls); do them rarely.
-            if polls % 4096 == 0 {
+            if polls.is_multiple_of(4096) {
                 if end.is_some_and(|end| Instant::now() >= end) {
                     return Ok(None);
                 }

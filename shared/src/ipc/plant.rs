@@ -309,10 +309,10 @@ impl PlantPorts {
             polls = polls.wrapping_add(1);
             // The deadline is checked often (a vDSO clock read) so a real-time step ends on
             // time; the signal check is a syscall, so it is rare.
-            if polls % 64 == 0 && deadline.is_some_and(|d| Instant::now() >= d) {
+            if polls.is_multiple_of(64) && deadline.is_some_and(|d| Instant::now() >= d) {
                 return Ok(&self.set);
             }
-            if polls % 16384 == 0 && self.node.wait(Duration::ZERO).is_err() {
+            if polls.is_multiple_of(16384) && self.node.wait(Duration::ZERO).is_err() {
                 return Err(IpcError::Interrupted {
                     service: self.names.commands_event.clone(),
                 });

@@ -1,0 +1,470 @@
+//! `formation-bench`: loop latency of the real fleet against the transport's own limit (bare
+//! iceoryx2), blocking Unix sockets and the in-process step. See `formation-bench --help`.
+
+mod iox;
+mod machine;
+mod procs;
+mod report;
+mod roles;
+mod scen;
+mod uds;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand};
+use formation::stats::LoopStats;
+
+use crate::machine::Machine;
+use crate::procs::Children;
+use crate::report::Row;
+
+/// Measures the fleet's loop latency (poses of step k published → the plant holds all n
+/// commands of step k) with the real `formation-plant` and `formation-agent` binaries, and the
+/// same loop as a bare iceoryx2 round trip, over blocking Unix domain sockets, and in one
+/// process, for several fleet sizes, in lockstep and in real time, blocking and spinning.
+///
+/// Prints one table row per config (percentiles from HDR histograms, deadline misses, CPU time
+/// per step summed over all processes from getrusage(RUSAGE_CHILDREN), steps/s, the ratio to
+/// bare iceoryx2 and socket/fleet) under a header naming the machine, then the goals.
+/// Numbers are only as quiet as the machine: the load average is printed with them.
+#[derive(Debug, Parser)]
+#[command(name = "formation-bench", version)]
+struct Cli {
+    #[command(subcommand)]
+    role: Option<RoleCmd>,
+
+    /// A few hundred steps per config, n = 1 and 4 (plus n = 16 in lockstep): a smoke test.
+    #[arg(long)]
+    quick: bool,
+
+    /// Print the report as JSON (machine, rows, goals) instead of the table.
+    #[arg(long)]
+    json: bool,
+
+    /// Also write the table to FILE.
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+
+    /// Directory of formation-plant and formation-agent [default: this executable's].
+    #[arg(long, value_name = "DIR")]
+    bin_dir: Option<PathBuf>,
+
+    /// Fleet sizes.
+    #[arg(long, value_name = "N,...", value_delimiter = ',', default_values_t = [1usize, 4, 16, 64])]
+    ns: Vec<usize>,
+
+    /// Real-time tick rates, Hz.
+    #[arg(long, value_name = "HZ,...", value_delimiter = ',', default_values_t = [100.0, 1000.0])]
+    rates: Vec<f64>,
+
+    /// Seconds of the two goal configs (n = 4 at 1 kHz, n = 64 at 100 Hz).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    goal_seconds: f64,
+
+    /// Seconds of every other real-time config.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    other_seconds: f64,
+
+    /// Steps of each lockstep config (the paper-ellipse has 6000).
+    #[arg(long, value_name = "N", default_value_t = 6000)]
+    lockstep_steps: u64,
+
+    /// Skip the spin rows (busy-polling: `--spin` on plant, agents and the bare loop).
+    #[arg(long)]
+    no_spin: bool,
+
+    /// Fleet sizes that also run spinning; beyond the core count a spinner only steals the
+    /// CPU its peer needs.
+    #[arg(long, value_name = "N,...", value_delimiter = ',', default_values_t = [1usize, 4])]
+    spin_ns: Vec<usize>,
+
+    /// Pin processes to CPUs round-robin (plant/driver on CPU 0, agent i on CPU (1 + i) mod
+    /// cores).
+    #[arg(long)]
+    pin: bool,
+
+    /// Pass `--rt-priority P` (SCHED_FIFO) to the plant and the agents.
+    #[arg(long, value_name = "P")]
+    rt_priority: Option<i32>,
+
+    /// Only run configs whose label contains this text (e.g. "fleet realtime").
+    #[arg(long, value_name = "TEXT")]
+    only: Option<String>,
+}
+
+#[derive(Debug, Subcommand)]
+enum RoleCmd {
+    /// Internal: a baseline process started by the bench itself.
+    #[command(hide = true)]
+    Role {
+        #[command(subcommand)]
+        role: roles::Role,
+    },
+}
+
+fn main() {
+    formation::app::init_logging();
+    let cli = Cli::parse();
+    let result = match &cli.role {
+        Some(RoleCmd::Role { role }) => roles::run(role),
+        None => bench(&cli),
+    };
+    if let Err(e) = result {
+        eprintln!("formation-bench: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Transport {
+    Fleet,
+    BareIox,
+    Uds,
+    InProcess,
+}
+
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Transport::Fleet => "fleet",
+            Transport::BareIox => "bare-iox2",
+            Transport::Uds => "uds",
+            Transport::InProcess => "in-process",
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Config {
+    transport: Transport,
+    n: usize,
+    /// None: lockstep.
+    rate_hz: Option<f64>,
+    steps: u64,
+    spin: bool,
+}
+
+impl Config {
+    fn label(&self) -> String {
+        format!(
+            "{} {} {} n={}",
+            self.transport.name(),
+            self.rate_hz
+                .map_or_else(|| "lockstep".into(), |r| format!("realtime {r} Hz")),
+            if self.spin { "spin" } else { "block" },
+            self.n
+        )
+    }
+}
+
+fn configs(cli: &Cli) -> Vec<Config> {
+    let mut v = Vec::new();
+    let lockstep_steps = if cli.quick { 300 } else { cli.lockstep_steps };
+    let mut lock_ns = if cli.quick {
+        vec![1, 4, 16]
+    } else {
+        cli.ns.clone()
+    };
+    lock_ns.dedup();
+    let rt_ns: Vec<usize> = if cli.quick {
+        vec![1, 4]
+    } else {
+        cli.ns.clone()
+    };
+    let c = |transport, n, rate_hz, steps, spin| Config {
+        transport,
+        n,
+        rate_hz,
+        steps,
+        spin,
+    };
+    for &n in &lock_ns {
+        for t in [
+            Transport::InProcess,
+            Transport::Fleet,
+            Transport::BareIox,
+            Transport::Uds,
+        ] {
+            v.push(c(t, n, None, lockstep_steps, false));
+        }
+    }
+    let spin_ns: Vec<usize> = if cli.no_spin {
+        vec![]
+    } else if cli.quick {
+        vec![1]
+    } else {
+        cli.spin_ns.clone()
+    };
+    for &n in &spin_ns {
+        for t in [Transport::Fleet, Transport::BareIox] {
+            v.push(c(t, n, None, lockstep_steps, true));
+        }
+    }
+    for &rate in &cli.rates {
+        for &n in &rt_ns {
+            let goal = (n == 4 && rate == 1000.0) || (n == 64 && rate == 100.0);
+            let seconds = if cli.quick {
+                (300.0 / rate).max(0.2)
+            } else if goal {
+                cli.goal_seconds
+            } else {
+                cli.other_seconds
+            };
+            let steps = (seconds * rate).round() as u64;
+            for t in [Transport::Fleet, Transport::BareIox, Transport::Uds] {
+                v.push(c(t, n, Some(rate), steps, false));
+            }
+            if spin_ns.contains(&n) && rate == 1000.0 {
+                for t in [Transport::Fleet, Transport::BareIox] {
+                    v.push(c(t, n, Some(rate), steps, true));
+                }
+            }
+        }
+    }
+    if let Some(only) = &cli.only {
+        v.retain(|c| c.label().contains(only.as_str()));
+    }
+    v
+}
+
+struct Env {
+    bin_dir: PathBuf,
+    self_exe: PathBuf,
+    tmp: PathBuf,
+    cpus: usize,
+    pin: bool,
+    rt_priority: Option<i32>,
+    quick: bool,
+}
+
+/// Removes the bench's scratch directory on every exit path.
+struct TmpDir(PathBuf);
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn bench(cli: &Cli) -> anyhow::Result<()> {
+    let self_exe = std::env::current_exe().context("locating formation-bench")?;
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => self_exe
+            .parent()
+            .context("formation-bench has no parent directory")?
+            .to_owned(),
+    };
+    for b in ["formation-plant", "formation-agent"] {
+        if !bin_dir.join(b).is_file() {
+            bail!(
+                "{} not found in {} (build with `cargo build --release --bins` or pass --bin-dir)",
+                b,
+                bin_dir.display()
+            );
+        }
+    }
+    if cli.ns.iter().any(|&n| n == 0 || n > 256) {
+        bail!("--ns: fleet sizes must be 1..=256");
+    }
+    if cli.rates.iter().any(|&r| !(r > 0.0 && r <= 100_000.0)) {
+        bail!("--rates: rates must be in (0, 100000] Hz");
+    }
+    let tmp = std::env::temp_dir().join(format!("formation-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let _tmp_guard = TmpDir(tmp.clone());
+    let mut machine = Machine::probe();
+    let env = Env {
+        bin_dir,
+        self_exe,
+        tmp,
+        cpus: machine.cpus,
+        pin: cli.pin,
+        rt_priority: cli.rt_priority,
+        quick: cli.quick,
+    };
+    let configs = configs(cli);
+    let mut rows = Vec::new();
+    let mut failed = Vec::new();
+    for (idx, cfg) in configs.iter().enumerate() {
+        tracing::info!("[{}/{}] {}", idx + 1, configs.len(), cfg.label());
+        match run_config(&env, idx, cfg) {
+            Ok(row) => rows.push(row),
+            Err(e) => {
+                tracing::error!("{} failed: {e:#}", cfg.label());
+                failed.push(cfg.label());
+            }
+        }
+    }
+    machine.load_end = machine::load1();
+    report::add_ratios(&mut rows);
+    let goals = report::goals(&rows);
+    let table = report::table(&machine, &rows, &goals);
+    if let Some(out) = &cli.out {
+        std::fs::write(out, &table).with_context(|| format!("writing {}", out.display()))?;
+    }
+    if cli.json {
+        let doc = serde_json::json!({ "machine": machine, "rows": rows, "goals": goals });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&doc).context("encoding the report")?
+        );
+    } else {
+        println!("{table}");
+    }
+    if !failed.is_empty() {
+        bail!("{} config(s) failed: {}", failed.len(), failed.join("; "));
+    }
+    Ok(())
+}
+
+fn scenario_for(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<PathBuf> {
+    let name = format!("cfg{idx}");
+    let text = match cfg.rate_hz {
+        // The paper's experiment itself when it is the config asked for.
+        None if cfg.n == 4 && cfg.steps == 6000 && !env.quick => scen::PAPER_ELLIPSE.to_owned(),
+        None => scen::ring(cfg.n, 0.01, cfg.steps as f64 * 0.01),
+        // The simulated period follows the tick rate, so simulated time keeps pace.
+        Some(rate) => scen::ring(cfg.n, 1.0 / rate, cfg.steps as f64 / rate),
+    };
+    scen::write(&env.tmp, &name, &text)
+}
+
+fn child(bin: &Path) -> Command {
+    let mut c = Command::new(bin);
+    // Children log warnings only: their info lines are not what the bench measures.
+    c.env("FORMATION_LOG", "warn")
+        .env("IOX2_LOG_LEVEL", "Error");
+    c
+}
+
+fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
+    let prefix = format!("fbench{}_{idx}_", std::process::id());
+    let stats = env.tmp.join(format!("cfg{idx}.json"));
+    let log = |who: &str| env.tmp.join(format!("cfg{idx}-{who}.log"));
+    let pin = |i: usize| env.pin.then_some(i % env.cpus);
+    let expected = cfg.steps as f64 / cfg.rate_hz.unwrap_or(1000.0);
+    let timeout = Duration::from_secs_f64(expected * 3.0 + 120.0);
+
+    let cpu0 = procs::children_cpu_us();
+    let mut kids = Children::default();
+    match cfg.transport {
+        Transport::Fleet => {
+            let scenario = scenario_for(env, idx, cfg)?;
+            let run = format!("bench{idx}");
+            let common = |c: &mut Command| {
+                c.arg("--scenario")
+                    .arg(&scenario)
+                    .args(["--run", &run, "--prefix", &prefix]);
+                if cfg.spin {
+                    c.arg("--spin");
+                }
+                if let Some(p) = env.rt_priority {
+                    c.args(["--rt-priority", &p.to_string()]);
+                }
+            };
+            for i in 0..cfg.n {
+                let mut c = child(&env.bin_dir.join("formation-agent"));
+                common(&mut c);
+                c.args(["--id", &(i + 1).to_string()]);
+                if let Some(cpu) = pin(1 + i) {
+                    c.args(["--pin-cpu", &cpu.to_string()]);
+                }
+                kids.spawn(&format!("agent {}", i + 1), c, &log(&format!("agent{i}")))?;
+            }
+            let mut c = child(&env.bin_dir.join("formation-plant"));
+            common(&mut c);
+            c.arg("--stats-json").arg(&stats);
+            c.args(["--connect-timeout", "120"]);
+            match cfg.rate_hz {
+                None => c.arg("--lockstep"),
+                Some(r) => c.args(["--rate-hz", &r.to_string()]),
+            };
+            if let Some(cpu) = pin(0) {
+                c.args(["--pin-cpu", &cpu.to_string()]);
+            }
+            kids.spawn("plant", c, &log("plant"))?;
+        }
+        Transport::BareIox | Transport::Uds => {
+            let (driver, echo, addr) = if cfg.transport == Transport::BareIox {
+                ("iox-driver", "iox-echo", prefix.clone())
+            } else {
+                let sock = env.tmp.join(format!("cfg{idx}.sock"));
+                ("uds-driver", "uds-echo", sock.display().to_string())
+            };
+            let mut c = child(&env.self_exe);
+            c.args(["role", driver, "--n", &cfg.n.to_string()])
+                .args(["--steps", &cfg.steps.to_string(), "--prefix", &addr])
+                .arg("--stats-json")
+                .arg(&stats);
+            if let Some(r) = cfg.rate_hz {
+                c.args(["--rate-hz", &r.to_string()]);
+            }
+            if cfg.spin {
+                c.arg("--spin");
+            }
+            if let Some(cpu) = pin(0) {
+                c.args(["--pin-cpu", &cpu.to_string()]);
+            }
+            // The driver first: the socket loop's echoes connect to its listening socket.
+            kids.spawn("driver", c, &log("driver"))?;
+            for i in 0..cfg.n {
+                let mut c = child(&env.self_exe);
+                c.args([
+                    "role",
+                    echo,
+                    "--n",
+                    &cfg.n.to_string(),
+                    "--id",
+                    &i.to_string(),
+                ])
+                .args([
+                    "--total-steps",
+                    &cfg.steps.to_string(),
+                    "--prefix",
+                    &addr,
+                ]);
+                if cfg.spin {
+                    c.arg("--spin");
+                }
+                if let Some(cpu) = pin(1 + i) {
+                    c.args(["--pin-cpu", &cpu.to_string()]);
+                }
+                kids.spawn(&format!("echo {i}"), c, &log(&format!("echo{i}")))?;
+            }
+        }
+        Transport::InProcess => {
+            let scenario = scenario_for(env, idx, cfg)?;
+            let mut c = child(&env.self_exe);
+            c.args(["role", "in-process", "--scenario"])
+                .arg(&scenario)
+                .arg("--stats-json")
+                .arg(&stats);
+            kids.spawn("in-process", c, &log("inproc"))?;
+        }
+    }
+    let waited = kids.wait_all(timeout);
+    drop(kids);
+    let cpu = procs::children_cpu_us() - cpu0;
+    procs::remove_iceoryx2_leftovers(&prefix);
+    waited?;
+    let text =
+        std::fs::read_to_string(&stats).with_context(|| format!("reading {}", stats.display()))?;
+    let s: LoopStats =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
+    let hops = matches!(cfg.transport, Transport::Fleet | Transport::BareIox);
+    let row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, hops);
+    tracing::info!(
+        "  p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} misses, {:.0} steps/s, {:.1} CPU µs/step",
+        row.latency_us.p50,
+        row.latency_us.p99,
+        row.latency_us.max,
+        row.misses,
+        row.steps_per_s,
+        row.cpu_us_per_step
+    );
+    Ok(row)
+}

@@ -1,0 +1,247 @@
+//! Rows, ratios, goals and the table.
+
+use std::fmt::Write as _;
+
+use formation::stats::{LoopStats, Percentiles};
+use serde::Serialize;
+
+use crate::machine::Machine;
+
+/// One measured config.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// "fleet", "bare-iox2", "uds" or "in-process".
+    pub transport: String,
+    /// "lockstep" or "realtime".
+    pub mode: String,
+    /// "block" (sleep until notified) or "spin" (busy-poll).
+    pub wait: String,
+    /// Robots (echoes).
+    pub n: usize,
+    /// Wall-clock rate in real time.
+    pub rate_hz: Option<f64>,
+    /// Timed steps.
+    pub steps: u64,
+    /// Loop latency, µs.
+    pub latency_us: Percentiles,
+    /// Deadline misses summed over robots (real time only; 0 in lockstep).
+    pub misses: u64,
+    /// CPU time of all processes of the config (user + system) per step, µs.
+    pub cpu_us_per_step: f64,
+    /// Steps per second of wall time.
+    pub steps_per_s: f64,
+    /// Wake-ups of the plant's (driver's) command wait per step.
+    pub plant_wakeups_per_step: f64,
+    /// Hops (fleet and bare iceoryx2): poses published → agent awake, compute, return; µs.
+    pub hops_us: Option<[Percentiles; 3]>,
+    /// This row's p50 ÷ the bare iceoryx2 p50 of the same n, mode, rate and wait.
+    pub vs_bare: Option<f64>,
+    /// The socket loop's p50 of the same n, mode and rate ÷ this row's p50 (fleet rows).
+    pub socket_over_fleet: Option<f64>,
+}
+
+impl Row {
+    /// A row from a driver's or the plant's statistics.
+    pub fn new(transport: &str, spin: bool, s: &LoopStats, cpu_us: f64, hops: bool) -> Self {
+        let steps = s.steps.max(1);
+        Self {
+            transport: transport.into(),
+            mode: s.mode.clone(),
+            wait: if spin { "spin" } else { "block" }.into(),
+            n: s.n,
+            rate_hz: s.rate_hz.map(f64::round),
+            steps: s.steps,
+            latency_us: s.loop_latency_us,
+            misses: s.misses.iter().sum(),
+            cpu_us_per_step: cpu_us / steps as f64,
+            steps_per_s: s.steps_per_s,
+            plant_wakeups_per_step: s.plant_wakeups as f64 / steps as f64,
+            hops_us: hops.then_some([s.hop_wake_us, s.hop_compute_us, s.hop_return_us]),
+            vs_bare: None,
+            socket_over_fleet: None,
+        }
+    }
+
+    fn same_loop(&self, o: &Row) -> bool {
+        self.n == o.n && self.mode == o.mode && self.rate_hz == o.rate_hz
+    }
+}
+
+/// Fills in the ratios.
+pub fn add_ratios(rows: &mut [Row]) {
+    let snapshot = rows.to_vec();
+    for r in rows.iter_mut() {
+        if r.transport == "fleet" || r.transport == "bare-iox2" {
+            r.vs_bare = snapshot
+                .iter()
+                .find(|b| b.transport == "bare-iox2" && b.same_loop(r) && b.wait == r.wait)
+                .map(|b| r.latency_us.p50 / b.latency_us.p50);
+        }
+        if r.transport == "fleet" && r.wait == "block" {
+            r.socket_over_fleet = snapshot
+                .iter()
+                .find(|u| u.transport == "uds" && u.same_loop(r))
+                .map(|u| u.latency_us.p50 / r.latency_us.p50);
+        }
+    }
+}
+
+/// One goal of the issue, judged from the rows.
+#[derive(Clone, Debug, Serialize)]
+pub struct Goal {
+    /// The goal.
+    pub goal: String,
+    /// Met, missed, or not measured in this run.
+    pub verdict: String,
+    /// The figures it was judged on.
+    pub measured: String,
+}
+
+fn find<'a>(rows: &'a [Row], t: &str, mode: &str, n: usize, rate: Option<f64>) -> Option<&'a Row> {
+    rows.iter().find(|r| {
+        r.transport == t && r.mode == mode && r.n == n && r.rate_hz == rate && r.wait == "block"
+    })
+}
+
+fn verdict(ok: bool) -> String {
+    if ok { "met" } else { "MISSED" }.into()
+}
+
+/// The issue's goals.
+pub fn goals(rows: &[Row]) -> Vec<Goal> {
+    let mut g = Vec::new();
+    let none = |goal: &str| Goal {
+        goal: goal.into(),
+        verdict: "not measured".into(),
+        measured: "-".into(),
+    };
+    let goal = "n = 4 at 1 kHz: 0 misses in 60 s, p99 < 250 µs";
+    g.push(match find(rows, "fleet", "realtime", 4, Some(1000.0)) {
+        Some(r) => Goal {
+            goal: goal.into(),
+            verdict: verdict(r.misses == 0 && r.latency_us.p99 < 250.0 && r.steps >= 60_000),
+            measured: format!(
+                "{} misses in {} steps ({:.0} s), p99 {:.1} µs",
+                r.misses,
+                r.steps,
+                r.steps as f64 / 1000.0,
+                r.latency_us.p99
+            ),
+        },
+        None => none(goal),
+    });
+    let goal = "n = 64 at 100 Hz: 0 misses in 60 s";
+    g.push(match find(rows, "fleet", "realtime", 64, Some(100.0)) {
+        Some(r) => Goal {
+            goal: goal.into(),
+            verdict: verdict(r.misses == 0 && r.steps >= 6_000),
+            measured: format!(
+                "{} misses in {} steps, p99 {:.1} µs",
+                r.misses, r.steps, r.latency_us.p99
+            ),
+        },
+        None => none(goal),
+    });
+    for r in rows
+        .iter()
+        .filter(|r| r.transport == "fleet" && r.mode == "lockstep" && r.wait == "block")
+    {
+        if let Some(v) = r.vs_bare {
+            g.push(Goal {
+                goal: format!(
+                    "n = {}: fleet p50 ≤ 1.5 × bare iceoryx2 p50 (lockstep)",
+                    r.n
+                ),
+                verdict: verdict(v <= 1.5),
+                measured: format!("{v:.2}×"),
+            });
+        }
+        if let Some(v) = r.socket_over_fleet {
+            g.push(Goal {
+                goal: format!(
+                    "n = {}: fleet faster than the socket loop (lockstep p50)",
+                    r.n
+                ),
+                verdict: verdict(v > 1.0),
+                measured: format!("socket/fleet {v:.2}×"),
+            });
+        }
+    }
+    for n in [4, 64] {
+        if let Some(r) = find(rows, "fleet", "lockstep", n, None) {
+            g.push(Goal {
+                goal: format!("lockstep steps/s, n = {n}"),
+                verdict: "reported".into(),
+                measured: format!("{:.0} steps/s", r.steps_per_s),
+            });
+        }
+    }
+    g
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{v:.prec$}"))
+}
+
+/// The human-readable report.
+pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
+    let mut s = machine.header();
+    s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n\n");
+    let _ = writeln!(
+        s,
+        "| transport  | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | socket/fleet |"
+    );
+    let _ = writeln!(
+        s,
+        "|------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------------:|"
+    );
+    for r in rows {
+        let p = &r.latency_us;
+        let _ = writeln!(
+            s,
+            "| {:<10} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>12} |",
+            r.transport,
+            r.mode,
+            r.wait,
+            r.n,
+            opt(r.rate_hz, 0),
+            r.steps,
+            p.p50,
+            p.p90,
+            p.p99,
+            p.p999,
+            p.max,
+            r.misses,
+            r.cpu_us_per_step,
+            r.steps_per_s,
+            r.plant_wakeups_per_step,
+            opt(r.vs_bare, 2),
+            opt(r.socket_over_fleet, 2),
+        );
+    }
+    s.push_str("\nhops (p50 / p99 µs): wake = poses published → agent awake; compute = awake → command published; return = published → taken by the plant\n");
+    for r in rows.iter().filter(|r| r.hops_us.is_some()) {
+        if let Some([w, c, ret]) = &r.hops_us {
+            let _ = writeln!(
+                s,
+                "  {:<10} {:<8} {:<5} n={:<2} rate={:<5}  wake {:>7.1} / {:>7.1}   compute {:>7.1} / {:>7.1}   return {:>7.1} / {:>7.1}",
+                r.transport,
+                r.mode,
+                r.wait,
+                r.n,
+                opt(r.rate_hz, 0),
+                w.p50,
+                w.p99,
+                c.p50,
+                c.p99,
+                ret.p50,
+                ret.p99
+            );
+        }
+    }
+    s.push_str("\ngoals:\n");
+    for g in goals {
+        let _ = writeln!(s, "  [{}] {} — {}", g.verdict, g.goal, g.measured);
+    }
+    s
+}

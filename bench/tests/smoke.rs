@@ -1,0 +1,114 @@
+//! Runs `formation-bench --quick --json` against the release binaries and checks that every
+//! config produced a row with finite numbers. No wall-clock figure is asserted: CI machines
+//! are as noisy as they come.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn release_dir() -> PathBuf {
+    // The bench binary Cargo built for this test lives next to formation-plant and
+    // formation-agent when the workspace was built with `--release`.
+    PathBuf::from(env!("CARGO_BIN_EXE_formation-bench"))
+        .parent()
+        .expect("bin dir")
+        .to_owned()
+}
+
+fn numbers_are_finite(v: &serde_json::Value, path: &str) {
+    match v {
+        serde_json::Value::Number(n) => {
+            let f = n.as_f64().expect("number");
+            assert!(f.is_finite(), "{path} = {f}");
+        }
+        serde_json::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                numbers_are_finite(x, &format!("{path}[{i}]"));
+            }
+        }
+        serde_json::Value::Object(o) => {
+            for (k, x) in o {
+                numbers_are_finite(x, &format!("{path}.{k}"));
+            }
+        }
+        _ => {}
+    }
+}
+
+#[test]
+fn quick_run_has_every_row_and_no_nan() {
+    let dir = release_dir();
+    if !dir.join("formation-plant").is_file() || !dir.join("formation-agent").is_file() {
+        // `cargo test -p formation-bench` builds only this package's binary.
+        let status = Command::new(env!("CARGO"))
+            .args([
+                "build",
+                "--release",
+                "-p",
+                "formation-plant",
+                "-p",
+                "formation-agent",
+            ])
+            .status()
+            .expect("cargo build");
+        assert!(status.success(), "building the fleet binaries failed");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
+        .args(["--quick", "--json", "--bin-dir"])
+        .arg(&dir)
+        .output()
+        .expect("running formation-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "formation-bench failed:\n{stderr}");
+    let stdout = String::from_utf8(out.stdout).expect("utf-8");
+    assert!(
+        !stdout.contains("NaN") && !stdout.contains("null,\n      \"p"),
+        "{stdout}"
+    );
+    let doc: serde_json::Value = serde_json::from_str(&stdout).expect("JSON report");
+    numbers_are_finite(&doc, "report");
+    let rows = doc["rows"].as_array().expect("rows");
+    let has = |t: &str, mode: &str, wait: &str, n: u64, rate: Option<f64>| {
+        rows.iter().any(|r| {
+            r["transport"] == t
+                && r["mode"] == mode
+                && r["wait"] == wait
+                && r["n"] == n
+                && r["rate_hz"].as_f64() == rate
+                && r["steps"].as_u64().is_some_and(|s| s > 0)
+        })
+    };
+    for r in rows {
+        // serde_json writes a NaN as null: every latency and rate figure must be a number.
+        for k in ["p50", "p90", "p99", "p999", "max"] {
+            assert!(r["latency_us"][k].is_number(), "{k} of {r}");
+        }
+        for k in ["cpu_us_per_step", "steps_per_s", "misses"] {
+            assert!(r[k].is_number(), "{k} of {r}");
+        }
+    }
+    let mut missing = Vec::new();
+    for n in [1, 4, 16] {
+        for t in ["in-process", "fleet", "bare-iox2", "uds"] {
+            if !has(t, "lockstep", "block", n, None) {
+                missing.push(format!("{t} lockstep n={n}"));
+            }
+        }
+    }
+    for t in ["fleet", "bare-iox2"] {
+        if !has(t, "lockstep", "spin", 1, None) || !has(t, "realtime", "spin", 1, Some(1000.0)) {
+            missing.push(format!("{t} spin n=1"));
+        }
+    }
+    for rate in [100.0, 1000.0] {
+        for n in [1, 4] {
+            for t in ["fleet", "bare-iox2", "uds"] {
+                if !has(t, "realtime", "block", n, Some(rate)) {
+                    missing.push(format!("{t} realtime {rate} Hz n={n}"));
+                }
+            }
+        }
+    }
+    assert!(missing.is_empty(), "rows missing: {missing:?}\n{stdout}");
+    assert!(!doc["goals"].as_array().expect("goals").is_empty());
+    assert!(doc["machine"]["cpus"].as_u64().is_some_and(|c| c > 0));
+}
