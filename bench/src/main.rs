@@ -206,20 +206,24 @@ fn configs(cli: &Cli) -> Vec<Config> {
     for &rate in &cli.rates {
         for &n in &rt_ns {
             let goal = (n == 4 && rate == 1000.0) || (n == 64 && rate == 100.0);
-            let seconds = if cli.quick {
-                (300.0 / rate).max(0.2)
-            } else if goal {
-                cli.goal_seconds
-            } else {
-                cli.other_seconds
+            // Only the fleet's goal configs need the full minute; baselines measure the
+            // same loop's distribution, for which a few seconds are plenty.
+            let steps = |t: Transport| {
+                let seconds = if cli.quick {
+                    (300.0 / rate).max(0.2)
+                } else if goal && t == Transport::Fleet {
+                    cli.goal_seconds
+                } else {
+                    cli.other_seconds
+                };
+                (seconds * rate).round() as u64
             };
-            let steps = (seconds * rate).round() as u64;
             for t in [Transport::Fleet, Transport::BareIox, Transport::Uds] {
-                v.push(c(t, n, Some(rate), steps, false));
+                v.push(c(t, n, Some(rate), steps(t), false));
             }
             if spin_ns.contains(&n) && rate == 1000.0 {
                 for t in [Transport::Fleet, Transport::BareIox] {
-                    v.push(c(t, n, Some(rate), steps, true));
+                    v.push(c(t, n, Some(rate), steps(Transport::BareIox), true));
                 }
             }
         }
