@@ -34,6 +34,8 @@ pub struct FleetOptions {
     pub max_perturb: (f64, f64),
     /// Where to write the run's [`LoopStats`] as JSON.
     pub stats_json: Option<PathBuf>,
+    /// Busy-poll for commands instead of sleeping (see [`PlantPorts::set_spin`]).
+    pub spin: bool,
 }
 
 /// Per-robot bookkeeping of late controllers.
@@ -117,6 +119,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let steps = scenario.steps();
     let mut ports = PlantPorts::create(&opts.spec)
         .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
+    ports.set_spin(opts.spin);
     let cleaned = ports.dead_node_cleanup();
     if cleaned.removed > 0 || cleaned.failed > 0 {
         tracing::info!(
@@ -245,6 +248,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             }
             Err(e) => return Err(e).context("collecting commands"),
         };
+        let t_done = formation::msg::monotonic_ns();
         if opts.lockstep && !set.is_complete() {
             let missing: Vec<String> = set.missing().map(|i| (i + 1).to_string()).collect();
             bail!(
@@ -316,6 +320,11 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     | if r.stopped { FLAG_STOPPED } else { 0 },
                 ..*entry
             };
+        }
+        // A step that missed commands took at least until the plant gave up on them;
+        // recording only the last arrival would make a mostly-missed run look fast.
+        if !set.is_complete() {
+            latest = latest.max(t_done);
         }
         let loop_latency = latest - t_pub;
         stats.loop_latency.record(loop_latency);

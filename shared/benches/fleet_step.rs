@@ -5,7 +5,7 @@
 //! integration), fast O(n) form against the literal pairwise O(n²) form.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use formation::control::{pairwise, Gains, KChi, Saturation};
+use formation::control::{pairwise, Gains};
 use formation::kinematics::{Limits, Pose};
 use formation::reference::{Direction, ReferenceSpec};
 use formation::sim::{FleetModel, PlantState};
@@ -29,16 +29,7 @@ fn model(n: usize) -> FleetModel {
         .collect();
     FleetModel {
         trajectories,
-        gains: Gains {
-            c_chi: 10.0,
-            c_theta: 1.0,
-            c_gamma: 10.0,
-            k: 10.0,
-            l: 2.0,
-            k_chi: KChi::VmaxMinusVr { margin: 0.0 },
-            k_theta: 0.4,
-            saturation: Saturation::Tanh,
-        },
+        gains: Gains::paper(),
         limits: Limits {
             v_max: 0.1,
             w_max: 1.7,
@@ -93,5 +84,30 @@ fn bench_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_step);
+fn bench_paper_ellipse(c: &mut Criterion) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper-ellipse.toml"
+    );
+    let scenario = formation::scenario::Scenario::load(path).expect("paper-ellipse loads");
+    let (m, plant) = FleetModel::from_scenario(&scenario).expect("model");
+    c.bench_function("paper_ellipse_60s_in_process", |b| {
+        b.iter(|| {
+            let mut rows = 0u64;
+            let end = formation::sim::run_in_process(
+                &m,
+                plant.clone(),
+                &scenario.disturbances,
+                scenario.steps(),
+                |r| {
+                    rows += 1;
+                    black_box(r);
+                },
+            );
+            black_box((rows, end))
+        })
+    });
+}
+
+criterion_group!(benches, bench_step, bench_paper_ellipse);
 criterion_main!(benches);
