@@ -91,29 +91,34 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
     ports.set_spin(cli.spin);
+    let last_step = loaded.scenario.steps();
+    ports.set_last_step(last_step);
     tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);
 
     let model = &loaded.model;
-    let last_step = loaded.scenario.steps();
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut refs = Vec::with_capacity(n);
     let mut timeout = start_timeout;
+    let mut joined = false;
     loop {
-        let frame = match ports.wait_poses(Some(timeout)) {
-            Ok(Some(f)) => f,
-            Ok(None) => anyhow::bail!(
+        match wait_step(&mut ports, &spec, &loaded, timeout, !joined)? {
+            Wait::Poses => {}
+            Wait::Timeout => anyhow::bail!(
                 "agent {}: no poses from the plant of fleet '{}' for {:.1} s; the plant is gone",
                 cli.id,
                 spec.run,
                 timeout.as_secs_f64()
             ),
-            Err(IpcError::Interrupted { .. }) => {
+            Wait::Interrupted => {
                 tracing::info!("agent {}: interrupted, leaving the fleet", cli.id);
                 return Ok(());
             }
-            Err(e) => return Err(e).context("waiting for poses"),
+        }
+        let Some(frame) = ports.last_poses() else {
+            anyhow::bail!("agent {}: poses arrived but none is kept (a bug)", cli.id);
         };
         timeout = plant_timeout;
+        joined = true;
         let k = frame.header.k;
         poses.clear();
         poses.extend(frame.poses.iter().map(|p| Pose::new(p.x, p.y, p.theta)));
@@ -125,6 +130,68 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         if k >= last_step {
             tracing::info!("agent {}: last step {k} done", cli.id);
             return Ok(());
+        }
+    }
+}
+
+/// How long poses of another scenario may arrive, with none of ours, before the agent
+/// concludes that the fleet under this run name runs another scenario file.
+const FOREIGN_GRACE: Duration = Duration::from_secs(1);
+
+/// What one wait for poses ended with.
+enum Wait {
+    /// New poses are in [`AgentPorts::last_poses`].
+    Poses,
+    /// None within the timeout.
+    Timeout,
+    /// SIGINT or SIGTERM.
+    Interrupted,
+}
+
+/// Waits up to `timeout` for the poses of a new step.
+///
+/// Before the first poses (`first`) it waits in short slices and refuses to join a fleet whose
+/// poses all carry another scenario's hash, instead of waiting out the whole start timeout
+/// for poses it will never accept.
+fn wait_step(
+    ports: &mut AgentPorts,
+    spec: &FleetSpec,
+    loaded: &app::Loaded,
+    timeout: Duration,
+    first: bool,
+) -> anyhow::Result<Wait> {
+    let end = std::time::Instant::now() + timeout;
+    let mut foreign_since = None;
+    loop {
+        let left = end.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() {
+            return Ok(Wait::Timeout);
+        }
+        let slice = if first {
+            left.min(Duration::from_millis(200))
+        } else {
+            left
+        };
+        match ports.wait_poses(Some(slice)) {
+            Ok(Some(_)) => return Ok(Wait::Poses),
+            Ok(None) if !first => return Ok(Wait::Timeout),
+            Ok(None) => {}
+            Err(IpcError::Interrupted { .. }) => return Ok(Wait::Interrupted),
+            Err(e) => return Err(e).context("waiting for poses"),
+        }
+        let stats = ports.stats();
+        if stats.foreign_scenario > 0 {
+            let now = std::time::Instant::now();
+            if now - *foreign_since.get_or_insert(now) >= FOREIGN_GRACE {
+                anyhow::bail!(
+                    "fleet '{}' runs another scenario (hash {:#018x}), not {} (hash {:#018x}); \
+                     refusing to join",
+                    spec.run,
+                    stats.last_foreign_hash.unwrap_or(0),
+                    loaded.scenario.origin(),
+                    spec.scenario_hash
+                );
+            }
         }
     }
 }

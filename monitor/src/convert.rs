@@ -351,17 +351,27 @@ reference = { type = "ellipse", center = [0.0, 0.0], a = 0.6, b = 0.3, period = 
             let mut f = frame(k);
             let missed = (2..=5).contains(&k) || k >= 8;
             f.robots[0].missed = u32::from(missed);
-            f.robots[0].flags = if (4..=5).contains(&k) { FLAG_STOPPED } else { 0 };
+            f.robots[0].flags = if (4..=5).contains(&k) {
+                FLAG_STOPPED
+            } else {
+                0
+            };
             f.robots[1].missed = 0;
             c.add(&f, k as f64 * 0.01);
         }
         c.finish();
         assert_eq!(c.outages.len(), 2, "{:?}", c.outages);
         let o = c.outages[0];
-        assert_eq!((o.robot, o.first.0, o.last.0, o.steps, o.stopped), (1, 2, 5, 4, 2));
+        assert_eq!(
+            (o.robot, o.first.0, o.last.0, o.steps, o.stopped),
+            (1, 2, 5, 4, 2)
+        );
         assert!(!o.unfinished);
         assert!(c.outages[1].unfinished);
         let text = o.to_string();
-        assert!(text.starts_with("outage: robot 1 missed steps 2..=5"), "{text}");
+        assert!(
+            text.starts_with("outage: robot 1 missed steps 2..=5"),
+            "{text}"
+        );
     }
 }

@@ -108,6 +108,31 @@ fn refuse(
     Ok(r)
 }
 
+/// Asks iceoryx2 whether robot `i`'s controller process is dead (a crash or SIGKILL, as
+/// opposed to a hung or slow one), says so, and removes its leftovers at once, so that a
+/// restarted agent finds its publisher slot free. Runs only when a robot is stopped, which is
+/// rare, because listing the nodes reads a directory.
+fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
+    let role = format!("agent-{i}");
+    if formation::ipc::dead_roles(ports.node(), run).contains(&role) {
+        let cleaned = formation::ipc::cleanup_dead_nodes(ports.node());
+        tracing::warn!(
+            "step {k}: robot {}'s controller process is dead (iceoryx2 reports node \
+             {run}/{role} dead; {} dead node(s) cleaned up); restart it with \
+             formation-agent --id {} --run {run}",
+            i + 1,
+            cleaned.removed,
+            i + 1
+        );
+    } else {
+        tracing::warn!(
+            "step {k}: robot {}'s controller process is alive but silent (hung, stopped or \
+             overloaded)",
+            i + 1
+        );
+    }
+}
+
 /// Serves the fleet until the scenario's last step; returns when it is done or interrupted.
 pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let Loaded {
@@ -176,6 +201,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let mut telemetry = vec![StepRobotEntry::default(); n];
     let mut flags = vec![0u32; n];
     let mut perturbs = Vec::new();
+    let mut newly_stopped = Vec::new();
     let mut next_disturbance = 0;
     let t0 = Instant::now();
     let mut interrupted = false;
@@ -258,6 +284,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             );
         }
         let mut latest = t_pub;
+        newly_stopped.clear();
         for i in 0..n {
             let r = &mut robots[i];
             let entry = &mut telemetry[i];
@@ -293,6 +320,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                                 i + 1,
                                 opts.stop_after_misses
                             );
+                            newly_stopped.push(i);
                         }
                         r.stopped = true;
                         Command::default()
@@ -332,6 +360,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         ports
             .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
             .context("publishing telemetry")?;
+        for &i in &newly_stopped {
+            report_dead_controller(&ports, &opts.spec.run, i, k);
+        }
         if k < steps {
             let applied: Vec<Command> = telemetry.iter().map(|e| Command::new(e.v, e.w)).collect();
             plant.integrate(&applied, model.h);

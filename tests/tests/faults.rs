@@ -162,7 +162,10 @@ impl Record {
         let first = (from..m.len())
             .find(|&k| m[k])
             .unwrap_or_else(|| panic!("robot {robot} never missed after step {from}"));
-        let last = (first..m.len()).take_while(|&k| m[k]).last().unwrap_or(first);
+        let last = (first..m.len())
+            .take_while(|&k| m[k])
+            .last()
+            .unwrap_or(first);
         (first, last)
     }
 }
@@ -186,7 +189,10 @@ fn formation_error_among(row: &StepRow, which: &[usize]) -> f64 {
 fn every_step_recorded_and_finite(rec: &Record) {
     assert_eq!(rec.raw.len(), STEPS + 1, "run.csv keeps every step");
     for (k, r) in rec.raw.iter().enumerate() {
-        assert!(r.iter().all(|v| v.is_finite()), "step {k} has a non-finite value");
+        assert!(
+            r.iter().all(|v| v.is_finite()),
+            "step {k} has a non-finite value"
+        );
     }
 }
 
@@ -247,7 +253,11 @@ fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted(
     let (x2, y2) = (column(&rec.header, "x_2"), column(&rec.header, "y_2"));
     for k in (first + 12)..last {
         let (a, b) = (&rec.raw[k], &rec.raw[k + 1]);
-        assert_eq!((a[x2], a[y2]), (b[x2], b[y2]), "robot 2 moved at step {k} while stopped");
+        assert_eq!(
+            (a[x2], a[y2]),
+            (b[x2], b[y2]),
+            "robot 2 moved at step {k} while stopped"
+        );
     }
     for robot in [1, 3, 4] {
         let misses = rec.missed(robot).iter().filter(|&&m| m).count();
@@ -367,7 +377,14 @@ fn agents_notice_a_dead_plant_and_launch_sh_reports_it() {
             let mut cmd = Command::new(bin("formation-agent"));
             cmd.arg("--scenario")
                 .arg(&s)
-                .args(["--id", &i.to_string(), "--run", &run, "--plant-timeout", "2"])
+                .args([
+                    "--id",
+                    &i.to_string(),
+                    "--run",
+                    &run,
+                    "--plant-timeout",
+                    "2",
+                ])
                 .env("FORMATION_PREFIX", &prefix);
             Proc::spawn(&format!("agent {i}"), &mut cmd)
         })
@@ -394,7 +411,12 @@ fn agents_notice_a_dead_plant_and_launch_sh_reports_it() {
         let name = a.name.clone();
         let out = a.wait_output(Duration::from_secs(30));
         let t = killed.elapsed();
-        assert_eq!(out.status.code(), Some(1), "{name} exits 1:\n{}", text(&out));
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{name} exits 1:\n{}",
+            text(&out)
+        );
         assert!(
             text(&out).contains("the plant is gone"),
             "{name} says why:\n{}",
@@ -514,7 +536,8 @@ fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
         .arg(scenario("faults-other.toml"))
         .args(["--id", "1", "--run", &fleet.run, "--start-timeout", "20"])
         .env("FORMATION_PREFIX", &fleet.prefix);
-    let other = Proc::spawn("agent of another scenario", &mut cmd).wait_output(Duration::from_secs(60));
+    let other =
+        Proc::spawn("agent of another scenario", &mut cmd).wait_output(Duration::from_secs(60));
     let o = text(&other);
     assert!(!other.status.success(), "refused:\n{o}");
     assert!(
@@ -567,7 +590,14 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         n: spec.n,
         _reserved: 0,
     };
-    let good = vec![PoseEntry { x: 0.0, y: 0.0, theta: 0.0 }; spec.n as usize];
+    let good = vec![
+        PoseEntry {
+            x: 0.0,
+            y: 0.0,
+            theta: 0.0
+        };
+        spec.n as usize
+    ];
     let mut nan = good.clone();
     nan[1].x = f64::NAN;
     let mut inf = good.clone();
@@ -606,7 +636,10 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     let rec = record(&dir);
     every_step_recorded_and_finite(&rec);
     let worst = rec.rows.iter().map(max_formation_error).fold(0.0, f64::max);
-    assert!(worst < 5e-3, "no bad sample moved a robot: formation error {worst} m");
+    assert!(
+        worst < 5e-3,
+        "no bad sample moved a robot: formation error {worst} m"
+    );
     for robot in 1..=4 {
         let misses = rec.missed(robot).iter().filter(|&&m| m).count();
         assert!(misses < STEPS / 20, "robot {robot} missed {misses} steps");
@@ -698,7 +731,11 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
     let tools = temp_dir("otheruser");
     let monitor = tools.join("formation-monitor");
     std::fs::copy(bin("formation-monitor"), &monitor).expect("copy formation-monitor");
-    let _ = Command::new("chmod").arg("-R").arg("a+rx").arg(&tools).status();
+    let _ = Command::new("chmod")
+        .arg("-R")
+        .arg("a+rx")
+        .arg(&tools)
+        .status();
 
     let fleet = start_fleet("otheruser", &[]);
     fleet.wait_for_time();
@@ -708,16 +745,35 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
         .arg("env")
         .arg(format!("FORMATION_PREFIX={}", fleet.prefix))
         .arg(&monitor)
-        .args(["perturb", "--run", &fleet.run, "--agent", "1", "--by", "0.2,0", "--timeout", "2"])
+        .args([
+            "perturb",
+            "--run",
+            &fleet.run,
+            "--agent",
+            "1",
+            "--by",
+            "0.2,0",
+            "--timeout",
+            "2",
+        ])
         .output()
         .expect("runuser runs");
     let p = text(&poke);
     let (out, log, dir) = fleet.finish();
-    assert!(!poke.status.success(), "the other user's perturb must fail:\n{p}");
-    eprintln!("measured: other user's perturb: {}", p.lines().last().unwrap_or(""));
+    assert!(
+        !poke.status.success(),
+        "the other user's perturb must fail:\n{p}"
+    );
+    eprintln!(
+        "measured: other user's perturb: {}",
+        p.lines().last().unwrap_or("")
+    );
     assert!(out.status.success(), "{log}");
     let rec = record(&dir);
     let x1 = column(&rec.header, "x_1");
-    let jump = rec.raw.windows(2).any(|w| (w[1][x1] - w[0][x1]).abs() > 0.1);
+    let jump = rec
+        .raw
+        .windows(2)
+        .any(|w| (w[1][x1] - w[0][x1]).abs() > 0.1);
     assert!(!jump, "robot 1 did not move by the other user's request");
 }

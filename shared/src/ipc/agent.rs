@@ -1,9 +1,9 @@
 //! One agent's side: wait for the poses of a new step, answer with a command.
 
 use super::{
-    accept_step, boxed, create_node, io_err, open_commands, open_event, open_poses, port_err,
-    wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service, ServiceKind,
-    ServiceLimits,
+    accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
+    open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
+    ServiceKind, ServiceLimits,
 };
 use crate::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
@@ -31,6 +31,7 @@ pub struct AgentPorts {
     stats: RejectStats,
     wakeups: u64,
     spin: bool,
+    last_step: Option<u64>,
 }
 
 impl AgentPorts {
@@ -85,6 +86,7 @@ impl AgentPorts {
             stats: RejectStats::default(),
             wakeups: 0,
             spin: false,
+            last_step: None,
         })
     }
 
@@ -94,6 +96,12 @@ impl AgentPorts {
     /// two modes interoperate.
     pub fn set_spin(&mut self, spin: bool) {
         self.spin = spin;
+    }
+
+    /// The scenario's last step N: poses of a later step are rejected as invalid (counted),
+    /// so a stray sample with a huge k cannot make every real step look stale.
+    pub fn set_last_step(&mut self, last_step: u64) {
+        self.last_step = Some(last_step);
     }
 
     /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
@@ -173,6 +181,12 @@ impl AgentPorts {
                 self.last_k,
                 (h.k, h.scenario_hash, h.n, poses.len()),
                 &self.spec,
+            ) || !accept_pose_values(
+                &mut self.stats,
+                &self.poses_name,
+                h.k,
+                self.last_step,
+                poses,
             ) {
                 continue;
             }

@@ -465,7 +465,10 @@ fn is_exclusive(role: &str) -> bool {
 
 /// A person's name for a role, for messages: "agent-2" is robot 2 of the scenario.
 fn describe_role(role: &str) -> String {
-    match role.strip_prefix("agent-").and_then(|i| i.parse::<u32>().ok()) {
+    match role
+        .strip_prefix("agent-")
+        .and_then(|i| i.parse::<u32>().ok())
+    {
         Some(i) => format!("agent {} (--id {})", i + 1, i + 1),
         None if role == "plant" => "the plant".to_owned(),
         None => role.to_owned(),
@@ -791,9 +794,64 @@ fn accept_step(
     true
 }
 
+/// Checks what [`accept_step`] cannot see of a poses sample: a step beyond the scenario's
+/// last (`last_step`), or a non-finite pose. Either would poison the receiver: a huge k makes
+/// every later real step look stale, a NaN pose makes a NaN command. Returns whether to accept.
+fn accept_pose_values(
+    stats: &mut RejectStats,
+    service: &str,
+    k: u64,
+    last_step: Option<u64>,
+    poses: &[crate::msg::PoseEntry],
+) -> bool {
+    if let Some(last) = last_step.filter(|&last| k > last) {
+        stats.reject(
+            Reject::Invalid,
+            service,
+            format_args!("step {k} is beyond the scenario's last step {last}"),
+        );
+        return false;
+    }
+    let bad = poses
+        .iter()
+        .position(|p| !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()));
+    if let Some(i) = bad {
+        stats.reject(
+            Reject::Invalid,
+            service,
+            format_args!(
+                "step {k}: robot {} has a non-finite pose {:?}",
+                i + 1,
+                poses[i]
+            ),
+        );
+        return false;
+    }
+    true
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn poses_beyond_the_last_step_or_not_finite_are_rejected_and_counted() {
+        let mut stats = RejectStats::default();
+        let good = [crate::msg::PoseEntry {
+            x: 0.1,
+            y: 0.2,
+            theta: 0.3,
+        }; 2];
+        assert!(accept_pose_values(&mut stats, "s", 5, Some(10), &good));
+        assert!(!accept_pose_values(&mut stats, "s", 11, Some(10), &good));
+        let mut nan = good;
+        nan[1].theta = f64::NAN;
+        assert!(!accept_pose_values(&mut stats, "s", 5, Some(10), &nan));
+        let mut inf = good;
+        inf[0].x = f64::INFINITY;
+        assert!(!accept_pose_values(&mut stats, "s", 5, None, &inf));
+        assert_eq!(stats.invalid, 3);
+    }
 
     #[test]
     fn service_names_come_from_one_function() {

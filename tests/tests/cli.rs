@@ -1,0 +1,379 @@
+//! Bad input at the command line: broken scenario files, unknown agents, non-finite numbers,
+//! impossible rates, and the completeness of every binary's --help. Nothing here starts a
+//! fleet; every refusal must come before any iceoryx2 resource exists.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use formation_tests::*;
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// A valid two-robot file; the table below breaks it one edit at a time.
+const BASE: &str = r#"h = 0.01
+duration = 1.0
+
+[limits]
+v_max = 0.1
+w_max = 1.7
+
+[gains]
+c_chi = 10.0
+c_theta = 1.0
+c_gamma = 2.0
+k = 2.0
+l = 1.0
+k_theta = 0.4
+k_chi = "vmax_minus_vr"
+
+[[agents]]
+id = 1
+reference = { type = "circle", radius = 0.5, period = 60.0 }
+
+[[agents]]
+id = 2
+reference = { type = "line", start = [0.0, 0.0], heading = 0.0, speed = 0.05 }
+"#;
+
+/// (case, replace this, by this, text the message must contain).
+const BROKEN: &[(&str, &str, &str, &[&str])] = &[
+    ("missing field", "w_max = 1.7\n", "", &["limits.w_max", ":4:"]),
+    ("wrong type", "v_max = 0.1", "v_max = \"fast\"", &["limits.v_max", ":5:"]),
+    (
+        "unknown key",
+        "k_theta = 0.4",
+        "k_theta = 0.4\nk_tehta = 0.4",
+        &["gains.k_tehta", ":15:"],
+    ),
+    (
+        "negative period",
+        "period = 60.0",
+        "period = -3",
+        &["agents[0].reference.period", ":19:"],
+    ),
+    (
+        "zero agents",
+        "[[agents]]\nid = 1\nreference = { type = \"circle\", radius = 0.5, period = 60.0 }\n\n[[agents]]\nid = 2\nreference = { type = \"line\", start = [0.0, 0.0], heading = 0.0, speed = 0.05 }\n",
+        "",
+        &["agents"],
+    ),
+    ("duplicate ids", "id = 2", "id = 1", &["agents[1].id", ":22:"]),
+    (
+        "a reference with v_r = 0",
+        "speed = 0.05",
+        "speed = 0.0",
+        &["agents[1].reference.speed", ":23:"],
+    ),
+    (
+        "gains that break (27c)",
+        "k_chi = \"vmax_minus_vr\"",
+        "k_chi = 0.08",
+        &["k_chi", "Theorem 1"],
+    ),
+];
+
+fn plant_describe(file: &Path) -> Output {
+    Command::new(bin("formation-plant"))
+        .arg("--scenario")
+        .arg(file)
+        .arg("--describe")
+        .output()
+        .expect("formation-plant runs")
+}
+
+#[test]
+fn every_broken_scenario_file_exits_2_naming_its_field_and_line_in_every_binary() {
+    let dir = temp_dir("broken");
+    let mut wrong = Vec::new();
+    for &(case, from, to, wants) in BROKEN {
+        assert!(BASE.contains(from), "{case}: the edit applies");
+        let stem: String = case
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+            .collect();
+        let file = dir.join(format!("{stem}.toml"));
+        std::fs::write(&file, BASE.replacen(from, to, 1)).expect("write");
+        // Theorem 1's assumptions are the plant's to vet (and launch.sh's, through it): an
+        // agent or recorder of such a file would only wait for a plant that refuses to run.
+        let vetted_only_by_the_plant = case.contains("(27c)");
+        let mut runs = vec![("formation-plant --describe", plant_describe(&file))];
+        if !vetted_only_by_the_plant {
+            runs.extend([
+                (
+                    "formation-agent",
+                    Command::new(bin("formation-agent"))
+                        .arg("--scenario")
+                        .arg(&file)
+                        .args(["--id", "1"])
+                        .output()
+                        .expect("formation-agent runs"),
+                ),
+                (
+                    "formation-monitor record",
+                    Command::new(bin("formation-monitor"))
+                        .arg("record")
+                        .arg("--scenario")
+                        .arg(&file)
+                        .arg("--out")
+                        .arg(dir.join("out"))
+                        .output()
+                        .expect("formation-monitor runs"),
+                ),
+            ]);
+        }
+        for (who, out) in runs {
+            let t = text(&out);
+            if out.status.code() != Some(2) {
+                wrong.push(format!(
+                    "{case}: {who} exited {:?}:\n{t}",
+                    out.status.code()
+                ));
+            } else if let Some(w) = wants.iter().find(|w| !t.contains(*w)) {
+                wrong.push(format!("{case}: {who} does not name {w:?}:\n{t}"));
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n\n"));
+}
+
+#[test]
+fn launch_sh_refuses_a_broken_scenario_with_exit_2_before_starting_anything() {
+    let dir = temp_dir("broken-launch");
+    let file = dir.join("broken.toml");
+    std::fs::write(&file, BASE.replacen("id = 2", "id = 1", 1)).expect("write");
+    let prefix = unique_prefix("broken-launch");
+    let out = launch(&prefix, &[file.to_str().expect("utf-8"), "--run", "never"])
+        .output()
+        .expect("launch.sh runs");
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("agents[1].id"), "{}", text(&out));
+    assert!(iox2_files(&prefix).is_empty(), "nothing was created");
+}
+
+#[test]
+fn every_command_refuses_unknown_agents_non_finite_numbers_and_impossible_rates() {
+    let s = scenario("faults-20s.toml");
+    let s = s.to_str().expect("utf-8");
+    let cases: &[(&str, &[&str], &str)] = &[
+        ("formation-agent", &["--scenario", s, "--id", "0"], "--id 0"),
+        ("formation-agent", &["--scenario", s, "--id", "5"], "--id 5"),
+        ("formation-agent", &["--scenario", s, "--id", "-1"], "-1"),
+        (
+            "formation-agent",
+            &["--scenario", s, "--id", "1", "--plant-timeout", "nan"],
+            "--plant-timeout",
+        ),
+        (
+            "formation-agent",
+            &["--scenario", s, "--id", "1", "--plant-timeout=-1"],
+            "--plant-timeout",
+        ),
+        (
+            "formation-agent",
+            &["--scenario", s, "--id", "1", "--start-timeout", "inf"],
+            "--start-timeout",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--rate-hz", "0"],
+            "--rate-hz",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--rate-hz=-100"],
+            "--rate-hz",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--rate-hz", "nan"],
+            "--rate-hz",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--rate-hz", "inf"],
+            "--rate-hz",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--rate-hz", "1e9"],
+            "--rate-hz",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--connect-timeout", "nan"],
+            "--connect-timeout",
+        ),
+        (
+            "formation-plant",
+            &["--scenario", s, "--stop-after-misses=-3"],
+            "-3",
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--agent", "x", "--by", "0.1,0"],
+            "x",
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--agent", "1", "--by", "nan,0"],
+            "nan",
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--agent", "1", "--by", "inf,0"],
+            "inf",
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--agent", "1", "--to", "0,0"],
+            "THETA",
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--agent", "1", "--by", "0,0", "--timeout", "nan"],
+            "nan",
+        ),
+        (
+            "formation-monitor",
+            &["watch", "--scenario", s, "--hz", "0"],
+            "--hz",
+        ),
+        (
+            "formation-monitor",
+            &["watch", "--scenario", s, "--hz", "nan"],
+            "--hz",
+        ),
+        (
+            "formation-monitor",
+            &[
+                "record",
+                "--scenario",
+                s,
+                "--out",
+                "/tmp/x",
+                "--idle-timeout=-1",
+            ],
+            "-1",
+        ),
+    ];
+    let mut wrong = Vec::new();
+    for &(binary, args, names) in cases {
+        let out = Command::new(bin(binary))
+            .args(args)
+            .env("FORMATION_PREFIX", unique_prefix("cli"))
+            .output()
+            .expect("runs");
+        let t = text(&out);
+        if out.status.code() != Some(2) {
+            wrong.push(format!(
+                "{binary} {args:?}: exit {:?}\n{t}",
+                out.status.code()
+            ));
+        } else if !t.to_lowercase().contains(&names.to_lowercase()) {
+            wrong.push(format!(
+                "{binary} {args:?}: message does not name {names:?}\n{t}"
+            ));
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n\n"));
+}
+
+#[test]
+fn help_of_every_binary_names_every_flag_and_subcommand() {
+    let cases: &[(&str, &[&str], &[&str])] = &[
+        (
+            "formation-plant",
+            &["--help"],
+            &[
+                "--scenario",
+                "--in-process",
+                "--out",
+                "--describe",
+                "--allow-violations",
+                "--run",
+                "--lockstep",
+                "--rate-hz",
+                "--stop-after-misses",
+                "--connect-timeout",
+                "--wait-recorder",
+                "--stats-json",
+                "--prefix",
+                "--version",
+            ],
+        ),
+        (
+            "formation-agent",
+            &["--help"],
+            &[
+                "--scenario",
+                "--id",
+                "--run",
+                "--prefix",
+                "--plant-timeout",
+                "--start-timeout",
+                "--version",
+            ],
+        ),
+        (
+            "formation-monitor",
+            &["--help"],
+            &["record", "watch", "perturb", "--prefix", "--version"],
+        ),
+        (
+            "formation-monitor",
+            &["record", "--help"],
+            &[
+                "--scenario",
+                "--run",
+                "--out",
+                "--lockstep",
+                "--idle-timeout",
+            ],
+        ),
+        (
+            "formation-monitor",
+            &["watch", "--help"],
+            &["--scenario", "--run", "--hz", "--idle-timeout"],
+        ),
+        (
+            "formation-monitor",
+            &["perturb", "--help"],
+            &["--run", "--agent", "--by", "--to", "--timeout"],
+        ),
+    ];
+    for &(binary, args, flags) in cases {
+        let out = Command::new(bin(binary)).args(args).output().expect("runs");
+        let t = text(&out);
+        assert!(out.status.success(), "{binary} {args:?}: {t}");
+        for f in flags {
+            assert!(
+                t.contains(f),
+                "{binary} {args:?} does not mention {f}:\n{t}"
+            );
+        }
+    }
+    let out = Command::new(repo_root().join("launch.sh"))
+        .arg("--help")
+        .output()
+        .expect("runs");
+    let t = text(&out);
+    assert!(out.status.success());
+    for f in [
+        "--lockstep",
+        "--out",
+        "--rate-hz",
+        "--run",
+        "--prefix",
+        "--allow-violations",
+        "--no-record",
+        "FORMATION_PREFIX",
+    ] {
+        assert!(t.contains(f), "launch.sh --help does not mention {f}:\n{t}");
+    }
+}
