@@ -124,6 +124,9 @@ impl Fleet {
         let log = text(&out);
         let procs = processes_mentioning(&self.run);
         assert!(procs.is_empty(), "processes left behind: {procs:#?}");
+        // A SIGKILLed process's resources stay until the next node of the prefix is created,
+        // which removes them (iceoryx2's cleanup on node creation); a probe is such a node.
+        let _ = probe(&self.prefix, &self.run, Duration::ZERO);
         let leaks = remove_prefix_files(&self.prefix);
         assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
         (out, log, self.out)
@@ -428,7 +431,11 @@ fn agents_notice_a_dead_plant_and_launch_sh_reports_it() {
         );
     }
     assert!(processes_mentioning(&run).is_empty());
-    assert!(remove_prefix_files(&prefix).is_empty());
+    // The dead plant's resources stay until the next node of the prefix is created, which
+    // removes them (iceoryx2's cleanup on node creation): a probe is such a node.
+    let _ = probe(&prefix, &run, Duration::ZERO);
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "{leaks:#?}");
 
     let fleet = start_fleet("plantdies-launch", &["--no-record"]);
     fleet.wait_for_time();
@@ -540,9 +547,25 @@ fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
         Proc::spawn("agent of another scenario", &mut cmd).wait_output(Duration::from_secs(60));
     let o = text(&other);
     assert!(!other.status.success(), "refused:\n{o}");
+    // Its id is taken too; either refusal names the reason.
     assert!(
-        o.contains("another scenario"),
-        "the refusal says the fleet runs another scenario:\n{o}"
+        o.contains("another scenario") || o.contains("already running"),
+        "the refusal says why:\n{o}"
+    );
+    let mut cmd = Command::new(bin("formation-monitor"));
+    cmd.arg("record")
+        .arg("--scenario")
+        .arg(scenario("faults-other.toml"))
+        .args(["--run", &fleet.run, "--out"])
+        .arg(temp_dir("intruder-rec"))
+        .env("FORMATION_PREFIX", &fleet.prefix);
+    let rec =
+        Proc::spawn("recorder of another scenario", &mut cmd).wait_output(Duration::from_secs(60));
+    let r = text(&rec);
+    assert!(!rec.status.success(), "refused:\n{r}");
+    assert!(
+        r.contains("scenario"),
+        "the refusal names the scenario:\n{r}"
     );
     let (out, log, dir) = fleet.finish();
     assert!(out.status.success(), "the fleet is untouched:\n{log}");
@@ -558,6 +581,9 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     fleet.wait_for_time();
     let spec = fleet.spec();
     let mut inj = Injector::create(&spec).expect("injector joins");
+    // Commands keep no history: a sample sent before the plant's subscriber has connected to
+    // the new publisher is lost, so give the connection a moment (generous for a loaded box).
+    std::thread::sleep(Duration::from_secs(1));
     let k = inj
         .current_step(Duration::from_secs(5))
         .expect("poses")
@@ -581,6 +607,8 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     ] {
         inj.command(c).expect("command sent");
         sent_commands += 1;
+        // The plant buffers 4 commands per publisher and drops the oldest beyond that.
+        std::thread::sleep(Duration::from_millis(100));
     }
     let header = |k| PosesHeader {
         k,
@@ -625,9 +653,24 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     );
     assert_eq!(
         log.matches("refused a perturb request").count(),
-        3,
-        "the plant refuses the NaN, the 2 m and the 4 rad request:\n{log}"
+        2,
+        "the plant refuses the 2 m and the 4 rad request:\n{log}"
     );
+    let count = |field: &str| -> u64 {
+        let line = log
+            .lines()
+            .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
+            .unwrap_or_default();
+        line.split(&format!("{field}: "))
+            .nth(1)
+            .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|d| d.parse().ok())
+            .unwrap_or(0)
+    };
+    // 4 commands (NaN, inf, -inf/NaN, agent 99) and the NaN perturb, which the transport
+    // drops before the bound check; the future step is stale, step 0 late.
+    assert!(count("invalid") >= 5, "invalid samples counted:\n{log}");
+    assert!(count("stale_step") >= 1 && count("late") >= 1, "{log}");
     assert!(
         log.contains("rejected sample (invalid sample)") && log.contains("/poses"),
         "agents reject the non-finite and out-of-range poses:\n{log}"

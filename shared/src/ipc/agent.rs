@@ -133,7 +133,8 @@ impl AgentPorts {
                     _ => return Ok(None),
                 },
             };
-            res.map_err(|e| wait_err(&self.poses_event_name, e))?;
+            super::not_a_termination(res, &self.node)
+                .map_err(|e| wait_err(&self.poses_event_name, e))?;
             self.wakeups += 1;
         }
     }

@@ -719,6 +719,25 @@ fn io_err<'a>(op: &'static str, service: &'a str) -> impl FnOnce(Iox2Error) -> I
     }
 }
 
+/// Keeps a wait's interruption only if it was a termination request (SIGINT/SIGTERM).
+///
+/// Any handled signal interrupts the wait's syscall, SIGCONT after a SIGSTOP included, and
+/// iceoryx2 reports every interruption alike; a resumed agent must carry on, not leave.
+/// `Node::wait(0)` fails exactly when iceoryx2's handler saw a termination request.
+fn not_a_termination(
+    res: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+    node: &Node<Service>,
+) -> Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+    match res {
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal)
+            if node.wait(Duration::ZERO).is_ok() =>
+        {
+            Ok(0)
+        }
+        other => other,
+    }
+}
+
 /// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.
 fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitError) -> IpcError {
     match e {

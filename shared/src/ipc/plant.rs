@@ -289,7 +289,8 @@ impl PlantPorts {
                 Some(left) => self.cmd_listener.timed_wait(|_| {}, left),
                 None => self.cmd_listener.blocking_wait(|_| {}),
             };
-            res.map_err(|e| wait_err(&self.names.commands_event, e))?;
+            super::not_a_termination(res, &self.node)
+                .map_err(|e| wait_err(&self.names.commands_event, e))?;
             self.wakeups += 1;
         }
         Ok(&self.set)
