@@ -2,17 +2,7 @@
 //! config produced a row with finite numbers. No wall-clock figure is asserted: CI machines
 //! are as noisy as they come.
 
-use std::path::PathBuf;
 use std::process::Command;
-
-fn release_dir() -> PathBuf {
-    // The bench binary Cargo built for this test lives next to formation-plant and
-    // formation-agent when the workspace was built with `--release`.
-    PathBuf::from(env!("CARGO_BIN_EXE_formation-bench"))
-        .parent()
-        .expect("bin dir")
-        .to_owned()
-}
 
 fn numbers_are_finite(v: &serde_json::Value, path: &str) {
     match v {
@@ -36,22 +26,11 @@ fn numbers_are_finite(v: &serde_json::Value, path: &str) {
 
 #[test]
 fn quick_run_has_every_row_and_no_nan() {
-    let dir = release_dir();
-    if !dir.join("formation-plant").is_file() || !dir.join("formation-agent").is_file() {
-        // `cargo test -p formation-bench` builds only this package's binary.
-        let status = Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "--release",
-                "-p",
-                "formation-plant",
-                "-p",
-                "formation-agent",
-            ])
-            .status()
-            .expect("cargo build");
-        assert!(status.success(), "building the fleet binaries failed");
-    }
+    // Always (re)built: a stale formation-agent from an older commit would be benchmarked.
+    let dir = formation_tests::bin("formation-plant")
+        .parent()
+        .expect("bin dir")
+        .to_owned();
     let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
         .args(["--quick", "--json", "--bin-dir"])
         .arg(&dir)
