@@ -13,6 +13,9 @@ use formation::msg::{
 };
 use formation::stats::{LatencyHistogram, LoopStats};
 
+/// Steps between two wake-ups of the monitors (16 steps = 160 ms at 100 Hz: still a live view).
+const TELEMETRY_WAKE_EVERY: u64 = 16;
+
 /// How the plant keeps time and treats late commands.
 #[derive(Clone, Debug)]
 pub struct FleetOptions {
@@ -120,6 +123,8 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let mut ports = PlantPorts::create(&opts.spec)
         .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
     ports.set_spin(opts.spin);
+    // Monitors keep up from their buffer; a wake per step would cost the loop a context switch.
+    ports.set_telemetry_wake_every(TELEMETRY_WAKE_EVERY);
     let cleaned = ports.dead_node_cleanup();
     if cleaned.removed > 0 || cleaned.failed > 0 {
         tracing::info!(
@@ -338,6 +343,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         }
     }
 
+    ports.wake_monitors().context("waking the monitors")?;
     let elapsed = t0.elapsed().as_secs_f64();
     let done = stats.steps;
     let lat = stats.loop_latency.percentiles();

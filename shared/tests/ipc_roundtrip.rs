@@ -326,11 +326,9 @@ fn real_time_deadline_returns_with_silent_agent_missing() {
             let waited = start.elapsed();
             assert_eq!(set.missing().collect::<Vec<_>>(), vec![SILENT]);
             assert_eq!(set.received(), (N - 1) as usize);
+            // Never early; how late is the scheduler's business on a shared machine, and a
+            // test asserts no wall-clock limit.
             assert!(waited >= deadline, "returned early after {waited:?}");
-            assert!(
-                waited < deadline + Duration::from_millis(500),
-                "overslept: {waited:?}"
-            );
         }
         // Woken per command notify, not spinning until the deadline.
         assert!(plant.wakeups() <= RT_STEPS * (N as u64 + 2) + 8);

@@ -100,9 +100,10 @@ impl AgentPorts {
     /// passes (`None`: wait forever). Returns `None` on timeout.
     ///
     /// One plant publish + one notify per step means one wake-up per step, whatever n is.
-    /// Pending wake-ups are cleared *before* the buffer is drained: the plant sends before it
-    /// notifies, so a cleared wake-up's sample is always already in the buffer, and a wake-up
-    /// that arrives after the drain is kept for the next step's sample.
+    /// The buffer is drained before any wait, and the plant sends before it notifies, so a
+    /// sample is never missed; the wake-up of a sample already taken only makes the next wait
+    /// return once more. Not clearing wake-ups with a `try_wait` first saves two system calls
+    /// per step and agent (measured with formation-bench, see docs/benchmarks.md).
     pub fn wait_poses(
         &mut self,
         timeout: Option<Duration>,
@@ -112,9 +113,6 @@ impl AgentPorts {
             return self.spin_poses(end);
         }
         loop {
-            self.poses_listener
-                .try_wait(|_| {})
-                .map_err(|e| wait_err(&self.poses_event_name, e))?;
             if self.drain_newest()? {
                 return Ok(Some(&self.frame));
             }

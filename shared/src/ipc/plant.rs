@@ -86,6 +86,7 @@ pub struct PlantPorts {
     set: CommandSet,
     stats: RejectStats,
     wakeups: u64,
+    telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
     spin: bool,
 }
@@ -171,6 +172,7 @@ impl PlantPorts {
             set,
             stats: RejectStats::default(),
             wakeups: 0,
+            telemetry_wake_every: 1,
             cleanup,
             spin: false,
         })
@@ -391,10 +393,6 @@ impl PlantPorts {
     /// Moves every pending, valid perturb request into `out`; returns how many were added.
     pub fn recv_perturbs(&mut self, out: &mut Vec<PerturbMsg>) -> Result<usize, IpcError> {
         let service = self.names.perturb.as_str();
-        // Only clears the wake-ups; the samples are the truth.
-        self.perturb_listener
-            .try_wait(|_| {})
-            .map_err(|e| wait_err(service, e))?;
         let before = out.len();
         while let Some(sample) = self
             .perturb_sub
@@ -424,6 +422,13 @@ impl PlantPorts {
                 continue;
             }
             out.push(p);
+        }
+        // The samples are the truth; their wake-ups are only cleared (so the socket never
+        // fills) when a request came, which spares the loop a system call on every step.
+        if out.len() > before {
+            self.perturb_listener
+                .try_wait(|_| {})
+                .map_err(|e| wait_err(service, e))?;
         }
         Ok(out.len() - before)
     }
@@ -463,10 +468,26 @@ impl PlantPorts {
             .write_from_slice(robots)
             .send()
             .map_err(|e| io_err("send", service)(boxed(e)))?;
+        if k % self.telemetry_wake_every == 0 {
+            self.wake_monitors()?;
+        }
+        Ok(())
+    }
+
+    /// Wakes the monitors only every `every` steps (≥ 1; default 1). A recorder needs no wake
+    /// per step — its buffer holds [`super::TELEMETRY_BUFFER`] records — and on a machine with
+    /// fewer cores than processes every wake-up the loop spares is CPU the agents get. Call
+    /// [`Self::wake_monitors`] after the last step.
+    pub fn set_telemetry_wake_every(&mut self, every: u64) {
+        self.telemetry_wake_every = every.max(1);
+    }
+
+    /// Wakes every monitor now (after the last step, so they see it without waiting).
+    pub fn wake_monitors(&mut self) -> Result<(), IpcError> {
         self.telem_notifier
             .notify()
-            .map_err(|e| io_err("notify", service)(boxed(e)))?;
-        Ok(())
+            .map(|_| ())
+            .map_err(|e| io_err("notify", &self.names.telemetry)(boxed(e)))
     }
 
     /// Rejections so far.
