@@ -468,7 +468,7 @@ impl PlantPorts {
             .write_from_slice(robots)
             .send()
             .map_err(|e| io_err("send", service)(boxed(e)))?;
-        if k % self.telemetry_wake_every == 0 {
+        if k.is_multiple_of(self.telemetry_wake_every) {
             self.wake_monitors()?;
         }
         Ok(())
