@@ -117,7 +117,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         let k = frame.header.k;
         poses.clear();
         poses.extend(frame.poses.iter().map(|p| Pose::new(p.x, p.y, p.theta)));
-        model.references_into(k, &mut refs);
+        model.references_for_agent_into(i, k, &mut refs);
         let cmd = model.command_for(i, &poses, &refs);
         ports
             .publish_command(k, cmd.v, cmd.w)

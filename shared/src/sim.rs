@@ -64,8 +64,29 @@ impl FleetModel {
         v
     }
 
+    /// What agent `i` needs of the references at t_k, into `out`: its own in full, only the
+    /// positions q_r,j of its peers (their other fields are 0). The positions are bit-identical
+    /// to [`Self::references_into`]'s, so the command equals the in-process one; skipping the
+    /// peers' derivatives makes an agent's step cheaper by O(n) jet evaluations.
+    pub fn references_for_agent_into(&self, i: usize, k: u64, out: &mut Vec<RefSample>) {
+        let t = self.t(k);
+        out.clear();
+        out.extend(self.trajectories.iter().enumerate().map(|(j, tr)| {
+            if j == i {
+                tr.sample(t)
+            } else {
+                let [x, y] = tr.position(t);
+                RefSample {
+                    x,
+                    y,
+                    ..RefSample::default()
+                }
+            }
+        }));
+    }
+
     /// The command (24) of agent `i` from the poses of the whole fleet: what one agent process
-    /// computes.
+    /// computes. `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
     pub fn command_for(&self, i: usize, poses: &[Pose], refs: &[RefSample]) -> Command {
         let errors = FleetErrors::new(poses, refs, &self.gains);
         control::command(i, &poses[i], &refs[i], &errors, &self.gains, &self.limits)

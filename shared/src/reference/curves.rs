@@ -144,6 +144,19 @@ impl Trajectory for Ellipse {
     fn sample(&self, t: f64) -> RefSample {
         self.jets(t).sample()
     }
+
+    fn position(&self, t: f64) -> [f64; 2] {
+        // The value parts of `jets`, in the same operations and order, so the result equals
+        // `sample(t)`'s bits (tested); no derivative is carried.
+        let u = -self.phase + self.rate * t;
+        let (s, c) = u.sin_cos();
+        let (x, y) = (c * self.a, s * self.b);
+        let (rc, rs) = self.rot;
+        [
+            x * rc - y * rs + self.center[0],
+            x * rs + y * rc + self.center[1],
+        ]
+    }
 }
 
 /// Lemniscate of Gerono: x = cx + R(rotation)·[a sin u, a sin u cos u].

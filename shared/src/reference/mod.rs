@@ -38,6 +38,13 @@ pub struct RefSample {
 pub trait Trajectory: Send + Sync + std::fmt::Debug {
     /// The reference at time `t` (s).
     fn sample(&self, t: f64) -> RefSample;
+
+    /// Only q_r(t) = [x_r, y_r], bit for bit the `x`, `y` of [`Self::sample`]: all an agent
+    /// needs of its peers' references (e_j in (25), (26)), without their derivatives.
+    fn position(&self, t: f64) -> [f64; 2] {
+        let s = self.sample(t);
+        [s.x, s.y]
+    }
 }
 
 /// The pose (9) of a reference as jets in t.
