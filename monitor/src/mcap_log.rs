@@ -10,6 +10,13 @@
 //! | `/commands`   | `formation.Commands`    | applied v, ω per robot and the clamp flags    |
 //! | `/telemetry`  | `formation.Telemetry`   | loop latency, deadline misses, plant flags    |
 //! | `/errors`     | `formation.Errors`      | e_x, e_y, θ_e, \|e_i\| (11) and δ_ij (47)       |
+//! | `/plot`       | `formation.Plot`        | per robot x, y, x_r, y_r as plain numbers     |
+//!
+//! Foxglove's 3D panel draws `/poses` and `/references` (well-known `foxglove.PosesInFrame`)
+//! as arrows in frame `world`; seen from the top that is the 2-D picture of the robots and
+//! their references. `/plot` is for the Plot panel, which plots any numeric field: set its
+//! x axis to "path (accumulated)" `/plot.robots[0].x` and the series to `/plot.robots[0].y`
+//! (and `.x_r`/`.y_r` for the reference) to draw the paths of Fig. 1.
 //!
 //! Messages are plain JSON objects with arrays of per-robot objects, so Foxglove's Plot panel
 //! plots a path such as `/errors.tracking[0].norm` or `/telemetry.loop_latency_us` directly.
@@ -28,12 +35,13 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 /// Topics and their schema names, in channel order.
-pub const TOPICS: [(&str, &str); 5] = [
+pub const TOPICS: [(&str, &str); 6] = [
     ("/poses", "foxglove.PosesInFrame"),
     ("/references", "foxglove.PosesInFrame"),
     ("/commands", "formation.Commands"),
     ("/telemetry", "formation.Telemetry"),
     ("/errors", "formation.Errors"),
+    ("/plot", "formation.Plot"),
 ];
 
 /// The fixed frame every pose is expressed in.
@@ -42,7 +50,7 @@ pub const FRAME_ID: &str = "world";
 /// Streams a run into an MCAP file, one call per step.
 pub struct McapLog<W: Write + Seek> {
     writer: Writer<W>,
-    channels: [u16; 5],
+    channels: [u16; TOPICS.len()],
     buf: Vec<u8>,
 }
 
@@ -53,7 +61,7 @@ impl<W: Write + Seek> McapLog<W> {
             .profile("")
             .library(concat!("formation-monitor ", env!("CARGO_PKG_VERSION")))
             .create(out)?;
-        let mut channels = [0u16; 5];
+        let mut channels = [0u16; TOPICS.len()];
         for (slot, (topic, schema)) in channels.iter_mut().zip(TOPICS) {
             let text = serde_json::to_vec(&schema_of(schema)).map_err(json_err)?;
             let schema_id = writer.add_schema(schema, "jsonschema", &text)?;
@@ -70,7 +78,7 @@ impl<W: Write + Seek> McapLog<W> {
         })
     }
 
-    /// Writes the five messages of one step: `row` as run.csv has it, `frame` as it came.
+    /// Writes the messages of one step, one per topic: `row` as run.csv has it, `frame` as it came.
     pub fn write_step(&mut self, row: &StepRow, frame: &StepRecordFrame) -> McapResult<()> {
         let ns = sim_time_ns(row.t);
         let timestamp = Time::from_ns(ns);
@@ -161,7 +169,26 @@ impl<W: Write + Seek> McapLog<W> {
                 })
                 .collect(),
         };
-        self.put(4, seq, ns, &errors)
+        self.put(4, seq, ns, &errors)?;
+        let plot = Plot {
+            timestamp,
+            t: row.t,
+            max_formation: max_formation_error(row),
+            robots: row
+                .poses
+                .iter()
+                .zip(&row.refs)
+                .enumerate()
+                .map(|(i, (p, r))| PlotRobot {
+                    id: i + 1,
+                    x: p.x,
+                    y: p.y,
+                    x_r: r.x,
+                    y_r: r.y,
+                })
+                .collect(),
+        };
+        self.put(5, seq, ns, &plot)
     }
 
     fn put<T: Serialize>(&mut self, ch: usize, seq: u32, ns: u64, msg: &T) -> McapResult<()> {
@@ -315,6 +342,23 @@ struct Errors {
     formation: Vec<Formation>,
 }
 
+#[derive(Serialize)]
+struct PlotRobot {
+    id: usize,
+    x: f64,
+    y: f64,
+    x_r: f64,
+    y_r: f64,
+}
+
+#[derive(Serialize)]
+struct Plot {
+    timestamp: Time,
+    t: f64,
+    max_formation: f64,
+    robots: Vec<PlotRobot>,
+}
+
 fn time_schema(description: &str) -> Value {
     json!({
         "type": "object",
@@ -463,6 +507,26 @@ fn schema_of(name: &str) -> Value {
                 ))
             })),
         ),
+        "formation.Plot" => object(
+            "formation.Plot",
+            "Positions and references as plain numbers, for an x-y Plot panel",
+            json!({
+                "timestamp": time_schema("Simulated time t_k"),
+                "t": number("Simulated time t_k [s]"),
+                "max_formation": number("max_ij |delta_ij| [m]"),
+                "robots": array_of("Per robot, robot i at index i-1", object(
+                    "formation.PlotRobot",
+                    "One robot's position and reference position",
+                    json!({
+                        "id": integer("Robot id, 1-based"),
+                        "x": number("x [m]"),
+                        "y": number("y [m]"),
+                        "x_r": number("Reference x_r [m]"),
+                        "y_r": number("Reference y_r [m]")
+                    }),
+                ))
+            }),
+        ),
         other => json!({ "title": other }),
     }
 }
@@ -583,7 +647,7 @@ mod tests {
             assert_eq!(ts["nsec"], 60_000_000);
         }
         let stats = summary.stats.expect("statistics");
-        assert_eq!(stats.message_count, 35);
+        assert_eq!(stats.message_count, 7 * TOPICS.len() as u64);
         assert_eq!(stats.metadata_count, 1);
     }
 }
