@@ -3,6 +3,7 @@
 use crate::error::MonitorError;
 use crate::perturb::{self, Request, Target};
 use crate::record::{self, RecordOptions};
+use crate::replay::{self, ReplayOptions, Speed};
 use crate::watch::{self, WatchEnd, WatchOptions};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -48,6 +49,38 @@ pub enum Command {
     /// Needs no scenario file: the fleet's size and scenario hash are read from its poses.
     /// Nothing is sent if a value is wrong (exit 2); exit 1 if no fleet answers.
     Perturb(PerturbArgs),
+    /// Play a recorded run (DIR/run.csv, identity from DIR/run.mcap) back into the live
+    /// services, in place of a plant, so that watch, record and clients work on it.
+    ///
+    /// Publishes poses and telemetry per step at --speed times real time (or "max"). The
+    /// clamp/repositioned flags are not in run.csv and go out as 0.
+    Replay(ReplayArgs),
+}
+
+/// Flags of `replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// Run directory written by `record` (or an in-process run, with --scenario).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Scenario file: needed when DIR has no run.mcap; else checked against its hash.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Run name to publish under [default: the recorded run's name].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Simulated seconds per wall-clock second (1, 10, …), or "max" for no pacing.
+    #[arg(long, value_name = "X|max", default_value = "1", value_parser = replay::parse_speed)]
+    pub speed: Speed,
+    /// Wait for this many telemetry subscribers (recorders, watchers, clients) before step 0.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub wait_for_subscribers: usize,
+    /// Seconds to wait for them.
+    #[arg(long, value_name = "S", default_value = "10", value_parser = seconds)]
+    pub wait_timeout: Duration,
+    /// Seconds to stay alive after the last step, so subscribers can read what is buffered.
+    #[arg(long, value_name = "S", default_value = "0.5", value_parser = seconds)]
+    pub linger: Duration,
 }
 
 /// Flags of `record`.
@@ -166,6 +199,21 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                 },
             )?;
             println!("{applied}");
+            Ok(0)
+        }
+        Command::Replay(a) => {
+            let report = replay::replay(&ReplayOptions {
+                dir: a.dir,
+                run: a.run,
+                scenario: a.scenario,
+                speed: a.speed,
+                wait_for: a.wait_for_subscribers,
+                wait_timeout: a.wait_timeout,
+                linger: a.linger,
+                prefix,
+            })?;
+            print!("{report}");
+            // An interrupted replay was stopped on purpose, like an interrupted recording.
             Ok(0)
         }
     }

@@ -8,6 +8,7 @@
 //! - [`watch`]: a live terminal view of tracking and formation errors, commands, clamps,
 //!   deadline misses and loop latency.
 //! - [`perturb`]: repositions one robot at the plant's next step.
+//! - [`replay`]: plays a recorded run back into the live services, in place of a plant.
 //!
 //! The binary only parses the command line ([`cli`]) and maps errors to exit codes
 //! ([`error::MonitorError::exit_code`]).
@@ -19,6 +20,7 @@ pub mod fleet;
 pub mod mcap_log;
 pub mod perturb;
 pub mod record;
+pub mod replay;
 pub mod watch;
 
 pub use error::MonitorError;
