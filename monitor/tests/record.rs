@@ -346,7 +346,8 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
         .expect("mcap summary")
         .and_then(|s| s.stats)
         .expect("statistics");
-    assert_eq!(stats.message_count, 5 * fx.rows.len() as u64);
+    let topics = formation_monitor::mcap_log::TOPICS.len() as u64;
+    assert_eq!(stats.message_count, topics * fx.rows.len() as u64);
     assert_clean(&prefix);
 }
 
