@@ -38,13 +38,15 @@ def main() -> None:
     plan = args.perturb.split(",") if args.perturb else None
     fleet = open_fleet(args.run, timeout=20.0)
     wait = fleet.wait_poses if args.channel == "poses" else fleet.wait_telemetry
-    if args.channel == "telemetry":
-        fleet.receive_telemetry()  # subscribe before the publisher's first step
+    # Subscribe before the publisher's first step. A replay starts as soon as this subscriber
+    # exists, so what the subscribing call already drains is kept, not dropped.
+    pending = fleet.receive_telemetry() if args.channel == "telemetry" else []
     last = time.monotonic()
     with open(args.out, "w", encoding="utf-8") as out:
         done = False
         while not done and time.monotonic() - last < args.idle:
-            for s in wait(timeout=0.2):
+            batch, pending = (pending or wait(timeout=0.2)), []
+            for s in batch:
                 last = time.monotonic()
                 out.write(" ".join([str(s.k)] + [repr(v) for p in s.poses for v in p]) + "\n")
                 if plan and s.k >= int(plan[0]):
