@@ -129,10 +129,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .context("publishing the command")?;
         if k >= last_step {
             tracing::info!("agent {}: last step {k} done", cli.id);
+            // A subscriber reads a sample only while its publisher lives: leaving at once can
+            // take the last command away before the plant has read it (a miss at step N).
+            let _ = ports.node().wait(LAST_STEP_LINGER);
             return Ok(());
         }
     }
 }
+
+/// How long an agent keeps its ports after its last command, so the plant can still read it.
+const LAST_STEP_LINGER: Duration = Duration::from_millis(500);
 
 /// How long poses of another scenario may arrive, with none of ours, before the agent
 /// concludes that the fleet under this run name runs another scenario file.
