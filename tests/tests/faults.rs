@@ -498,9 +498,13 @@ fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_
         "measured: 20 SIGKILL cycles in {:.1} s; files of the prefix after each: {counts:?}",
         t0.elapsed().as_secs_f64()
     );
-    let first = counts[0];
+    // How many files a killed fleet leaves depends on the instant it dies (the first cycle
+    // may be caught earlier); a leak shows as growth from the first ten cycles to the last
+    // ten (one file per cycle would add ten).
+    let early = counts[..10].iter().max().copied().unwrap_or(0);
+    let late = counts[10..].iter().max().copied().unwrap_or(0);
     assert!(
-        counts.iter().all(|&c| c <= first + 4),
+        late <= early + 2,
         "leftovers grow across cycles: {counts:?}"
     );
     // The next launch of the same scenario and run starts and ends cleanly.
