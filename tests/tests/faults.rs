@@ -507,13 +507,13 @@ fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_
         "measured: 20 SIGKILL cycles in {:.1} s; files of the prefix after each: {counts:?}",
         t0.elapsed().as_secs_f64()
     );
-    // One fleet's worth of dead nodes' files is left after each kill (the next start removes
-    // it); how many depends on which processes had started. A leak would add some every
-    // cycle, so the later cycles would hold clearly more than the earlier ones.
+    // How many files a killed fleet leaves depends on the instant it dies (the first cycle
+    // may be caught earlier); a leak shows as growth from the first ten cycles to the last
+    // ten (one file per cycle would add ten).
     let early = counts[..10].iter().max().copied().unwrap_or(0);
     let late = counts[10..].iter().max().copied().unwrap_or(0);
     assert!(
-        late <= early + 10,
+        late <= early + 2,
         "leftovers grow across cycles: {counts:?}"
     );
     // The next launch of the same scenario and run starts and ends cleanly.
