@@ -78,15 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         .into());
     }
     let i = cli.id - 1;
-    let spec = FleetSpec {
-        prefix: app::prefix(cli.prefix.as_deref()),
-        run: cli
-            .run
-            .clone()
-            .unwrap_or_else(|| loaded.scenario.name.clone()),
-        n: u32::try_from(n).context("fleet size")?,
-        scenario_hash: loaded.scenario.hash(),
-    };
+    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref());
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;

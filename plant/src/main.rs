@@ -1,9 +1,7 @@
 //! `formation-plant`: see `formation-plant --help`.
 
-use anyhow::Context;
 use clap::Parser;
 use formation::app::{self, AppError};
-use formation::ipc::FleetSpec;
 use formation_plant::cli::Cli;
 use formation_plant::fleet::FleetOptions;
 use std::time::Duration;
@@ -37,15 +35,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .unwrap_or_else(|| ["runs", &loaded.scenario.name].iter().collect());
         return formation_plant::in_process::run(loaded, out);
     }
-    let spec = FleetSpec {
-        prefix: app::prefix(cli.prefix.as_deref()),
-        run: cli
-            .run
-            .clone()
-            .unwrap_or_else(|| loaded.scenario.name.clone()),
-        n: u32::try_from(loaded.model.n()).context("fleet size")?,
-        scenario_hash: loaded.scenario.hash(),
-    };
+    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref());
     let rate = cli.rate_hz.unwrap_or(1.0 / loaded.scenario.h);
     if !(rate.is_finite() && rate > 0.0 && rate <= 100_000.0) {
         return Err(AppError::BadInput(format!(

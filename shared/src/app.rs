@@ -97,3 +97,19 @@ pub fn vet(loaded: &Loaded, allow_violations: bool) -> Result<Report, AppError> 
     }
     Ok(report)
 }
+
+/// The identity of fleet `run` (default: the scenario's name) of `loaded` under the prefix of
+/// `prefix` (see [`prefix`]): what the plant and every agent must agree on.
+pub fn fleet_spec(
+    loaded: &Loaded,
+    run: Option<&str>,
+    prefix_flag: Option<&str>,
+) -> crate::ipc::FleetSpec {
+    crate::ipc::FleetSpec {
+        prefix: prefix(prefix_flag),
+        run: run.map_or_else(|| loaded.scenario.name.clone(), str::to_owned),
+        // More than u32::MAX robots is refused by the ipc layer's own fleet-size check.
+        n: u32::try_from(loaded.model.n()).unwrap_or(u32::MAX),
+        scenario_hash: loaded.scenario.hash(),
+    }
+}
