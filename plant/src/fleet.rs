@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use formation::app::Loaded;
 use formation::ipc::{FleetSpec, IpcError, PlantPorts};
-use formation::kinematics::{clamp, Command, Pose, Reposition};
+use formation::kinematics::{Command, Pose, Reposition};
 use formation::msg::{
     PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
     FLAG_REPOSITIONED, FLAG_STOPPED,
@@ -335,9 +335,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     }
                 }
             };
-            let (applied, hit) = clamp(raw, &model.limits);
-            plant.clamps_v[i] += u64::from(hit.v);
-            plant.clamps_w[i] += u64::from(hit.w);
+            let (applied, hit) = plant.clamp_one(i, raw, &model.limits);
             let p = plant.poses[i];
             *entry = StepRobotEntry {
                 pose: PoseEntry {

@@ -6,7 +6,7 @@
 //! its command, held constant on [t_k, t_{k+1}); the plant clamps and integrates exactly.
 
 use crate::control::{self, FleetErrors, Gains};
-use crate::kinematics::{clamp, step_exact, Command, Limits, Pose, Reposition};
+use crate::kinematics::{clamp, step_exact, Clamped, Command, Limits, Pose, Reposition};
 use crate::record::StepRow;
 use crate::reference::{RefSample, Trajectory};
 use crate::scenario::{Disturbance, Scenario, ScenarioError};
@@ -129,13 +129,17 @@ impl PlantState {
     pub fn clamp(&mut self, raw: &[Command], limits: &Limits) -> Vec<Command> {
         raw.iter()
             .enumerate()
-            .map(|(i, c)| {
-                let (out, hit) = clamp(*c, limits);
-                self.clamps_v[i] += u64::from(hit.v);
-                self.clamps_w[i] += u64::from(hit.w);
-                out
-            })
+            .map(|(i, c)| self.clamp_one(i, *c, limits).0)
             .collect()
+    }
+
+    /// Actuator saturation of robot `i`'s command, counted; also says what was clamped (the
+    /// fleet plant reports it per robot in its telemetry).
+    pub fn clamp_one(&mut self, i: usize, raw: Command, limits: &Limits) -> (Command, Clamped) {
+        let (out, hit) = clamp(raw, limits);
+        self.clamps_v[i] += u64::from(hit.v);
+        self.clamps_w[i] += u64::from(hit.w);
+        (out, hit)
     }
 
     /// Integrates every robot exactly over one period with its (clamped) command held.
