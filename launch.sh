@@ -2,7 +2,9 @@
 # Spawns a whole fleet from one scenario file: the recorder, one agent per robot, the plant.
 #
 #   ./launch.sh [SCENARIO] [--lockstep] [--out DIR] [--rate-hz R] [--run NAME]
-#               [--prefix PREFIX] [--allow-violations] [--no-record]
+#               [--prefix PREFIX] [--allow-violations] [--no-record] [--plant-timeout S]
+#               [--only PARTS] [--bridge-listen EP]... [--bridge-connect EP]...
+#               [--bridge-export LIST] [--bridge-import LIST]
 #
 # Time starts once every agent and the recorder are connected. The fleet stops cleanly at the
 # end of the scenario, on Ctrl-C (SIGINT) or SIGTERM, when the plant fails, or when a process
@@ -10,15 +12,32 @@
 # command that restarts it, and the fleet goes on without it. Any failure is named and makes
 # the exit status non-zero. No process is left behind.
 #
+# One fleet on two hosts: --only PARTS starts only part of the fleet on this host. PARTS is a
+# comma list of plant, monitor and agents=I,J,... (ids 1..n; numbers after agents= are agent
+# ids), e.g. --only plant,monitor,agents=1,2 on host A and --only agents=3,4 on host B. --only
+# needs --run NAME, the same on both hosts. --bridge-listen EP / --bridge-connect EP (EP =
+# tcp/ADDR:PORT, each repeatable) first start formation-bridge (label "bridge"), which joins
+# this host's part of the fleet to the other hosts' over Zenoh; --bridge-export LIST and
+# --bridge-import LIST (poses,commands,perturb,telemetry | all | none; default all) go to it,
+# and it writes OUT/bridge.json when it stops. The bridge is stopped (SIGTERM, 1 s after the
+# last local process ended) once this host's part has finished: with the plant, when the
+# plant's run ends; without it, when the local agents have ended (at the last step, or after
+# --plant-timeout S seconds without poses, passed to the agents, default 5). A bridge dying
+# mid-run is reported with the command that restarts it and the fleet goes on: the remote
+# robots are held, then stopped, until it is back. The plant waits for a recorder only if
+# this host starts one.
+#
 # Environment: FORMATION_BIN_DIR (use these binaries, do not build), FORMATION_PREFIX
 # (iceoryx2 resource prefix, default formation_), FORMATION_LOG (log filter, default info).
 set -uo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
-usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+# The usage text is the comment block at the top of this file.
+usage() { sed -n '2,/^[^#]/p' "${BASH_SOURCE[0]}" | sed '$d' | sed 's/^# \{0,1\}//'; }
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
-scenario="" lockstep=0 out="" rate="" run="" allow=() record=1
+scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout=""
+only=() listen=() connect=() export_list="" import_list=""
 while (($#)); do
   case $1 in
     -h|--help) usage; exit 0 ;;
@@ -28,7 +47,13 @@ while (($#)); do
     --run) [[ $# -ge 2 ]] || die "--run needs a name"; run=$2; shift ;;
     --prefix) [[ $# -ge 2 ]] || die "--prefix needs a value"; export FORMATION_PREFIX=$2; shift ;;
     --allow-violations) allow=(--allow-violations) ;;
-    --no-record) record=0 ;;
+    --no-record) no_record=1 ;;
+    --plant-timeout) [[ $# -ge 2 ]] || die "--plant-timeout needs seconds"; plant_timeout=$2; shift ;;
+    --only) [[ $# -ge 2 ]] || die "--only needs a list of parts (see --help)"; only+=("$2"); shift ;;
+    --bridge-listen) [[ $# -ge 2 ]] || die "--bridge-listen needs an endpoint tcp/ADDR:PORT"; listen+=("$2"); shift ;;
+    --bridge-connect) [[ $# -ge 2 ]] || die "--bridge-connect needs an endpoint tcp/HOST:PORT"; connect+=("$2"); shift ;;
+    --bridge-export) [[ $# -ge 2 ]] || die "--bridge-export needs a list"; export_list=$2; shift ;;
+    --bridge-import) [[ $# -ge 2 ]] || die "--bridge-import needs a list"; import_list=$2; shift ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) [[ -z $scenario ]] || die "more than one scenario given: $scenario, $1"; scenario=$1 ;;
   esac
@@ -37,6 +62,51 @@ done
 scenario=${scenario:-$here/scenarios/paper-ellipse.toml}
 [[ -f $scenario ]] || die "scenario file not found: $scenario"
 if [[ -n $rate && $lockstep == 1 ]]; then die "--rate-hz and --lockstep exclude each other"; fi
+if [[ -n $plant_timeout && ! $plant_timeout =~ ^[0-9]+([.][0-9]+)?$ ]]; then
+  die "--plant-timeout needs seconds (a number), got '$plant_timeout'"
+fi
+
+# What this host starts: everything, or the parts named by --only.
+start_plant=1 start_agents=all only_ids=()
+if ((${#only[@]})); then
+  [[ -n $run ]] || die "--only needs --run NAME: every host of the fleet must use the same run name"
+  start_plant=0 start_agents=list record=0
+  in_agents=0
+  IFS=, read -r -a tokens <<<"$(IFS=,; echo "${only[*]}")"
+  for tok in "${tokens[@]}"; do
+    case $tok in
+      plant) start_plant=1 in_agents=0 ;;
+      monitor) record=1 in_agents=0 ;;
+      agents=*) in_agents=1; tok=${tok#agents=}
+        [[ -n $tok ]] || die "--only: agents= needs at least one id"
+        only_ids+=("$tok") ;;
+      "") die "--only: empty part in '${only[*]}'" ;;
+      *) if ((in_agents)) && [[ $tok =~ ^[0-9]+$ ]]; then only_ids+=("$tok")
+         else die "--only: unknown part '$tok' (parts: plant, monitor, agents=I,J,...)"; fi ;;
+    esac
+  done
+  if ((record && no_record)); then die "--no-record excludes --only ...monitor"; fi
+  if ((!start_plant && !record && ${#only_ids[@]} == 0)); then die "--only: nothing to start"; fi
+fi
+((no_record)) && record=0
+
+# The bridge, if this host talks to others.
+bridge=0
+((${#listen[@]} + ${#connect[@]})) && bridge=1
+for ep in "${listen[@]}" "${connect[@]}"; do
+  [[ $ep =~ ^tcp/.+:[0-9]+$ ]] || die "bridge endpoint '$ep' is not tcp/ADDR:PORT"
+done
+for list in "$export_list" "$import_list"; do
+  [[ -z $list ]] && continue
+  ((bridge)) || die "--bridge-export/--bridge-import need --bridge-listen or --bridge-connect"
+  IFS=, read -r -a tokens <<<"$list"
+  ((${#tokens[@]})) || die "empty bridge channel list"
+  for tok in "${tokens[@]}"; do
+    case $tok in poses|commands|perturb|telemetry|all|none) ;;
+      *) die "unknown bridge channel '$tok' (poses, commands, perturb, telemetry, all, none)" ;;
+    esac
+  done
+done
 export IOX2_LOG_LEVEL=${IOX2_LOG_LEVEL:-Error}
 
 if [[ -n ${FORMATION_BIN_DIR:-} ]]; then
@@ -46,7 +116,11 @@ else
   (cd "$here" && cargo build --release --quiet --bins) || { echo "launch.sh: build failed" >&2; exit 1; }
   bin=$here/target/release
 fi
-needed=(formation-plant formation-agent); ((record)) && needed+=(formation-monitor)
+# formation-plant is always needed: it vets the scenario (and tells n) before anything starts.
+needed=(formation-plant)
+[[ $start_agents == all || ${#only_ids[@]} -gt 0 ]] && needed+=(formation-agent)
+((record)) && needed+=(formation-monitor)
+((bridge)) && needed+=(formation-bridge)
 for b in "${needed[@]}"; do
   [[ -x $bin/$b ]] || { echo "launch.sh: missing binary $bin/$b" >&2; exit 1; }
 done
@@ -60,6 +134,21 @@ if ((rc != 0)); then cat "$report" >&2; rm -f "$report"; exit $rc; fi
 rm -f "$report"
 name=$(sed -n 's/^name=//p' <<<"$desc")
 n=$(sed -n 's/^n=//p' <<<"$desc")
+
+ids=()
+if [[ $start_agents == all ]]; then
+  for ((i = 1; i <= n; i++)); do ids+=("$i"); done
+else
+  declare -A seen=()
+  for id in "${only_ids[@]}"; do
+    [[ $id =~ ^[0-9]+$ ]] && ((10#$id >= 1 && 10#$id <= n)) \
+      || die "--only: no agent $id in $scenario (agent ids are 1..$n)"
+    id=$((10#$id))
+    [[ -z ${seen[$id]:-} ]] || die "--only: agent $id given twice"
+    seen[$id]=1 ids+=("$id")
+  done
+fi
+
 # A unique run name by default, so that two fleets of one scenario never share a service.
 run=${run:-$name-$(date +%Y%m%d-%H%M%S)-$$}
 out=${out:-$here/runs/$run}
@@ -96,17 +185,39 @@ trap on_signal INT TERM
 
 mode=(); [[ $lockstep == 1 ]] && mode=(--lockstep)
 rate_arg=(); [[ -n $rate ]] && rate_arg=(--rate-hz "$rate")
-echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time")" >&2
+timeout_arg=(); [[ -n $plant_timeout ]] && timeout_arg=(--plant-timeout "$plant_timeout")
+parts=()
+((bridge)) && parts+=(bridge)
+((record)) && parts+=(recorder)
+((${#ids[@]} == n)) && parts+=("all $n agents") || { ((${#ids[@]})) && parts+=("agents ${ids[*]}"); }
+((start_plant)) && parts+=(plant)
+echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time");" \
+  "on this host: $(IFS=,; echo "${parts[*]}" | sed 's/,/, /g')" >&2
 
+# The bridge first, so that the local ports of the remote processes exist early.
+bridge_cmd=() bridge_pid=""
+if ((bridge)); then
+  bridge_cmd=("$bin/formation-bridge" --scenario "$scenario" --run "$run")
+  [[ -n ${FORMATION_PREFIX:-} ]] && bridge_cmd+=(--prefix "$FORMATION_PREFIX")
+  for ep in "${listen[@]}"; do bridge_cmd+=(--listen "$ep"); done
+  for ep in "${connect[@]}"; do bridge_cmd+=(--connect "$ep"); done
+  [[ -n $export_list ]] && bridge_cmd+=(--export "$export_list")
+  [[ -n $import_list ]] && bridge_cmd+=(--import "$import_list")
+  bridge_cmd+=(--stats-json "$out/bridge.json")
+  spawn bridge "${bridge_cmd[@]}"
+  bridge_pid=${pids[-1]}
+fi
 if ((record)); then
   spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" "${mode[@]}"
 fi
-for ((i = 1; i <= n; i++)); do
-  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run"
+for i in "${ids[@]}"; do
+  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run" "${timeout_arg[@]}"
 done
-wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
-spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-  "${wait_rec[@]}" "${allow[@]}"
+if ((start_plant)); then
+  wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
+  spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
+    "${wait_rec[@]}" "${allow[@]}"
+fi
 
 how() { # how STATUS: "status 1" or "status 137 (killed by SIGKILL)"
   local rc=$1
@@ -115,10 +226,23 @@ how() { # how STATUS: "status 1" or "status 137 (killed by SIGKILL)"
 }
 
 # Wait for every child. The plant owns time: its failure, or any process refusing its input
-# (status 2), stops the fleet. An agent or the recorder dying mid-run does not: the plant holds
-# and then stops that robot, the others go on, and the process may be restarted by hand.
+# (status 2), stops the fleet. An agent, the recorder or the bridge dying mid-run does not: the
+# plant holds and then stops the robots it no longer hears from, the others go on, and the
+# process may be restarted by hand. The bridge serves the local processes: once they have all
+# ended, it is stopped.
 status=0 remaining=${#pids[@]} casualties=()
+local_left=$remaining; ((bridge)) && local_left=$((local_left - 1))
+bridge_stopping=0
 while ((remaining > 0)); do
+  if ((local_left == 0 && bridge && !bridge_stopping)) && [[ -n $bridge_pid ]]; then
+    # This host's part is over. A moment for the bridge to carry the last samples (the last
+    # poses to the remote agents, their last commands back), then stop it.
+    bridge_stopping=1
+    sleep 1
+    kill -TERM "$bridge_pid" 2>/dev/null
+    for _ in $(seq 100); do kill -0 "$bridge_pid" 2>/dev/null || break; sleep 0.1; done
+    kill -KILL "$bridge_pid" 2>/dev/null
+  fi
   finished=""
   wait -n -p finished "${pids[@]}" 2>/dev/null
   rc=$?
@@ -128,23 +252,40 @@ while ((remaining > 0)); do
     [[ ${pids[$idx]} == "$finished" ]] || continue
     label=${names[$idx]}
     unset 'pids[idx]' 'names[idx]'
-    ((rc == 0)) && continue
-    status=1
+    if [[ $label == bridge ]]; then
+      bridge_pid=""
+      if ((bridge_stopping)); then
+        if ((rc != 0)); then
+          status=1
+          echo "launch.sh: bridge (pid $finished) exited with $(how "$rc") when stopped" >&2
+        fi
+        continue
+      fi
+    else
+      local_left=$((local_left - 1))
+    fi
+    ((rc == 0)) && [[ $label != bridge ]] && continue
+    ((rc != 0)) && status=1
     if [[ $label == plant || $rc == 2 ]]; then
       echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); stopping the fleet" >&2
       stop_all TERM
       wait 2>/dev/null
       remaining=0
     else
-      casualties+=("$label ($(how "$rc"))")
+      ((rc != 0)) && casualties+=("$label ($(how "$rc"))")
+      env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
       if [[ $label == agent* ]]; then
         id=${label#agent }
         echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
-          "(the plant holds, then stops robot $id). To rejoin: FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}" \
-          "$bin/formation-agent --scenario $scenario --id $id --run $run" >&2
+          "(the plant holds, then stops robot $id). To rejoin: $env_prefix" \
+          "$bin/formation-agent --scenario $scenario --id $id --run $run ${timeout_arg[*]}" >&2
+      elif [[ $label == bridge ]]; then
+        echo "launch.sh: bridge (pid $finished) exited with $(how "$rc"); the fleet goes on" \
+          "(the robots across the bridge are held, then stopped, until it is back). To restart" \
+          "it: $env_prefix $(printf '%q ' "${bridge_cmd[@]}")" >&2
       else
         echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
-          "unrecorded. To attach a new monitor: FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}" \
+          "unrecorded. To attach a new monitor: $env_prefix" \
           "$bin/formation-monitor watch --scenario $scenario --run $run" >&2
       fi
     fi
