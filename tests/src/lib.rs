@@ -2,6 +2,8 @@
 //! profile, a unique iceoryx2 prefix per test, children killed on drop, and a watchdog that
 //! aborts a hung test instead of letting CI time out.
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Mutex, OnceLock};
