@@ -151,7 +151,8 @@ pub enum IpcError {
     },
 }
 
-fn boxed<E: std::error::Error + Send + Sync + 'static>(e: E) -> Iox2Error {
+/// Boxes any iceoryx2 error into [`Iox2Error`].
+pub fn boxed<E: std::error::Error + Send + Sync + 'static>(e: E) -> Iox2Error {
     Box::new(e)
 }
 
@@ -181,7 +182,8 @@ impl Channel {
         Channel::Telemetry,
     ];
 
-    fn as_str(self) -> &'static str {
+    /// The channel's name in service names: `poses`, `commands`, `perturb`, `telemetry`.
+    pub fn as_str(self) -> &'static str {
         match self {
             Channel::Poses => "poses",
             Channel::Commands => "commands",
@@ -300,30 +302,33 @@ impl ServiceLimits {
         // segment the plant preallocates grows with max_subscribers × max_buffer, so it stays
         // modest on the quadratic poses service and larger on the small telemetry service.
         let monitor_buffer = 16;
+        // A bridge (`formation-bridge`) is one more node with one port on every service, plus
+        // one command publisher and one poses subscriber per remote agent it stands in for:
+        // those replace the remote agents' own ports, so they fit in the agents' share.
         Self {
             n,
-            max_nodes: n_us + 2 + SPARE,
+            max_nodes: n_us + 3 + SPARE,
             poses: ChannelLimits {
-                max_publishers: 1 + SPARE,
-                max_subscribers: n_us + 1 + SPARE,
+                max_publishers: 2 + SPARE,
+                max_subscribers: n_us + 2 + SPARE,
                 max_buffer: monitor_buffer,
                 history: 1,
             },
             commands: ChannelLimits {
-                max_publishers: n_us + SPARE,
-                max_subscribers: 2 + SPARE,
+                max_publishers: n_us + 1 + SPARE,
+                max_subscribers: 3 + SPARE,
                 max_buffer: monitor_buffer,
                 history: 0,
             },
             perturb: ChannelLimits {
-                max_publishers: 1 + SPARE,
-                max_subscribers: 1 + SPARE,
+                max_publishers: 2 + SPARE,
+                max_subscribers: 2 + SPARE,
                 max_buffer: 64,
                 history: 0,
             },
             telemetry: ChannelLimits {
-                max_publishers: 1 + SPARE,
-                max_subscribers: 1 + SPARE,
+                max_publishers: 2 + SPARE,
+                max_subscribers: 2 + SPARE,
                 // The recorder must keep every step of a lockstep run, which goes as fast as
                 // the fleet allows; 4096 steps of slack (272 B per sample at n = 4, 3.6 kB at
                 // n = 64) absorb a recorder descheduled for a while on a loaded machine.
@@ -433,7 +438,7 @@ pub struct DeadNodeCleanup {
 /// someone cleans up; a restarted fleet could then exceed `max_publishers`. iceoryx2 also
 /// cleans dead nodes when a node is created, but only opportunistically; the plant calls this
 /// explicitly at start so the run begins from a clean slate.
-pub fn cleanup_dead_nodes(node: &Node<Service>) -> DeadNodeCleanup {
+pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> DeadNodeCleanup {
     let state = node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
     let result = DeadNodeCleanup {
         removed: state.cleanups,
@@ -471,19 +476,20 @@ fn describe_role(role: &str) -> String {
     {
         Some(i) => format!("agent {} (--id {})", i + 1, i + 1),
         None if role == "plant" => "the plant".to_owned(),
+        None if role == "bridge" => "the bridge".to_owned(),
         None => role.to_owned(),
     }
 }
 
 /// Live nodes under `cfg` named `name`, other than `except`.
-fn live_nodes_named(
+fn live_nodes_named<S: iceoryx2::service::Service>(
     cfg: &Config,
     name: &str,
     except: &iceoryx2::identifiers::UniqueNodeId,
 ) -> Result<usize, IpcError> {
     use iceoryx2::node::{NodeState, NodeView};
     let mut found = 0;
-    Node::<Service>::list(cfg, |state| {
+    Node::<S>::list(cfg, |state| {
         if let NodeState::Alive(view) = &state {
             let same = view
                 .details()
@@ -511,7 +517,10 @@ fn live_nodes_named(
 /// An exclusive role (see [`is_exclusive`]) is refused with [`IpcError::RoleTaken`] when
 /// another live node of the same name exists. The check runs after our node exists, so of
 /// two processes racing for one role at least one is refused; rarely both, which is safe.
-fn create_node(spec: &FleetSpec, role: &str) -> Result<Node<Service>, IpcError> {
+pub fn create_node<S: iceoryx2::service::Service>(
+    spec: &FleetSpec,
+    role: &str,
+) -> Result<Node<S>, IpcError> {
     init_iceoryx2_logging();
     spec.validate()?;
     let cfg = config(&spec.prefix)?;
@@ -524,9 +533,9 @@ fn create_node(spec: &FleetSpec, role: &str) -> Result<Node<Service>, IpcError> 
     let node = NodeBuilder::new()
         .name(&iox_name)
         .config(&cfg)
-        .create::<Service>()
+        .create::<S>()
         .map_err(|e| node_err(boxed(e)))?;
-    if is_exclusive(role) && live_nodes_named(&cfg, &name, node.id())? > 0 {
+    if is_exclusive(role) && live_nodes_named::<S>(&cfg, &name, node.id())? > 0 {
         return Err(IpcError::RoleTaken {
             role: describe_role(role),
             run: spec.run.clone(),
@@ -566,23 +575,32 @@ pub fn dead_roles(node: &Node<Service>, run: &str) -> Vec<String> {
     roles
 }
 
-fn iox_service_name(name: &str) -> Result<ServiceName, IpcError> {
+/// `name` as an iceoryx2 service name, or the error naming it.
+pub fn iox_service_name(name: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(name).map_err(|e| IpcError::Service {
         service: name.to_owned(),
         source: boxed(e),
     })
 }
 
-type PubSubBuilder<P, H> = iceoryx2::service::builder::publish_subscribe::Builder<P, H, Service>;
+type PubSubBuilder<P, H, S = Service> =
+    iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>;
 
 /// Applies one channel's limits. Every participant applies the same values, which is what lets
 /// `open_or_create` succeed in any start order (iceoryx2 rejects an open that asks for more
 /// than the creator configured).
-fn with_limits<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
-    builder: PubSubBuilder<P, H>,
+///
+/// Generic over the service flavour so that a multi-threaded participant (the bridge, on
+/// `ipc_threadsafe`, which shares every resource with `ipc`) opens the very same services.
+pub fn with_limits<
+    P: Debug + IceoryxSend + ?Sized,
+    H: Debug + ZeroCopySend,
+    S: iceoryx2::service::Service,
+>(
+    builder: PubSubBuilder<P, H, S>,
     limits: &ChannelLimits,
     max_nodes: usize,
-) -> PubSubBuilder<P, H> {
+) -> PubSubBuilder<P, H, S> {
     builder
         .max_publishers(limits.max_publishers)
         .max_subscribers(limits.max_subscribers)
@@ -598,14 +616,16 @@ fn with_limits<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
 /// use the default id 0; receivers treat every wake-up alike and re-check their state.
 const NOTIFIER_CREATED_EVENT: usize = 1;
 
-type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Service>;
+type EventFactory<S = Service> = iceoryx2::service::port_factory::event::PortFactory<S>;
 
-fn open_event(
-    node: &Node<Service>,
+/// Opens (or creates) the event service paired with a channel, with that channel's limits;
+/// generic over the service flavour for the same reason as [`with_limits`].
+pub fn open_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
     name: &str,
     limits: &ChannelLimits,
     max_nodes: usize,
-) -> Result<EventFactory, IpcError> {
+) -> Result<EventFactory<S>, IpcError> {
     node.service_builder(&iox_service_name(name)?)
         .event()
         .max_notifiers(limits.max_publishers)
