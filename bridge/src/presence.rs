@@ -1,0 +1,63 @@
+//! Who takes part in the fleet on this host, read from iceoryx2's own bookkeeping.
+//!
+//! Bridges announce their host's participants to each other as Zenoh liveliness tokens (see
+//! [`crate::keys::presence_key`]). What counts is what the plant counts: an agent is there
+//! once its node (`{run}/agent-I`) owns a command publisher, which agents create last; the
+//! plant once its node owns the poses publisher; a monitor per telemetry subscriber.
+
+use crate::keys::Role;
+use crate::ports::{NodeId, Services, Svc};
+use iceoryx2::node::{Node, NodeState, NodeView};
+use iceoryx2::prelude::{CallbackProgression, PortFactory};
+use std::collections::BTreeSet;
+
+/// The roles held by processes of run `run` on this host, the bridge's own ports excluded.
+pub fn local_roles(node: &Node<Svc>, services: &Services, run: &str) -> BTreeSet<Role> {
+    let own = *node.id();
+    let mut names: Vec<(NodeId, String)> = Vec::new();
+    let listed = Node::<Svc>::list(node.config(), |state| {
+        if let NodeState::Alive(view) = &state {
+            if let Some(d) = view.details() {
+                names.push((*view.id(), d.name().as_str().to_owned()));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list the iceoryx2 nodes of this host: {e:?}");
+    }
+    let role_of = |id: &NodeId| -> Option<&str> {
+        names
+            .iter()
+            .find(|(n, _)| n == id)
+            .and_then(|(_, name)| name.strip_prefix(run)?.strip_prefix('/'))
+    };
+
+    let mut roles = BTreeSet::new();
+    services.commands.dynamic_config().list_publishers(|d| {
+        if d.node_id != own {
+            let agent = role_of(&d.node_id)
+                .and_then(|r| r.strip_prefix("agent-"))
+                .and_then(|i| i.parse().ok());
+            if let Some(i) = agent {
+                roles.insert(Role::Agent(i));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    services.poses.dynamic_config().list_publishers(|d| {
+        if d.node_id != own && role_of(&d.node_id) == Some("plant") {
+            roles.insert(Role::Plant);
+        }
+        CallbackProgression::Continue
+    });
+    let mut monitors = 0;
+    services.telemetry.dynamic_config().list_subscribers(|d| {
+        if d.node_id != own {
+            monitors += 1;
+        }
+        CallbackProgression::Continue
+    });
+    roles.extend((0..monitors).map(Role::Monitor));
+    roles
+}
