@@ -6,7 +6,8 @@ use formation_bridge::bridge::{self, Options};
 use formation_bridge::cli::Cli;
 
 fn main() {
-    app::init_logging();
+    // Zenoh reports every session and link at `info`; the bridge says what matters itself.
+    app::init_logging_with_default("info,zenoh=warn");
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         tracing::error!("{e:#}");

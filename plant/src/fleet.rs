@@ -127,10 +127,17 @@ fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
             cleaned.removed,
             i + 1
         );
-    } else {
+    } else if formation::ipc::live_roles(ports.node(), run).contains(&role) {
         tracing::warn!(
             "step {k}: robot {}'s controller process is alive but silent (hung, stopped or \
              overloaded)",
+            i + 1
+        );
+    } else {
+        tracing::warn!(
+            "step {k}: robot {}'s controller runs on no process of this host: it is remote \
+             (behind formation-bridge: the link, the remote bridge or the agent is down) or \
+             has left",
             i + 1
         );
     }

@@ -31,9 +31,15 @@ impl AppError {
 /// Logs through `tracing` to stderr; `FORMATION_LOG` (or `RUST_LOG`) sets the filter, default
 /// `info`. iceoryx2's own logger is quietened unless `IOX2_LOG_LEVEL` says otherwise.
 pub fn init_logging() {
+    init_logging_with_default("info");
+}
+
+/// [`init_logging`] with another filter when neither `FORMATION_LOG` nor `RUST_LOG` is set,
+/// e.g. `info,zenoh=warn` for a process whose libraries log their own chatter at `info`.
+pub fn init_logging_with_default(default_filter: &str) {
     let filter = std::env::var("FORMATION_LOG")
         .or_else(|_| std::env::var("RUST_LOG"))
-        .unwrap_or_else(|_| "info".into());
+        .unwrap_or_else(|_| default_filter.into());
     use std::io::IsTerminal;
     // No timestamps: these are command-line tools; launch.sh prefixes each process's name.
     let _ = tracing_subscriber::fmt()

@@ -553,18 +553,34 @@ pub fn create_node<S: iceoryx2::service::Service>(
 /// when the process dies, so a SIGKILLed agent shows up here at once; a stopped (SIGSTOP)
 /// one is alive.
 pub fn dead_roles(node: &Node<Service>, run: &str) -> Vec<String> {
+    roles_in_state(node, run, false)
+}
+
+/// Names of the live nodes of run `run` under the prefix of `node`, as roles (see
+/// [`dead_roles`]). A role in neither list has no process on this host: a remote agent, one
+/// that never started, or one that left cleanly.
+pub fn live_roles(node: &Node<Service>, run: &str) -> Vec<String> {
+    roles_in_state(node, run, true)
+}
+
+fn roles_in_state(node: &Node<Service>, run: &str, alive: bool) -> Vec<String> {
     use iceoryx2::node::{NodeState, NodeView};
     let prefix = format!("{run}/");
     let mut roles = Vec::new();
+    let mut push = |name: Option<&str>| {
+        if let Some(role) = name.and_then(|n| n.strip_prefix(&prefix)) {
+            roles.push(role.to_owned());
+        }
+    };
     let listed = Node::<Service>::list(node.config(), |state| {
-        if let NodeState::Dead(view) = &state {
-            if let Some(role) = view
-                .details()
-                .as_ref()
-                .and_then(|d| d.name().as_str().strip_prefix(&prefix).map(str::to_owned))
-            {
-                roles.push(role);
+        match &state {
+            NodeState::Alive(view) if alive => {
+                push(view.details().as_ref().map(|d| d.name().as_str()));
             }
+            NodeState::Dead(view) if !alive => {
+                push(view.details().as_ref().map(|d| d.name().as_str()));
+            }
+            _ => {}
         }
         iceoryx2::prelude::CallbackProgression::Continue
     });
