@@ -211,6 +211,17 @@ fn line<'a>(log: &'a str, needle: &str) -> &'a str {
         .unwrap_or("(no such line)")
 }
 
+/// Prints the lines of `log` from `label` (e.g. "[plant]") that contain one of `needles`.
+fn show(host: &str, log: &str, label: &str, needles: &[&str], max: usize) {
+    for l in log
+        .lines()
+        .filter(|l| l.contains(label) && needles.iter().any(|n| l.contains(n)))
+        .take(max)
+    {
+        eprintln!("observed on host {host}: {}", l.trim());
+    }
+}
+
 /// Parses a bridge's --stats-json file (bridge/src/stats.rs `BridgeReport`), checks its
 /// shape and run name, and prints per channel the counts and the one-way latencies: transit
 /// (sent by the remote bridge → published here) and hop (published by the origin process on
@@ -530,7 +541,7 @@ fn lockstep_across_the_bridge_records_the_in_process_run_byte_for_byte() {
         "measured: lockstep across the bridge, 1001 steps, host A's launch.sh took {:.2} s; \
          {}",
         wall.as_secs_f64(),
-        line(&la, "[plant]").trim()
+        line(&la, "steps/s").trim()
     );
     both_bridges(&h, &h.out(Side::B).join("bridge.json"));
     h.assert_clean(false);
@@ -553,7 +564,8 @@ fn real_time_across_the_bridge_at_100_hz_completes_and_the_bridge_latency_is_rec
         la.contains("deadline misses:"),
         "the plant reports its deadline misses:\n{la}"
     );
-    eprintln!("measured: {}", line(&la, "deadline misses:").trim());
+    show("A", &la, "[plant]", &["deadline misses:"], 1);
+    show("A", &la, "[monitor]", &["deadline misses:"], 1);
 
     let rec = record(&h.out(Side::A));
     every_step_recorded_and_finite(&rec, 1000);
@@ -614,15 +626,16 @@ fn a_two_second_link_outage_holds_and_stops_the_remote_robots_and_the_fleet_reco
         "observed: host A's launch.sh {}, host B's {}",
         ra.status, rb.status
     );
-    for (host, log) in [("A", &la), ("B", &lb)] {
-        for l in log
-            .lines()
-            .filter(|l| l.contains("[bridge]") && (l.contains("WARN") || l.contains("ERROR")))
-            .take(8)
-        {
-            eprintln!("observed on host {host}: {l}");
-        }
-    }
+    show(
+        "A",
+        &la,
+        "[plant]",
+        &["robot 3", "robot 4", "deadline misses:"],
+        12,
+    );
+    show("A", &la, "[bridge]", &["WARN", "ERROR"], 8);
+    show("B", &lb, "[bridge]", &["WARN", "ERROR"], 8);
+    show("B", &lb, "[agent", &["WARN", "ERROR"], 8);
     assert!(ra.status.success(), "host A failed:\n{la}\nhost B:\n{lb}");
     assert!(rb.status.success(), "host B failed:\n{lb}\nhost A:\n{la}");
     assert!(
@@ -719,6 +732,17 @@ fn a_bridge_killed_and_restarted_by_hand_reconnects_without_restarting_anything_
         "observed: host A's launch.sh {}, host B's {}, the restarted bridge {}",
         ra.status, rb.status, rg.status
     );
+    show(
+        "A",
+        &la,
+        "[plant]",
+        &["robot 3", "robot 4", "deadline misses:"],
+        12,
+    );
+    show("A", &la, "[bridge]", &["WARN", "ERROR"], 8);
+    show("B", &lb, "launch.sh", &["bridge"], 4);
+    show("B", &lb, "[agent", &["WARN", "ERROR"], 8);
+    show("B", &lg, "", &["WARN", "ERROR"], 8);
     assert!(ra.status.success(), "host A went on:\n{la}\nhost B:\n{lb}");
     assert!(
         !rb.status.success(),
