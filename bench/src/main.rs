@@ -1,6 +1,8 @@
 //! `formation-bench`: loop latency of the real fleet against the transport's own limit (bare
-//! iceoryx2), blocking Unix sockets and the in-process step. See `formation-bench --help`.
+//! iceoryx2), blocking Unix sockets and the in-process step, and of the fleet stretched over
+//! two hosts by formation-bridge. See `formation-bench --help`.
 
+mod bridged;
 mod iox;
 mod machine;
 mod procs;
@@ -26,6 +28,11 @@ use crate::report::Row;
 /// same loop as a bare iceoryx2 round trip, over blocking Unix domain sockets, and in one
 /// process, for several fleet sizes, in lockstep and in real time, blocking and spinning.
 ///
+/// "fleet-bridged" rows (n = 4, lockstep and every rate, right after the all-local n = 4 row
+/// they compare with): agents 3 and 4 run on a second iceoryx2 prefix ("host B") behind a
+/// second formation-bridge, joined to the plant's prefix ("host A") over Zenoh TCP on
+/// loopback, on this one machine. Their notes add the bridges' own hop percentiles.
+///
 /// Prints one table row per config (percentiles from HDR histograms, deadline misses, CPU time
 /// per step summed over all processes from getrusage(RUSAGE_CHILDREN), steps/s, the ratio to
 /// bare iceoryx2 and socket/fleet) under a header naming the machine, then the issue's goals.
@@ -36,7 +43,8 @@ struct Cli {
     #[command(subcommand)]
     role: Option<RoleCmd>,
 
-    /// A few hundred steps per config, n = 1 and 4 (plus n = 16 in lockstep): a smoke test.
+    /// A few hundred steps per config, n = 1 and 4 (plus n = 16 in lockstep), the bridged n = 4
+    /// rows included: a smoke test.
     #[arg(long)]
     quick: bool,
 
@@ -90,9 +98,21 @@ struct Cli {
     #[arg(long, value_name = "P")]
     rt_priority: Option<i32>,
 
-    /// Only run configs whose label contains this text (e.g. "fleet realtime").
+    /// Only run configs whose label contains this text (e.g. "fleet realtime"). Labels are
+    /// "TRANSPORT MODE WAIT n=N", e.g. "fleet realtime 100 Hz block n=4"; a bridged config's
+    /// is "fleet MODE bridged ...", e.g. "fleet lockstep bridged block n=4", "fleet realtime
+    /// bridged 100 Hz block n=4", so "fleet lockstep" selects it too and "bridged" only it.
     #[arg(long, value_name = "TEXT")]
     only: Option<String>,
+
+    /// Only the bridged configs and their all-local twins (fleet, same n, mode and rate),
+    /// side by side; with --only, the pairs of which either label matches. Needs 4 in --ns.
+    #[arg(long, conflicts_with = "no_bridged")]
+    bridged: bool,
+
+    /// Skip the bridged rows (no formation-bridge needed).
+    #[arg(long)]
+    no_bridged: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -121,6 +141,8 @@ fn main() {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Transport {
     Fleet,
+    /// The fleet with agents [`bridged::REMOTE`] behind two formation-bridge processes.
+    FleetBridged,
     BareIox,
     Uds,
     InProcess,
@@ -130,6 +152,7 @@ impl Transport {
     fn name(self) -> &'static str {
         match self {
             Transport::Fleet => "fleet",
+            Transport::FleetBridged => "fleet-bridged",
             Transport::BareIox => "bare-iox2",
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
@@ -149,14 +172,32 @@ struct Config {
 
 impl Config {
     fn label(&self) -> String {
+        let bridged = self.transport == Transport::FleetBridged;
+        let mode = match self.rate_hz {
+            None if bridged => "lockstep bridged".into(),
+            None => "lockstep".into(),
+            Some(r) if bridged => format!("realtime bridged {r} Hz"),
+            Some(r) => format!("realtime {r} Hz"),
+        };
         format!(
-            "{} {} {} n={}",
-            self.transport.name(),
-            self.rate_hz
-                .map_or_else(|| "lockstep".into(), |r| format!("realtime {r} Hz")),
+            "{} {mode} {} n={}",
+            if bridged {
+                "fleet"
+            } else {
+                self.transport.name()
+            },
             if self.spin { "spin" } else { "block" },
             self.n
         )
+    }
+
+    /// Whether `self` is the all-local fleet config that bridged config `b` compares with.
+    fn local_twin_of(&self, b: &Config) -> bool {
+        self.transport == Transport::Fleet
+            && b.transport == Transport::FleetBridged
+            && self.n == b.n
+            && self.rate_hz == b.rate_hz
+            && self.spin == b.spin
     }
 }
 
@@ -181,6 +222,7 @@ fn configs(cli: &Cli) -> Vec<Config> {
         steps,
         spin,
     };
+    let bridged = |n: usize| !cli.no_bridged && n == bridged::N;
     for &n in &lock_ns {
         for t in [
             Transport::InProcess,
@@ -189,6 +231,10 @@ fn configs(cli: &Cli) -> Vec<Config> {
             Transport::Uds,
         ] {
             v.push(c(t, n, None, lockstep_steps, false));
+            // Right after its all-local twin: both see the machine in the same state.
+            if t == Transport::Fleet && bridged(n) {
+                v.push(c(Transport::FleetBridged, n, None, lockstep_steps, false));
+            }
         }
     }
     let spin_ns: Vec<usize> = if cli.no_spin {
@@ -220,6 +266,11 @@ fn configs(cli: &Cli) -> Vec<Config> {
             };
             for t in [Transport::Fleet, Transport::BareIox, Transport::Uds] {
                 v.push(c(t, n, Some(rate), steps(t), false));
+                if t == Transport::Fleet && bridged(n) {
+                    // The other configs' length: the goal's minute is the local fleet's.
+                    let s = steps(Transport::BareIox);
+                    v.push(c(Transport::FleetBridged, n, Some(rate), s, false));
+                }
             }
             if spin_ns.contains(&n) && rate == 1000.0 {
                 for t in [Transport::Fleet, Transport::BareIox] {
@@ -228,8 +279,29 @@ fn configs(cli: &Cli) -> Vec<Config> {
             }
         }
     }
-    if let Some(only) = &cli.only {
-        v.retain(|c| c.label().contains(only.as_str()));
+    let matches = |c: &Config| {
+        cli.only
+            .as_ref()
+            .is_none_or(|o| c.label().contains(o.as_str()))
+    };
+    if cli.bridged {
+        // A pair stays when either half matches --only.
+        let pairs: Vec<(usize, usize)> = v
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.transport == Transport::FleetBridged)
+            .filter_map(|(bi, b)| {
+                let li = v.iter().position(|l| l.local_twin_of(b))?;
+                (matches(b) || matches(&v[li])).then_some((li, bi))
+            })
+            .collect();
+        let keep: Vec<bool> = (0..v.len())
+            .map(|i| pairs.iter().any(|&(l, b)| i == l || i == b))
+            .collect();
+        let mut keep = keep.into_iter();
+        v.retain(|_| keep.next().unwrap_or(false));
+    } else {
+        v.retain(matches);
     }
     v
 }
@@ -291,6 +363,25 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         quick: cli.quick,
     };
     let configs = configs(cli);
+    if cli.bridged && configs.is_empty() {
+        bail!(
+            "--bridged: no bridged config selected (they are n = {} only: add it to --ns; \
+             check --only)",
+            bridged::N
+        );
+    }
+    let bridge_bin = env.bin_dir.join("formation-bridge");
+    if configs
+        .iter()
+        .any(|c| c.transport == Transport::FleetBridged)
+        && !bridge_bin.is_file()
+    {
+        bail!(
+            "formation-bridge not found in {} for the bridged rows (build with `cargo build \
+             --release --bins`, pass --bin-dir, or skip them with --no-bridged)",
+            env.bin_dir.display()
+        );
+    }
     let mut rows = Vec::new();
     let mut failed = Vec::new();
     for (idx, cfg) in configs.iter().enumerate() {
@@ -353,16 +444,41 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let expected = cfg.steps as f64 / cfg.rate_hz.unwrap_or(1000.0);
     let timeout = Duration::from_secs_f64(expected * 3.0 + 120.0);
 
+    // Host B of a bridged config: its own prefix (not one that starts with host A's).
+    let prefix_b = format!("fbenchb{}_{idx}_", std::process::id());
+    let bridge_json = |host: &str| env.tmp.join(format!("cfg{idx}-bridge{host}.json"));
+
     let cpu0 = procs::children_cpu_us();
     let mut kids = Children::default();
     match cfg.transport {
-        Transport::Fleet => {
+        Transport::Fleet | Transport::FleetBridged => {
             let scenario = scenario_for(env, idx, cfg)?;
             let run = format!("bench{idx}");
-            let common = |c: &mut Command| {
+            let bridged = cfg.transport == Transport::FleetBridged;
+            let remote = |id: usize| bridged && bridged::REMOTE.contains(&id);
+            if bridged {
+                // The bridges first, so that the remote processes' stand-in ports exist
+                // early (as launch.sh does). A listens, B connects.
+                let ep = format!("tcp/127.0.0.1:{}", bridged::free_port()?);
+                for (host, pfx, role) in [("A", &prefix, "--listen"), ("B", &prefix_b, "--connect")]
+                {
+                    let mut c = child(&env.bin_dir.join("formation-bridge"));
+                    c.arg("--scenario")
+                        .arg(&scenario)
+                        .args(["--run", &run, "--prefix", pfx, role, &ep])
+                        .arg("--stats-json")
+                        .arg(bridge_json(host));
+                    kids.spawn_service(
+                        &format!("bridge {host}"),
+                        c,
+                        &log(&format!("bridge{host}")),
+                    )?;
+                }
+            }
+            let common = |c: &mut Command, prefix: &str| {
                 c.arg("--scenario")
                     .arg(&scenario)
-                    .args(["--run", &run, "--prefix", &prefix]);
+                    .args(["--run", &run, "--prefix", prefix]);
                 if cfg.spin {
                     c.arg("--spin");
                 }
@@ -372,7 +488,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
             };
             for i in 0..cfg.n {
                 let mut c = child(&env.bin_dir.join("formation-agent"));
-                common(&mut c);
+                common(&mut c, if remote(i + 1) { &prefix_b } else { &prefix });
                 c.args(["--id", &(i + 1).to_string()]);
                 if let Some(cpu) = pin(1 + i) {
                     c.args(["--pin-cpu", &cpu.to_string()]);
@@ -380,7 +496,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 kids.spawn(&format!("agent {}", i + 1), c, &log(&format!("agent{i}")))?;
             }
             let mut c = child(&env.bin_dir.join("formation-plant"));
-            common(&mut c);
+            common(&mut c, &prefix);
             c.arg("--stats-json").arg(&stats);
             c.args(["--connect-timeout", "120"]);
             match cfg.rate_hz {
@@ -451,16 +567,44 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         }
     }
     let waited = kids.wait_all(timeout);
+    // The bridges (if any) outlive the fleet; SIGTERM makes them write their stats. They are
+    // reaped before the CPU time is read, so it includes theirs.
+    let stopped = kids.stop_services(Duration::from_secs(15));
     drop(kids);
     let cpu = procs::children_cpu_us() - cpu0;
+    let iox = matches!(
+        cfg.transport,
+        Transport::Fleet | Transport::FleetBridged | Transport::BareIox
+    );
+    if iox && (waited.is_err() || stopped.is_err()) {
+        procs::reclaim_dead_nodes(&prefix);
+        if cfg.transport == Transport::FleetBridged {
+            procs::reclaim_dead_nodes(&prefix_b);
+        }
+    }
     procs::remove_iceoryx2_leftovers(&prefix);
+    procs::remove_iceoryx2_leftovers(&prefix_b);
     waited?;
+    stopped?;
     let text =
         std::fs::read_to_string(&stats).with_context(|| format!("reading {}", stats.display()))?;
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
-    let hops = matches!(cfg.transport, Transport::Fleet | Transport::BareIox);
-    let row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, hops);
+    let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, iox);
+    if cfg.transport == Transport::FleetBridged {
+        let b = bridged::stats(&bridge_json("A"), &bridge_json("B"))?;
+        tracing::info!(
+            "  bridge hop p50/p99: poses {:.1}/{:.1} µs ({} imported on B), commands {:.1}/{:.1} µs \
+             ({} imported on A)",
+            b.poses.hop_us.p50,
+            b.poses.hop_us.p99,
+            b.poses.imported,
+            b.commands.hop_us.p50,
+            b.commands.hop_us.p99,
+            b.commands.imported
+        );
+        row.bridge = Some(b);
+    }
     tracing::info!(
         "  p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} misses, {:.0} steps/s, {:.1} CPU µs/step",
         row.latency_us.p50,
@@ -471,4 +615,82 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         row.cpu_us_per_step
     );
     Ok(row)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn labels(args: &[&str]) -> Vec<String> {
+        let cli = Cli::parse_from(std::iter::once("formation-bench").chain(args.iter().copied()));
+        configs(&cli).iter().map(Config::label).collect()
+    }
+
+    #[test]
+    fn bridged_rows_follow_their_local_twins() {
+        let all = labels(&["--quick"]);
+        for (local, bridged) in [
+            (
+                "fleet lockstep block n=4",
+                "fleet lockstep bridged block n=4",
+            ),
+            (
+                "fleet realtime 100 Hz block n=4",
+                "fleet realtime bridged 100 Hz block n=4",
+            ),
+            (
+                "fleet realtime 1000 Hz block n=4",
+                "fleet realtime bridged 1000 Hz block n=4",
+            ),
+        ] {
+            let i = all.iter().position(|l| l == local).expect(local);
+            assert_eq!(all.get(i + 1).map(String::as_str), Some(bridged), "{all:?}");
+        }
+        assert_eq!(all.iter().filter(|l| l.contains("bridged")).count(), 3);
+        let none = labels(&["--quick", "--no-bridged"]);
+        assert!(none.iter().all(|l| !l.contains("bridged")), "{none:?}");
+        assert_eq!(none.len() + 3, all.len());
+    }
+
+    #[test]
+    fn bridged_selects_pairs_either_half_matching_only() {
+        let pair = |mode: &str| {
+            vec![
+                format!("fleet {mode} block n=4"),
+                format!("fleet {} block n=4", mode.replacen(' ', " bridged ", 1)),
+            ]
+        };
+        let args = ["--ns", "4", "--only", "fleet lockstep", "--bridged"];
+        assert_eq!(
+            labels(&args),
+            vec![
+                "fleet lockstep block n=4",
+                "fleet lockstep bridged block n=4"
+            ]
+        );
+        let args = ["--ns", "4", "--rates", "100", "--only", "fleet realtime"];
+        assert_eq!(
+            labels(&[&args[..], &["--bridged"]].concat()),
+            pair("realtime 100 Hz")
+        );
+        let args = [
+            "--ns",
+            "1,4",
+            "--only",
+            "realtime bridged 1000",
+            "--bridged",
+        ];
+        assert_eq!(labels(&args), pair("realtime 1000 Hz"));
+        assert_eq!(labels(&["--ns", "4", "--bridged"]).len(), 6);
+        assert!(labels(&["--ns", "1,16", "--bridged"]).is_empty());
+        // Without --bridged, --only is a plain substring filter.
+        assert_eq!(
+            labels(&["--ns", "4", "--only", "bridged"]),
+            vec![
+                "fleet lockstep bridged block n=4",
+                "fleet realtime bridged 100 Hz block n=4",
+                "fleet realtime bridged 1000 Hz block n=4"
+            ]
+        );
+    }
 }

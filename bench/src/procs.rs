@@ -8,16 +8,42 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
+/// One child: its label, the process, its log, and whether it is a service (runs until
+/// stopped, see [`Children::spawn_service`]).
+struct Proc {
+    label: String,
+    child: Child,
+    log: PathBuf,
+    service: bool,
+}
+
 /// The children of one config. Dropping it kills and reaps whatever is still running, so an
 /// error (or a panic) in the bench never leaves a fleet process behind.
 #[derive(Default)]
 pub struct Children {
-    procs: Vec<(String, Child, PathBuf)>,
+    procs: Vec<Proc>,
 }
 
 impl Children {
     /// Starts `cmd` with stdout and stderr in `log`; `label` names it in errors.
-    pub fn spawn(&mut self, label: &str, mut cmd: Command, log: &Path) -> anyhow::Result<()> {
+    pub fn spawn(&mut self, label: &str, cmd: Command, log: &Path) -> anyhow::Result<()> {
+        self.start(label, cmd, log, false)
+    }
+
+    /// Like [`Children::spawn`] for a process that runs until it is told to stop (a
+    /// formation-bridge): [`Children::wait_all`] does not wait for it but fails if it exits,
+    /// and [`Children::stop_services`] ends it with SIGTERM.
+    pub fn spawn_service(&mut self, label: &str, cmd: Command, log: &Path) -> anyhow::Result<()> {
+        self.start(label, cmd, log, true)
+    }
+
+    fn start(
+        &mut self,
+        label: &str,
+        mut cmd: Command,
+        log: &Path,
+        service: bool,
+    ) -> anyhow::Result<()> {
         let out = File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let err = out
             .try_clone()
@@ -28,28 +54,62 @@ impl Children {
             .stderr(err)
             .spawn()
             .with_context(|| format!("starting {label} ({cmd:?})"))?;
-        self.procs.push((label.to_owned(), child, log.to_owned()));
+        self.procs.push(Proc {
+            label: label.to_owned(),
+            child,
+            log: log.to_owned(),
+            service,
+        });
         Ok(())
     }
 
-    /// Waits until every child exited, failing if one fails or `timeout` passes (the rest are
-    /// then killed by [`Drop`]). All children are reaped when this returns `Ok`, which is what
-    /// makes their CPU time visible to `getrusage(RUSAGE_CHILDREN)`.
+    /// Waits until every child but the services exited, failing if one fails, a service
+    /// exits, or `timeout` passes (the rest are then killed by [`Drop`]). The children waited
+    /// for are reaped when this returns `Ok`, which is what makes their CPU time visible to
+    /// `getrusage(RUSAGE_CHILDREN)`; the services are left running.
     pub fn wait_all(&mut self, timeout: Duration) -> anyhow::Result<()> {
+        self.wait(timeout, false)
+    }
+
+    /// Stops the services: SIGTERM to each (a formation-bridge writes its `--stats-json` on
+    /// it), then waits for them as [`Children::wait_all`] waits, failing if one exits with an
+    /// error or `timeout` passes (then [`Drop`] kills it). Reaps them on `Ok`.
+    pub fn stop_services(&mut self, timeout: Duration) -> anyhow::Result<()> {
+        for p in self.procs.iter_mut().filter(|p| p.service) {
+            if matches!(p.child.try_wait(), Ok(None)) {
+                sigterm(p.child.id()).with_context(|| format!("stopping {}", p.label))?;
+            }
+        }
+        self.wait(timeout, true)
+    }
+
+    /// Waits for the services (`services`) or for the other children.
+    fn wait(&mut self, timeout: Duration, services: bool) -> anyhow::Result<()> {
         let end = Instant::now() + timeout;
-        let mut done = vec![false; self.procs.len()];
+        let mut done: Vec<bool> = self.procs.iter().map(|p| p.service != services).collect();
         while done.iter().any(|d| !d) {
-            for (i, (label, child, log)) in self.procs.iter_mut().enumerate() {
-                if done[i] {
+            for (i, p) in self.procs.iter_mut().enumerate() {
+                let label = &p.label;
+                let exited = |what: &str, status| {
+                    anyhow::anyhow!("{label} {what} with {status}; its log:\n{}", tail(&p.log))
+                };
+                // A service while the others run: not waited for, but it must not exit (a
+                // bridge outlives the fleet it carries).
+                let guarded = p.service && !services;
+                if done[i] && !guarded {
                     continue;
                 }
-                if let Some(status) = child
+                if let Some(status) = p
+                    .child
                     .try_wait()
                     .with_context(|| format!("waiting for {label}"))?
                 {
+                    if guarded {
+                        return Err(exited("exited while the fleet ran", status));
+                    }
                     done[i] = true;
                     if !status.success() {
-                        bail!("{label} exited with {status}; its log:\n{}", tail(log));
+                        return Err(exited("exited", status));
                     }
                 }
             }
@@ -59,7 +119,7 @@ impl Children {
                     .iter()
                     .zip(&done)
                     .filter(|(_, d)| !**d)
-                    .map(|(p, _)| p.0.as_str())
+                    .map(|(p, _)| p.label.as_str())
                     .collect();
                 bail!(
                     "timed out after {:.0} s waiting for {}",
@@ -70,21 +130,42 @@ impl Children {
             // The bench's own poll is not in RUSAGE_CHILDREN and wakes 20 times a second only.
             std::thread::sleep(Duration::from_millis(50));
         }
-        self.procs.clear();
+        self.procs.retain(|p| p.service != services);
         Ok(())
     }
 }
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (label, child, _) in &mut self.procs {
-            if matches!(child.try_wait(), Ok(None)) {
-                tracing::warn!("killing {label} (pid {})", child.id());
-                let _ = child.kill();
+        // Kill and reap everything before logging: a log line to a closed stderr (the bench
+        // piped into `head`) panics in tracing-subscriber and would orphan the rest.
+        let mut killed = Vec::new();
+        for p in &mut self.procs {
+            if matches!(p.child.try_wait(), Ok(None)) {
+                killed.push((p.label.clone(), p.child.id()));
+                let _ = p.child.kill();
             }
-            let _ = child.wait();
+        }
+        for p in &mut self.procs {
+            let _ = p.child.wait();
+        }
+        for (label, pid) in killed {
+            tracing::warn!("killed {label} (pid {pid})");
         }
     }
+}
+
+/// Sends SIGTERM to `pid`.
+fn sigterm(pid: u32) -> anyhow::Result<()> {
+    let pid = libc::pid_t::try_from(pid).context("pid out of range")?;
+    // SAFETY: kill(2) takes two integers and touches no memory of ours; `pid` is an unreaped
+    // child of this process, so it cannot have been recycled for another process.
+    #[allow(unsafe_code)]
+    let rc = unsafe { libc::kill(pid, libc::SIGTERM) };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error()).context("kill(SIGTERM)");
+    }
+    Ok(())
 }
 
 fn tail(log: &Path) -> String {
@@ -104,6 +185,15 @@ pub fn children_cpu_us() -> f64 {
     };
     let tv = |t: libc::timeval| t.tv_sec as f64 * 1e6 + t.tv_usec as f64;
     tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+/// After a failed config whose processes were killed: creating a node on `prefix` makes
+/// iceoryx2 reclaim the ports, services and node records the SIGKILLed processes left behind
+/// (its dead-node cleanup on node creation), which [`remove_iceoryx2_leftovers`] cannot name.
+pub fn reclaim_dead_nodes(prefix: &str) {
+    if let Err(e) = formation::ipc::probe(prefix, "bench-cleanup", Duration::ZERO) {
+        tracing::debug!("reclaiming the dead nodes of {prefix}: {e}");
+    }
 }
 
 /// Removes what iceoryx2 leaves of a prefix once all its processes are gone: the per-prefix

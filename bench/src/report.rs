@@ -5,12 +5,13 @@ use std::fmt::Write as _;
 use formation::stats::{LoopStats, Percentiles};
 use serde::Serialize;
 
+use crate::bridged::BridgeStats;
 use crate::machine::Machine;
 
 /// One measured config.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
-    /// "fleet", "bare-iox2", "uds" or "in-process".
+    /// "fleet", "fleet-bridged", "bare-iox2", "uds" or "in-process".
     pub transport: String,
     /// "lockstep" or "realtime".
     pub mode: String,
@@ -32,12 +33,18 @@ pub struct Row {
     pub steps_per_s: f64,
     /// Wake-ups of the plant's (driver's) command wait per step.
     pub plant_wakeups_per_step: f64,
-    /// Hops (fleet and bare iceoryx2): poses published → agent awake, compute, return; µs.
+    /// Hops (fleet, fleet-bridged and bare iceoryx2): poses published → agent awake, compute,
+    /// return; µs.
     pub hops_us: Option<[Percentiles; 3]>,
     /// This row's p50 ÷ the bare iceoryx2 p50 of the same n, mode, rate and wait.
     pub vs_bare: Option<f64>,
     /// The socket loop's p50 of the same n, mode and rate ÷ this row's p50 (fleet rows).
     pub socket_over_fleet: Option<f64>,
+    /// This row's p50 ÷ the all-local fleet p50 of the same n, mode, rate and wait
+    /// (fleet-bridged rows).
+    pub vs_local: Option<f64>,
+    /// What the two bridges measured (fleet-bridged rows).
+    pub bridge: Option<BridgeStats>,
 }
 
 impl Row {
@@ -59,6 +66,8 @@ impl Row {
             hops_us: hops.then_some([s.hop_wake_us, s.hop_compute_us, s.hop_return_us]),
             vs_bare: None,
             socket_over_fleet: None,
+            vs_local: None,
+            bridge: None,
         }
     }
 
@@ -71,7 +80,7 @@ impl Row {
 pub fn add_ratios(rows: &mut [Row]) {
     let snapshot = rows.to_vec();
     for r in rows.iter_mut() {
-        if r.transport == "fleet" || r.transport == "bare-iox2" {
+        if ["fleet", "fleet-bridged", "bare-iox2"].contains(&r.transport.as_str()) {
             r.vs_bare = snapshot
                 .iter()
                 .find(|b| b.transport == "bare-iox2" && b.same_loop(r) && b.wait == r.wait)
@@ -83,7 +92,16 @@ pub fn add_ratios(rows: &mut [Row]) {
                 .find(|u| u.transport == "uds" && u.same_loop(r))
                 .map(|u| u.latency_us.p50 / r.latency_us.p50);
         }
+        if r.transport == "fleet-bridged" {
+            r.vs_local = local_twin(&snapshot, r).map(|l| r.latency_us.p50 / l.latency_us.p50);
+        }
     }
+}
+
+/// The all-local fleet row a fleet-bridged row compares with.
+fn local_twin<'a>(rows: &'a [Row], bridged: &Row) -> Option<&'a Row> {
+    rows.iter()
+        .find(|l| l.transport == "fleet" && l.same_loop(bridged) && l.wait == bridged.wait)
 }
 
 /// One goal of the issue, judged from the rows.
@@ -189,17 +207,17 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
     s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n\n");
     let _ = writeln!(
         s,
-        "| transport  | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | socket/fleet |"
+        "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | socket/fleet |"
     );
     let _ = writeln!(
         s,
-        "|------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------------:|"
+        "|---------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------------:|"
     );
     for r in rows {
         let p = &r.latency_us;
         let _ = writeln!(
             s,
-            "| {:<10} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>12} |",
+            "| {:<13} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>12} |",
             r.transport,
             r.mode,
             r.wait,
@@ -224,7 +242,7 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
         if let Some([w, c, ret]) = &r.hops_us {
             let _ = writeln!(
                 s,
-                "  {:<10} {:<8} {:<5} n={:<2} rate={:<5}  wake {:>7.1} / {:>7.1}   compute {:>7.1} / {:>7.1}   return {:>7.1} / {:>7.1}",
+                "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  wake {:>7.1} / {:>7.1}   compute {:>7.1} / {:>7.1}   return {:>7.1} / {:>7.1}",
                 r.transport,
                 r.mode,
                 r.wait,
@@ -238,6 +256,54 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
                 ret.p99
             );
         }
+    }
+    let bridged: Vec<&Row> = rows.iter().filter(|r| r.bridge.is_some()).collect();
+    if let Some(b) = bridged.first().and_then(|r| r.bridge.as_ref()) {
+        let _ = writeln!(
+            s,
+            "\nbridged (fleet-bridged rows): agents {:?} of {} on a second iceoryx2 prefix (\"host B\") behind a second\n\
+             formation-bridge, joined to the plant's (\"host A\") over {}; one machine, so both \"hosts\"\n\
+             share its CPUs and clock, and CPU µs/step includes both bridges.\n\
+             loop p50 / p99 µs against the all-local fleet row (×p50 / ×p99); bridge hop p50 / p99 µs = published by the\n\
+             origin process → published by the importing bridge (poses: B's import, commands: A's import)",
+            b.remote_agents,
+            bridged.first().map_or(0, |r| r.n),
+            b.link
+        );
+    }
+    for r in bridged {
+        let Some(b) = &r.bridge else { continue };
+        let local = local_twin(rows, r);
+        let p = &r.latency_us;
+        let _ = writeln!(
+            s,
+            "  {:<8} {:<5} n={:<2} rate={:<5}  loop {:>7.1} / {:>7.1} vs local {} / {} (×{} / ×{})   \
+             hop: poses {:>7.1} / {:>7.1} ({} imported), commands {:>7.1} / {:>7.1} ({} imported){}",
+            r.mode,
+            r.wait,
+            r.n,
+            opt(r.rate_hz, 0),
+            p.p50,
+            p.p99,
+            opt(local.map(|l| l.latency_us.p50), 1),
+            opt(local.map(|l| l.latency_us.p99), 1),
+            opt(r.vs_local, 2),
+            opt(local.map(|l| p.p99 / l.latency_us.p99), 2),
+            b.poses.hop_us.p50,
+            b.poses.hop_us.p99,
+            b.poses.imported,
+            b.commands.hop_us.p50,
+            b.commands.hop_us.p99,
+            b.commands.imported,
+            if b.poses.lost + b.commands.lost + b.poses.untimed + b.commands.untimed > 0 {
+                format!(
+                    "; lost {} poses, {} commands; untimed {} / {}",
+                    b.poses.lost, b.commands.lost, b.poses.untimed, b.commands.untimed
+                )
+            } else {
+                String::new()
+            }
+        );
     }
     s.push_str("\ngoals:\n");
     for g in goals {

@@ -1,5 +1,6 @@
 //! Runs `formation-bench --quick --json` against the release binaries and checks that every
-//! config produced a row with finite numbers. No wall-clock figure is asserted: CI machines
+//! config produced a row with finite numbers, the bridged n = 4 rows (and their bridges' hop
+//! statistics) included. No wall-clock figure is asserted: CI machines
 //! are as noisy as they come.
 
 use std::process::Command;
@@ -86,6 +87,39 @@ fn quick_run_has_every_row_and_no_nan() {
                 }
             }
         }
+    }
+    // n = 4 with agents 3 and 4 behind two formation-bridge processes, next to the local row.
+    for rate in [None, Some(100.0), Some(1000.0)] {
+        let mode = if rate.is_some() {
+            "realtime"
+        } else {
+            "lockstep"
+        };
+        if !has("fleet-bridged", mode, "block", 4, rate) {
+            missing.push(format!("fleet-bridged {mode} {rate:?} n=4"));
+        }
+    }
+    for r in rows.iter().filter(|r| r["transport"] == "fleet-bridged") {
+        assert!(r["vs_local"].is_number(), "vs_local of {r}");
+        let b = &r["bridge"];
+        assert_eq!(b["remote_agents"], serde_json::json!([3, 4]), "{r}");
+        // Counts, not timings: both directions went through the bridges and were timed.
+        for dir in ["poses", "commands"] {
+            assert!(
+                b[dir]["imported"].as_u64().is_some_and(|c| c > 0),
+                "{dir} of {r}"
+            );
+            for k in ["p50", "p99"] {
+                assert!(b[dir]["hop_us"][k].is_number(), "{dir} {k} of {r}");
+            }
+            assert!(
+                b[dir]["hop_us"]["count"].as_u64().is_some_and(|c| c > 0),
+                "{dir} hop count of {r}"
+            );
+        }
+    }
+    for r in rows.iter().filter(|r| r["transport"] != "fleet-bridged") {
+        assert!(r["bridge"].is_null(), "bridge stats on a local row: {r}");
     }
     assert!(missing.is_empty(), "rows missing: {missing:?}\n{stdout}");
     assert!(!doc["goals"].as_array().expect("goals").is_empty());
