@@ -66,6 +66,11 @@ fn zenoh_config(opts: &Options) -> anyhow::Result<zenoh::Config> {
         // Peers are exactly the endpoints given: no multicast discovery, so two fleets (or
         // two tests) on one network never find each other by accident.
         set(&mut cfg, "scouting/multicast/enabled", "false".into())?;
+        // Zenoh's low-latency transport skips its QoS priority queues and batching stages:
+        // p50 of the bridged lockstep loop 400 -> 340 us here (two runs each, side by side).
+        // Every bridge must agree, and every bridge is this binary.
+        set(&mut cfg, "transport/unicast/lowlatency", "true".into())?;
+        set(&mut cfg, "transport/unicast/qos/enabled", "false".into())?;
         // A lost peer is retried quickly: a restarted bridge rejoins within a few steps.
         set(
             &mut cfg,
