@@ -1,10 +1,11 @@
 //! One bridge: a Zenoh session, the import callbacks, and the export loop on the main thread.
 
 use crate::cli::Channels;
-use crate::import::{channel_of_key, t_publish_offset, Import};
+use crate::import::{t_publish_offset, Import};
 use crate::keys::{data_key, presence_key, presence_selector, Attachment, Role};
 use crate::opaque::u64_at;
 use crate::ports::{ExportSub, Services, Svc};
+use crate::presence::has_local_consumer;
 use crate::presence::local_roles;
 use crate::stats::{index, BridgeReport, Stats};
 use anyhow::Context;
@@ -138,26 +139,6 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         remote_monitors.clone(),
     )?));
 
-    let mut subscribers = Vec::new();
-    for &c in &opts.import.0 {
-        let imp = import.clone();
-        let run = spec.run.clone();
-        let sub = session
-            .declare_subscriber(data_key(&spec.run, c))
-            // Our own puts never come back to us: a sample does not loop to its host.
-            .allowed_origin(Locality::Remote)
-            .callback(move |sample| {
-                let Some(c) = channel_of_key(&run, sample.key_expr().as_str()) else {
-                    return;
-                };
-                let bytes = sample.payload().to_bytes();
-                let att = sample.attachment().map(|a| a.to_bytes());
-                lock(&imp).on_sample(c, &bytes, att.as_deref());
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", data_key(&spec.run, c)))?;
-        subscribers.push(sub);
-    }
     let imp = import.clone();
     let presence_sub = session
         .liveliness()
@@ -180,10 +161,17 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         opts.import.names().join(",")
     );
 
-    let export_stats = export_loop(&node, &services, &session, &opts, &zid, &remote_monitors)?;
+    let export_stats = export_loop(
+        &node,
+        &services,
+        &session,
+        &opts,
+        &zid,
+        &remote_monitors,
+        &import,
+    )?;
 
     drop(presence_sub);
-    drop(subscribers);
     if let Err(e) = session.close().wait() {
         tracing::warn!("closing the Zenoh session: {e}");
     }
@@ -243,6 +231,7 @@ fn export_loop(
     opts: &Options,
     zid: &str,
     remote_monitors: &AtomicUsize,
+    import: &Arc<Mutex<Import>>,
 ) -> anyhow::Result<Stats> {
     let run = &opts.spec.run;
     let own = *node.id();
@@ -287,7 +276,24 @@ fn export_loop(
         .map_err(|e| anyhow::anyhow!("cannot attach the presence tick: {e:?}"))?;
 
     let mut tokens: BTreeMap<Role, LivelinessToken> = BTreeMap::new();
-    let mut last_presence: Option<Instant> = None;
+    let mut imports: [Option<zenoh::pubsub::Subscriber<()>>; 4] = Default::default();
+    // Subscriptions, then presence, before the first sample goes out: the other side then
+    // knows this host's agents (and stands in for them) before their first command arrives.
+    // Roles are read before the subscriptions follow the consumers: an agent counts once it
+    // has its command publisher, which it creates after its poses subscriber, so the poses
+    // subscription is declared (and reaches the plant's host) before the agent's token does.
+    let roles = local_roles(node, services, run);
+    follow_consumers(
+        session,
+        node,
+        services,
+        &opts.import,
+        run,
+        import,
+        &mut imports,
+    )?;
+    announce(session, roles, run, zid, &mut tokens);
+    let mut last_presence = Some(Instant::now());
     let mut buf = Vec::new();
     let mut put_errors = 0_u64;
     loop {
@@ -338,7 +344,17 @@ fn export_loop(
         }
         if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_PERIOD) {
             last_presence = Some(Instant::now());
-            announce(session, node, services, run, zid, &mut tokens);
+            let roles = local_roles(node, services, run);
+            follow_consumers(
+                session,
+                node,
+                services,
+                &opts.import,
+                run,
+                import,
+                &mut imports,
+            )?;
+            announce(session, roles, run, zid, &mut tokens);
             let wanted = opts.export.contains(Channel::Telemetry)
                 && remote_monitors.load(Ordering::Acquire) > 0;
             let slot = &mut subs[index(Channel::Telemetry)];
@@ -352,19 +368,57 @@ fn export_loop(
         }
     }
     drop(guards);
+    drop(imports);
     Ok(stats)
+}
+
+/// Subscribes to an imported channel on Zenoh while this host has a consumer of it (a
+/// subscriber other than the bridge's own ports), and unsubscribes when the last one leaves:
+/// a host without a plant then receives no commands, a host without a monitor no telemetry.
+fn follow_consumers(
+    session: &zenoh::Session,
+    node: &iceoryx2::node::Node<Svc>,
+    services: &Services,
+    imported: &Channels,
+    run: &str,
+    import: &Arc<Mutex<Import>>,
+    subs: &mut [Option<zenoh::pubsub::Subscriber<()>>; 4],
+) -> anyhow::Result<()> {
+    for &c in &imported.0 {
+        let wanted = has_local_consumer(node, services, c);
+        let slot = &mut subs[index(c)];
+        if wanted && slot.is_none() {
+            let imp = import.clone();
+            let key = data_key(run, c);
+            let sub = session
+                .declare_subscriber(key.clone())
+                // Our own puts never come back to us: a sample does not loop to its host.
+                .allowed_origin(Locality::Remote)
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes();
+                    let att = sample.attachment().map(|a| a.to_bytes());
+                    lock(&imp).on_sample(c, &bytes, att.as_deref());
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+            tracing::debug!("importing {}: this host has a consumer", c.as_str());
+            *slot = Some(sub);
+        } else if !wanted && slot.is_some() {
+            tracing::debug!("not importing {}: no consumer on this host", c.as_str());
+            *slot = None;
+        }
+    }
+    Ok(())
 }
 
 /// Declares a presence token per local role and undeclares the tokens of roles gone.
 fn announce(
     session: &zenoh::Session,
-    node: &iceoryx2::node::Node<Svc>,
-    services: &Services,
+    roles: std::collections::BTreeSet<Role>,
     run: &str,
     zid: &str,
     tokens: &mut BTreeMap<Role, LivelinessToken>,
 ) {
-    let roles = local_roles(node, services, run);
     tokens.retain(|r, _| {
         let keep = roles.contains(r);
         if !keep {

@@ -44,7 +44,7 @@ pub struct Import {
     pub stats: Stats,
     /// Remote agents ever stood in for (wire ids).
     pub agents_seen: BTreeSet<u32>,
-    /// Presence changes seen.
+    /// Presence tokens of other bridges seen appearing or vanishing.
     pub peer_events: u64,
     warned: [u64; 4],
 }
@@ -222,11 +222,4 @@ impl Import {
             .count();
         self.remote_monitors.store(monitors, Ordering::Release);
     }
-}
-
-/// The channel of a data key of `run`, if it is one.
-pub fn channel_of_key(run: &str, key: &str) -> Option<Channel> {
-    Channel::ALL
-        .into_iter()
-        .find(|&c| crate::keys::data_key(run, c) == key)
 }

@@ -7,8 +7,10 @@
 
 use crate::keys::Role;
 use crate::ports::{NodeId, Services, Svc};
+use formation::ipc::Channel;
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::{CallbackProgression, PortFactory};
+use iceoryx2::service::dynamic_config::publish_subscribe::SubscriberDetails;
 use std::collections::BTreeSet;
 
 /// The roles held by processes of run `run` on this host, the bridge's own ports excluded.
@@ -60,4 +62,34 @@ pub fn local_roles(node: &Node<Svc>, services: &Services, run: &str) -> BTreeSet
     });
     roles.extend((0..monitors).map(Role::Monitor));
     roles
+}
+
+/// Whether a process of this host other than the bridge subscribes to channel `c`.
+pub fn has_local_consumer(node: &Node<Svc>, services: &Services, c: Channel) -> bool {
+    let own = *node.id();
+    let mut found = false;
+    let mut visit = |d: &SubscriberDetails| {
+        found |= d.node_id != own;
+        if found {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    };
+    match c {
+        Channel::Poses => services.poses.dynamic_config().list_subscribers(&mut visit),
+        Channel::Commands => services
+            .commands
+            .dynamic_config()
+            .list_subscribers(&mut visit),
+        Channel::Perturb => services
+            .perturb
+            .dynamic_config()
+            .list_subscribers(&mut visit),
+        Channel::Telemetry => services
+            .telemetry
+            .dynamic_config()
+            .list_subscribers(&mut visit),
+    }
+    found
 }

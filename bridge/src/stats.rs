@@ -50,7 +50,8 @@ pub struct BridgeReport {
     pub seconds: f64,
     /// Remote agents (1-based ids) this bridge stood in for at some point.
     pub remote_agents_seen: Vec<u32>,
-    /// Times a remote peer (another bridge) joined or left.
+    /// Presence tokens of other bridges (one per remote agent, plant, monitor) seen appearing
+    /// or vanishing.
     pub peer_events: u64,
     /// One entry per channel name.
     pub channels: BTreeMap<String, ChannelReport>,

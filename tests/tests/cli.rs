@@ -261,6 +261,41 @@ fn every_command_refuses_unknown_agents_non_finite_numbers_and_impossible_rates(
             ],
             "-1",
         ),
+        ("formation-bridge", &["--scenario", s], "--listen"),
+        (
+            "formation-bridge",
+            &["--scenario", s, "--connect", "udp/127.0.0.1:7447"],
+            "udp/127.0.0.1:7447",
+        ),
+        (
+            "formation-bridge",
+            &["--scenario", s, "--listen", "tcp/127.0.0.1:port"],
+            "--listen",
+        ),
+        (
+            "formation-bridge",
+            &[
+                "--scenario",
+                s,
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--export",
+                "pose",
+            ],
+            "\"pose\"",
+        ),
+        (
+            "formation-bridge",
+            &[
+                "--scenario",
+                s,
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--import",
+                "all,x",
+            ],
+            "\"all\"",
+        ),
     ];
     let mut wrong = Vec::new();
     for &(binary, args, names) in cases {
@@ -340,6 +375,22 @@ fn help_of_every_binary_names_every_flag_and_subcommand() {
             "formation-monitor",
             &["watch", "--help"],
             &["--scenario", "--run", "--hz", "--idle-timeout"],
+        ),
+        (
+            "formation-bridge",
+            &["--help"],
+            &[
+                "--scenario",
+                "--run",
+                "--prefix",
+                "--listen",
+                "--connect",
+                "--export",
+                "--import",
+                "--stats-json",
+                "--zenoh-config",
+                "--version",
+            ],
         ),
         (
             "formation-monitor",
