@@ -544,6 +544,22 @@ fn lockstep_across_the_bridge_records_the_in_process_run_byte_for_byte() {
         line(&la, "steps/s").trim()
     );
     both_bridges(&h, &h.out(Side::B).join("bridge.json"));
+    // In lockstep every agent answers every one of the 1001 steps, and a lost sample would
+    // stall the run, so the counts are exact: each sample crossed once, none came back to its
+    // host (A imported no poses, which only B's re-export of A's own could be), and B, with
+    // no plant, took no commands.
+    let a = bridge_stats(&h.out(Side::A).join("bridge.json"), "host A", &h.run);
+    let b = bridge_stats(&h.out(Side::B).join("bridge.json"), "host B", &h.run);
+    let exact = [
+        ("A", &a, "commands", "imported", 2002),
+        ("A", &a, "poses", "imported", 0),
+        ("B", &b, "poses", "imported", 1001),
+        ("B", &b, "commands", "imported", 0),
+        ("B", &b, "commands", "exported", 2002),
+    ];
+    for (host, v, ch, field, want) in exact {
+        assert_eq!(count(v, ch, field), want, "host {host} {ch}.{field}: {v}");
+    }
     h.assert_clean(false);
 }
 
