@@ -435,7 +435,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     }
     let rejects = ports.stats();
     if rejects != Default::default() {
-        tracing::warn!("rejected samples: {rejects:?}");
+        tracing::warn!("rejected samples: {rejects}");
     }
     tracing::info!(
         "clamps: {} v, {} ω; perturb requests: {} applied, {} refused",

@@ -672,7 +672,7 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     let (out, log, dir) = fleet.finish();
     assert!(out.status.success(), "the fleet ran to the end:\n{log}");
     assert!(
-        log.contains("rejected samples:") && log.contains("invalid:"),
+        log.contains("rejected samples:") && log.contains(" invalid"),
         "the plant counts the rejected commands:\n{log}"
     );
     assert_eq!(
@@ -680,21 +680,24 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         2,
         "the plant refuses the 2 m and the 4 rad request:\n{log}"
     );
-    let count = |field: &str| -> u64 {
+    // The plant's line reads "rejected samples: 5 invalid, 1 stale or duplicate step, 1 late".
+    let count = |label: &str| -> u64 {
         let line = log
             .lines()
             .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
             .unwrap_or_default();
-        line.split(&format!("{field}: "))
-            .nth(1)
-            .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
-            .and_then(|d| d.parse().ok())
+        line.split_once("rejected samples: ")
+            .map_or("", |(_, r)| r)
+            .split(", ")
+            .filter_map(|part| part.split_once(' '))
+            .find(|(_, what)| what.starts_with(label))
+            .and_then(|(n, _)| n.parse().ok())
             .unwrap_or(0)
     };
     // 4 commands (NaN, inf, -inf/NaN, agent 99) and the NaN perturb, which the transport
     // drops before the bound check; the future step is stale, step 0 late.
     assert!(count("invalid") >= 5, "invalid samples counted:\n{log}");
-    assert!(count("stale_step") >= 1 && count("late") >= 1, "{log}");
+    assert!(count("stale") >= 1 && count("late") >= 1, "{log}");
     assert!(
         log.contains("rejected sample (invalid sample)") && log.contains("/poses"),
         "agents reject the non-finite and out-of-range poses:\n{log}"

@@ -402,6 +402,36 @@ enum Reject {
     Invalid,
 }
 
+impl std::fmt::Display for RejectStats {
+    /// `none`, or the non-zero counters by reason: `3 foreign scenario (last hash 0x…), 1 late`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts = [
+            (self.foreign_scenario, "foreign scenario"),
+            (self.stale_step, "stale or duplicate step"),
+            (self.late, "late"),
+            (self.invalid, "invalid"),
+            (self.superseded, "superseded by a newer step"),
+        ];
+        let mut any = false;
+        for (count, label) in parts.into_iter().filter(|(c, _)| *c > 0) {
+            if any {
+                f.write_str(", ")?;
+            }
+            any = true;
+            write!(f, "{count} {label}")?;
+            if label == "foreign scenario" {
+                if let Some(h) = self.last_foreign_hash {
+                    write!(f, " (last hash {h:#018x})")?;
+                }
+            }
+        }
+        if !any {
+            f.write_str("none")?;
+        }
+        Ok(())
+    }
+}
+
 impl RejectStats {
     /// Counts a rejection and logs it. Logs at `warn` on the 1st, 2nd, 4th, 8th, … occurrence of
     /// a reason, so a misconfigured peer publishing at 1 kHz cannot flood the log, yet every
@@ -466,6 +496,12 @@ pub fn node_name(run: &str, role: &str) -> String {
 /// (any number of recorders and watchers may attach).
 fn is_exclusive(role: &str) -> bool {
     role != "monitor"
+}
+
+/// The 1-based robot number people use (CLI `--id`, run.csv, logs) of a 0-based wire agent id;
+/// widened, so a hostile id of `u32::MAX` is printed, not wrapped.
+fn robot(agent_id: u32) -> u64 {
+    u64::from(agent_id) + 1
 }
 
 /// A person's name for a role, for messages: "agent-2" is robot 2 of the scenario.
@@ -906,6 +942,22 @@ mod tests {
         inf[0].x = f64::INFINITY;
         assert!(!accept_pose_values(&mut stats, "s", 5, None, &inf));
         assert_eq!(stats.invalid, 3);
+    }
+
+    #[test]
+    fn reject_stats_read_as_counts_by_reason() {
+        assert_eq!(RejectStats::default().to_string(), "none");
+        let s = RejectStats {
+            foreign_scenario: 3,
+            late: 1,
+            last_foreign_hash: Some(0xab),
+            ..Default::default()
+        };
+        assert_eq!(
+            s.to_string(),
+            "3 foreign scenario (last hash 0x00000000000000ab), 1 late"
+        );
+        assert_eq!(robot(u32::MAX), 4_294_967_296);
     }
 
     #[test]

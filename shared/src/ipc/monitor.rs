@@ -2,7 +2,7 @@
 
 use super::{
     accept_step, boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses,
-    open_telemetry, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reject,
+    open_telemetry, port_err, robot, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reject,
     RejectStats, Service, ServiceKind, ServiceLimits, StepRecordFrame,
 };
 use crate::msg::{
@@ -185,8 +185,10 @@ impl MonitorPorts {
                     Reject::Foreign,
                     service,
                     format_args!(
-                        "agent {} step {} has scenario hash {:#018x}",
-                        c.agent_id, c.k, c.scenario_hash
+                        "robot {} step {} has scenario hash {:#018x}",
+                        robot(c.agent_id),
+                        c.k,
+                        c.scenario_hash
                     ),
                 );
                 continue;
@@ -195,7 +197,7 @@ impl MonitorPorts {
                 self.stats.reject(
                     Reject::Invalid,
                     service,
-                    format_args!("agent id {} (n = {})", c.agent_id, self.spec.n),
+                    format_args!("robot {} (robots 1..={})", robot(c.agent_id), self.spec.n),
                 );
                 continue;
             };
@@ -203,7 +205,11 @@ impl MonitorPorts {
                 self.stats.reject(
                     Reject::Stale,
                     service,
-                    format_args!("agent {} step {} after step {last:?}", c.agent_id, c.k),
+                    format_args!(
+                        "robot {} step {} after step {last:?}",
+                        robot(c.agent_id),
+                        c.k
+                    ),
                 );
                 continue;
             }

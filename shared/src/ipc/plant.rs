@@ -2,9 +2,9 @@
 
 use super::{
     boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
-    open_poses, open_telemetry, port_err, wait_err, Channel, CommandsFactory, DeadNodeCleanup,
-    FleetSpec, IpcError, PosesFactory, Reject, RejectStats, Service, ServiceKind, ServiceLimits,
-    TelemetryFactory,
+    open_poses, open_telemetry, port_err, robot, wait_err, Channel, CommandsFactory,
+    DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reject, RejectStats, Service, ServiceKind,
+    ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
@@ -344,8 +344,11 @@ impl PlantPorts {
                     Reject::Foreign,
                     service,
                     format_args!(
-                        "agent {} step {} has scenario hash {:#018x}, expected {:#018x}",
-                        cmd.agent_id, cmd.k, cmd.scenario_hash, self.spec.scenario_hash
+                        "robot {} step {} has scenario hash {:#018x}, expected {:#018x}",
+                        robot(cmd.agent_id),
+                        cmd.k,
+                        cmd.scenario_hash,
+                        self.spec.scenario_hash
                     ),
                 );
                 continue;
@@ -355,8 +358,12 @@ impl PlantPorts {
                     Reject::Invalid,
                     service,
                     format_args!(
-                        "agent {} step {}: v = {}, w = {} (n = {})",
-                        cmd.agent_id, cmd.k, cmd.v, cmd.w, self.spec.n
+                        "robot {} step {}: v = {}, w = {} (robots 1..={})",
+                        robot(cmd.agent_id),
+                        cmd.k,
+                        cmd.v,
+                        cmd.w,
+                        self.spec.n
                     ),
                 );
                 continue;
@@ -366,8 +373,10 @@ impl PlantPorts {
                     Reject::Late,
                     service,
                     format_args!(
-                        "agent {} step {} arrived during step {}",
-                        cmd.agent_id, cmd.k, set.k
+                        "robot {} step {} arrived during step {}",
+                        robot(cmd.agent_id),
+                        cmd.k,
+                        set.k
                     ),
                 );
                 continue;
@@ -378,8 +387,10 @@ impl PlantPorts {
                     Reject::Stale,
                     service,
                     format_args!(
-                        "agent {} step {} during step {} (duplicate or from the future)",
-                        cmd.agent_id, cmd.k, set.k
+                        "robot {} step {} during step {} (duplicate or from the future)",
+                        robot(cmd.agent_id),
+                        cmd.k,
+                        set.k
                     ),
                 );
                 continue;
@@ -407,8 +418,9 @@ impl PlantPorts {
                     Reject::Foreign,
                     service,
                     format_args!(
-                        "perturb of agent {} has scenario hash {:#018x}",
-                        p.agent_id, p.scenario_hash
+                        "perturb of robot {} has scenario hash {:#018x}",
+                        robot(p.agent_id),
+                        p.scenario_hash
                     ),
                 );
                 continue;
