@@ -59,7 +59,46 @@ pub fn unique_prefix(test: &str) -> String {
         .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
         .take(24)
         .collect();
-    format!("fmt{}_{nanos:x}_{clean}_", std::process::id())
+    let prefix = format!("fmt{}_{nanos:x}_{clean}_", std::process::id());
+    OWNED.with(|o| o.0.borrow_mut().push(prefix.clone()));
+    prefixes().push(prefix.clone());
+    prefix
+}
+
+/// Every prefix this test process handed out, for the watchdog's last cleanup.
+static PREFIXES: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+fn prefixes() -> std::sync::MutexGuard<'static, Vec<String>> {
+    PREFIXES.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The prefixes of one test thread; removes their iceoryx2 files when the thread ends. A
+/// test that passes has asserted and removed them already; one that fails (a panic before
+/// its cleanup assertion) would otherwise leave them in /dev/shm and /tmp/iceoryx2. Thread
+/// locals are dropped after the unwinding, so the test's [`Proc`]s are gone by then.
+struct PrefixCleaner(std::cell::RefCell<Vec<String>>);
+
+impl Drop for PrefixCleaner {
+    fn drop(&mut self) {
+        for p in self.0.borrow().iter() {
+            purge_prefix(p);
+        }
+    }
+}
+
+thread_local! {
+    static OWNED: PrefixCleaner = const { PrefixCleaner(std::cell::RefCell::new(Vec::new())) };
+}
+
+/// Removes every iceoryx2 file of `prefix`, leaked or not.
+fn purge_prefix(prefix: &str) {
+    for f in iox2_files(prefix) {
+        let _ = if f.is_dir() {
+            std::fs::remove_dir_all(&f)
+        } else {
+            std::fs::remove_file(&f)
+        };
+    }
 }
 
 /// Files in /dev/shm and the iceoryx2 temp folder whose names contain `prefix`.
@@ -190,6 +229,8 @@ pub fn watchdog(limit: Duration) {
         pids.iter().for_each(|&p| kill_pid("-15", p));
         std::thread::sleep(Duration::from_secs(2));
         pids.iter().for_each(|&p| kill_pid("-9", p));
+        // An abort runs no destructor, so the prefix cleaners would not run either.
+        prefixes().iter().for_each(|p| purge_prefix(p));
         std::process::abort();
     });
 }
