@@ -1,9 +1,11 @@
 //! Bad input at the command line: broken scenario files, unknown agents, non-finite numbers,
 //! impossible rates, and the completeness of every binary's --help. Nothing here starts a
-//! fleet; every refusal must come before any iceoryx2 resource exists.
+//! fleet; every refusal must come before any iceoryx2 resource exists. The one process test,
+//! a second bridge of one run, is refused at its node (as a second plant is).
 
 use std::path::Path;
 use std::process::{Command, Output};
+use std::time::Duration;
 
 use formation_tests::*;
 
@@ -427,4 +429,41 @@ fn help_of_every_binary_names_every_flag_and_subcommand() {
     ] {
         assert!(t.contains(f), "launch.sh --help does not mention {f}:\n{t}");
     }
+}
+
+#[test]
+fn a_second_bridge_of_one_run_on_one_host_is_refused_and_the_first_runs_on() {
+    watchdog(Duration::from_secs(60));
+    let prefix = unique_prefix("bridge_twice");
+    let s = scenario("ellipse-10s.toml");
+    let bridge = |port: u16| {
+        let mut c = Command::new(bin("formation-bridge"));
+        c.arg("--scenario")
+            .arg(&s)
+            .args(["--run", "twice", "--prefix", &prefix])
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+            .env("IOX2_LOG_LEVEL", "Error");
+        c
+    };
+    // Ports from the pid: two test processes on one machine do not collide.
+    let port = 20_000 + (std::process::id() % 20_000) as u16;
+    let first = Proc::spawn("first bridge", &mut bridge(port));
+    // The first bridge's node exists once it logs that it is up.
+    std::thread::sleep(Duration::from_secs(2));
+    let second = bridge(port + 1).output().expect("second bridge runs");
+    let t = text(&second);
+    assert_eq!(second.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("the bridge of fleet 'twice' is already running"),
+        "the refusal names the role and the run:\n{t}"
+    );
+    first.signal(15);
+    let out = first.wait_output(Duration::from_secs(20));
+    assert!(
+        out.status.success(),
+        "the first bridge ran on and left on SIGTERM: {}",
+        text(&out)
+    );
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
 }
