@@ -104,6 +104,10 @@ fn run_agent(spec: FleetSpec, id: u32, steps: u64) -> Result<AgentReport, IpcErr
         let (v, w) = test_double_law(id, k, &frame.poses);
         agent.publish_command(k, v, w)?;
     }
+    // A subscriber reads a sample only while its publisher lives: dropping the ports right
+    // after the last command can take it away before the plant has read it (seen in about
+    // one run in three of the foreign-scenario test). The agent binary lingers the same way.
+    std::thread::sleep(Duration::from_millis(300));
     let stats = agent.stats();
     assert_eq!(stats, Default::default(), "agent {id} rejected samples");
     Ok(AgentReport {
