@@ -48,7 +48,29 @@ macro_rules! twin {
                 })
             }
         }
+
+        impl Twin for $name {
+            const SIZE: usize = <$name>::SIZE;
+
+            fn from_bytes(bytes: &[u8]) -> Option<Self> {
+                <$name>::from_bytes(bytes)
+            }
+
+            fn bytes(&self) -> &[u8] {
+                &self.bytes
+            }
+        }
     };
+}
+
+/// What the bridge needs of any twin: its size and its bytes, both ways.
+pub trait Twin: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
+    /// Size of the wire type in bytes.
+    const SIZE: usize;
+    /// The twin holding `bytes`, or `None` if there are not exactly [`Self::SIZE`].
+    fn from_bytes(bytes: &[u8]) -> Option<Self>;
+    /// The sample's bytes.
+    fn bytes(&self) -> &[u8];
 }
 
 twin!(

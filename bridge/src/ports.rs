@@ -5,7 +5,7 @@
 //! so both flavours meet on one service.
 
 use crate::opaque::{
-    CommandBytes, PerturbBytes, PoseBytes, PosesHeaderBytes, StepHeaderBytes, StepRobotBytes,
+    CommandBytes, PerturbBytes, PoseBytes, PosesHeaderBytes, StepHeaderBytes, StepRobotBytes, Twin,
 };
 use anyhow::Context;
 use formation::ipc::{
@@ -295,40 +295,14 @@ impl ExportSub {
         loop {
             buf.clear();
             let origin = match self {
-                ExportSub::Poses(s) => match s.receive().map_err(recv_err)? {
-                    None => break,
-                    Some(x) => {
-                        buf.extend_from_slice(&x.user_header().bytes);
-                        x.payload()
-                            .iter()
-                            .for_each(|p| buf.extend_from_slice(&p.bytes));
-                        x.header().node_id()
-                    }
-                },
-                ExportSub::Commands(s) => match s.receive().map_err(recv_err)? {
-                    None => break,
-                    Some(x) => {
-                        buf.extend_from_slice(&x.payload().bytes);
-                        x.header().node_id()
-                    }
-                },
-                ExportSub::Perturb(s) => match s.receive().map_err(recv_err)? {
-                    None => break,
-                    Some(x) => {
-                        buf.extend_from_slice(&x.payload().bytes);
-                        x.header().node_id()
-                    }
-                },
-                ExportSub::Telemetry(s) => match s.receive().map_err(recv_err)? {
-                    None => break,
-                    Some(x) => {
-                        buf.extend_from_slice(&x.user_header().bytes);
-                        x.payload()
-                            .iter()
-                            .for_each(|p| buf.extend_from_slice(&p.bytes));
-                        x.header().node_id()
-                    }
-                },
+                ExportSub::Poses(s) => take_slice(s, buf),
+                ExportSub::Commands(s) => take_one(s, buf),
+                ExportSub::Perturb(s) => take_one(s, buf),
+                ExportSub::Telemetry(s) => take_slice(s, buf),
+            }
+            .map_err(recv_err)?;
+            let Some(origin) = origin else {
+                break;
             };
             if &origin == own {
                 d.skipped_own += 1;
@@ -355,100 +329,104 @@ pub enum ImportPub {
 
 /// Splits `bytes` into a header twin and `[E]` twins; `None` unless it is exactly a header
 /// plus whole elements, and at most `max` of them.
-fn split<H, E>(
-    bytes: &[u8],
-    h_size: usize,
-    e_size: usize,
-    max: usize,
-    h: impl Fn(&[u8]) -> Option<H>,
-    e: impl Fn(&[u8]) -> Option<E>,
-    out: &mut Vec<E>,
-) -> Option<H> {
-    let body = bytes.get(h_size..)?;
-    if !body.len().is_multiple_of(e_size) || body.len() / e_size > max {
+fn split<H: Twin, E: Twin>(bytes: &[u8], max: usize) -> Option<(H, Vec<E>)> {
+    let body = bytes.get(H::SIZE..)?;
+    if !body.len().is_multiple_of(E::SIZE) || body.len() / E::SIZE > max {
         return None;
     }
-    out.clear();
-    for chunk in body.chunks_exact(e_size) {
-        out.push(e(chunk)?);
-    }
-    h(&bytes[..h_size])
+    let elems = body
+        .chunks_exact(E::SIZE)
+        .map(E::from_bytes)
+        .collect::<Option<Vec<E>>>()?;
+    Some((H::from_bytes(&bytes[..H::SIZE])?, elems))
+}
+
+/// A failed iceoryx2 operation and its name, for [`PublishError::Ipc`].
+type OpError = (&'static str, Iox2);
+
+fn send_slice<E: Twin, H: Twin>(
+    p: &Publisher<Svc, [E], H>,
+    h: H,
+    elems: &[E],
+) -> Result<(), OpError> {
+    let mut s = p
+        .loan_slice_uninit(elems.len())
+        .map_err(|e| ("loan", boxed(e)))?;
+    *s.user_header_mut() = h;
+    s.write_from_slice(elems)
+        .send()
+        .map(|_| ())
+        .map_err(|e| ("send", boxed(e)))
+}
+
+fn send_one<T: Twin>(p: &Publisher<Svc, T, ()>, v: T) -> Result<(), OpError> {
+    p.loan_uninit()
+        .map_err(|e| ("loan", boxed(e)))?
+        .write_payload(v)
+        .send()
+        .map(|_| ())
+        .map_err(|e| ("send", boxed(e)))
+}
+
+/// Appends one pending slice sample (header bytes, then each entry's) to `buf`; returns the
+/// node that published it, or `None` if nothing is pending.
+fn take_slice<E: Twin, H: Twin>(
+    s: &Subscriber<Svc, [E], H>,
+    buf: &mut Vec<u8>,
+) -> Result<Option<NodeId>, iceoryx2::port::ReceiveError> {
+    Ok(s.receive()?.map(|x| {
+        buf.extend_from_slice(x.user_header().bytes());
+        x.payload()
+            .iter()
+            .for_each(|p| buf.extend_from_slice(p.bytes()));
+        x.header().node_id()
+    }))
+}
+
+/// [`take_slice`] for a channel of single values without a user header.
+fn take_one<T: Twin>(
+    s: &Subscriber<Svc, T, ()>,
+    buf: &mut Vec<u8>,
+) -> Result<Option<NodeId>, iceoryx2::port::ReceiveError> {
+    Ok(s.receive()?.map(|x| {
+        buf.extend_from_slice(x.payload().bytes());
+        x.header().node_id()
+    }))
 }
 
 impl ImportPub {
     /// Publishes `bytes` (as produced by [`ExportSub::drain`] on the sending host) as one
     /// local sample; `max_len` bounds the slice length (the fleet's n).
     pub fn publish(&self, bytes: &[u8], max_len: usize, service: &str) -> Result<(), PublishError> {
-        let io = |op: &'static str| {
-            move |e: Iox2| IpcError::Io {
-                op,
-                service: service.to_owned(),
-                source: e,
-            }
-        };
         let malformed = |channel| PublishError::Malformed {
             channel,
             len: bytes.len(),
         };
         match self {
             ImportPub::Poses(p) => {
-                let mut elems = Vec::new();
-                let h = split(
-                    bytes,
-                    PosesHeaderBytes::SIZE,
-                    PoseBytes::SIZE,
-                    max_len,
-                    PosesHeaderBytes::from_bytes,
-                    PoseBytes::from_bytes,
-                    &mut elems,
-                )
-                .ok_or_else(|| malformed("poses"))?;
-                let mut s = p
-                    .loan_slice_uninit(elems.len())
-                    .map_err(|e| io("loan")(boxed(e)))?;
-                *s.user_header_mut() = h;
-                s.write_from_slice(&elems)
-                    .send()
-                    .map_err(|e| io("send")(boxed(e)))?;
+                let (h, elems) = split(bytes, max_len).ok_or_else(|| malformed("poses"))?;
+                send_slice(p, h, &elems)
             }
             ImportPub::Telemetry(p) => {
-                let mut elems = Vec::new();
-                let h = split(
-                    bytes,
-                    StepHeaderBytes::SIZE,
-                    StepRobotBytes::SIZE,
-                    max_len,
-                    StepHeaderBytes::from_bytes,
-                    StepRobotBytes::from_bytes,
-                    &mut elems,
-                )
-                .ok_or_else(|| malformed("telemetry"))?;
-                let mut s = p
-                    .loan_slice_uninit(elems.len())
-                    .map_err(|e| io("loan")(boxed(e)))?;
-                *s.user_header_mut() = h;
-                s.write_from_slice(&elems)
-                    .send()
-                    .map_err(|e| io("send")(boxed(e)))?;
+                let (h, elems) = split(bytes, max_len).ok_or_else(|| malformed("telemetry"))?;
+                send_slice(p, h, &elems)
             }
             ImportPub::Commands(p) => {
                 let v = CommandBytes::from_bytes(bytes).ok_or_else(|| malformed("commands"))?;
-                p.loan_uninit()
-                    .map_err(|e| io("loan")(boxed(e)))?
-                    .write_payload(v)
-                    .send()
-                    .map_err(|e| io("send")(boxed(e)))?;
+                send_one(p, v)
             }
             ImportPub::Perturb(p) => {
                 let v = PerturbBytes::from_bytes(bytes).ok_or_else(|| malformed("perturb"))?;
-                p.loan_uninit()
-                    .map_err(|e| io("loan")(boxed(e)))?
-                    .write_payload(v)
-                    .send()
-                    .map_err(|e| io("send")(boxed(e)))?;
+                send_one(p, v)
             }
         }
-        Ok(())
+        .map_err(|(op, e)| {
+            PublishError::Ipc(IpcError::Io {
+                op,
+                service: service.to_owned(),
+                source: e,
+            })
+        })
     }
 }
 
