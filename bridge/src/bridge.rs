@@ -277,26 +277,41 @@ fn export_loop(
 
     let mut tokens: BTreeMap<Role, LivelinessToken> = BTreeMap::new();
     let mut imports: [Option<zenoh::pubsub::Subscriber<()>>; 4] = Default::default();
-    // Subscriptions, then presence, before the first sample goes out: the other side then
-    // knows this host's agents (and stands in for them) before their first command arrives.
-    // Roles are read before the subscriptions follow the consumers: an agent counts once it
-    // has its command publisher, which it creates after its poses subscriber, so the poses
-    // subscription is declared (and reaches the plant's host) before the agent's token does.
-    let roles = local_roles(node, services, run);
-    follow_consumers(
-        session,
-        node,
-        services,
-        &opts.import,
-        run,
-        import,
-        &mut imports,
-    )?;
-    announce(session, roles, run, zid, &mut tokens);
-    let mut last_presence = Some(Instant::now());
+    // None: the first pass of the loop refreshes presence before it waits or exports.
+    let mut last_presence: Option<Instant> = None;
     let mut buf = Vec::new();
     let mut put_errors = 0_u64;
     loop {
+        if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_PERIOD) {
+            last_presence = Some(Instant::now());
+            // First the subscriptions, then presence, and both before the first export: the
+            // other side knows this host's agents (and stands in for them) before their first
+            // command arrives. Roles are read before the subscriptions follow the consumers:
+            // an agent counts once it has its command publisher, which it creates after its
+            // poses subscriber, so the poses subscription is declared (and reaches the
+            // plant's host) before the agent's token does.
+            let roles = local_roles(node, services, run);
+            follow_consumers(
+                session,
+                node,
+                services,
+                &opts.import,
+                run,
+                import,
+                &mut imports,
+            )?;
+            announce(session, roles, run, zid, &mut tokens);
+            let wanted = opts.export.contains(Channel::Telemetry)
+                && remote_monitors.load(Ordering::Acquire) > 0;
+            let slot = &mut subs[index(Channel::Telemetry)];
+            if wanted && slot.is_none() {
+                *slot = Some(services.export_subscriber(Channel::Telemetry)?);
+                tracing::info!("a remote monitor is attached: exporting telemetry");
+            } else if !wanted && slot.is_some() {
+                *slot = None;
+                tracing::info!("no remote monitor left: telemetry export paused");
+            }
+        }
         let res = waitset
             .wait_and_process_once(|_| CallbackProgression::Continue)
             .map_err(|e| anyhow::anyhow!("the bridge's WaitSet failed: {e:?}"))?;
@@ -341,30 +356,6 @@ fn export_loop(
             })?;
             s.exported += d.forwarded;
             s.skipped_own += d.skipped_own;
-        }
-        if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_PERIOD) {
-            last_presence = Some(Instant::now());
-            let roles = local_roles(node, services, run);
-            follow_consumers(
-                session,
-                node,
-                services,
-                &opts.import,
-                run,
-                import,
-                &mut imports,
-            )?;
-            announce(session, roles, run, zid, &mut tokens);
-            let wanted = opts.export.contains(Channel::Telemetry)
-                && remote_monitors.load(Ordering::Acquire) > 0;
-            let slot = &mut subs[index(Channel::Telemetry)];
-            if wanted && slot.is_none() {
-                *slot = Some(services.export_subscriber(Channel::Telemetry)?);
-                tracing::info!("a remote monitor is attached: exporting telemetry");
-            } else if !wanted && slot.is_some() {
-                *slot = None;
-                tracing::info!("no remote monitor left: telemetry export paused");
-            }
         }
     }
     drop(guards);
