@@ -339,3 +339,67 @@ pub fn column(header: &[String], name: &str) -> usize {
         .position(|h| h == name)
         .unwrap_or_else(|| panic!("no column {name} in run.csv"))
 }
+
+/// stdout and stderr of a finished process, for assertions and messages.
+pub fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// Sends `sig` (e.g. "-KILL", "-STOP") to `pid` through `kill(1)`; panics if it fails.
+pub fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "kill {sig} {pid}");
+}
+
+/// A run.csv read back: header, raw rows, and the rows as the library's [`StepRow`]s.
+pub struct Record {
+    /// Column names.
+    pub header: Vec<String>,
+    /// One row of numbers per step.
+    pub raw: Vec<Vec<f64>>,
+    /// The same rows, parsed.
+    pub rows: Vec<formation::record::StepRow>,
+}
+
+/// Reads `out/run.csv`.
+pub fn record(out: &Path) -> Record {
+    let (header, raw) = read_run(&out.join("run.csv"));
+    let rows = formation::record::csv::rows_from_csv(&header, &raw).expect("run.csv rows");
+    Record { header, raw, rows }
+}
+
+impl Record {
+    /// Column `name`, one value per step.
+    pub fn col(&self, name: &str) -> Vec<f64> {
+        let c = column(&self.header, name);
+        self.raw.iter().map(|r| r[c]).collect()
+    }
+
+    /// Whether `robot` (1-based) missed its deadline, per step.
+    pub fn missed(&self, robot: usize) -> Vec<bool> {
+        self.col(&format!("missed_{robot}"))
+            .iter()
+            .map(|&m| m != 0.0)
+            .collect()
+    }
+
+    /// First and last step of the first run of misses of `robot` at or after step `from`.
+    pub fn outage(&self, robot: usize, from: usize) -> (usize, usize) {
+        let m = self.missed(robot);
+        let first = (from..m.len())
+            .find(|&k| m[k])
+            .unwrap_or_else(|| panic!("robot {robot} never missed after step {from}"));
+        let last = (first..m.len())
+            .take_while(|&k| m[k])
+            .last()
+            .unwrap_or(first);
+        (first, last)
+    }
+}

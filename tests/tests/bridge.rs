@@ -10,14 +10,11 @@
 //! "skipped: …" and pass, unless FORMATION_REQUIRE_NETNS=1.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use formation::ipc::probe;
-use formation::record::csv::rows_from_csv;
 use formation::record::errors::max_formation_error;
-use formation::record::StepRow;
 use formation_tests::netns::{self, NetPair, Side};
 use formation_tests::*;
 
@@ -26,14 +23,6 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// One fleet at a time; a test that panicked while holding the lock does not block the rest.
 fn serial() -> MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
 }
 
 /// Both watchdogs: the harness's (ends the children, aborts) and the one that deletes this
@@ -196,14 +185,6 @@ impl Hosts {
     }
 }
 
-fn signal(pid: u32, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &pid.to_string()])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(ok, "kill {sig} {pid}");
-}
-
 /// The line of `log` that contains `needle`, for messages.
 fn line<'a>(log: &'a str, needle: &str) -> &'a str {
     log.lines()
@@ -307,46 +288,16 @@ fn both_bridges(h: &Hosts, b_stats: &Path) {
     );
 }
 
-struct Record {
-    header: Vec<String>,
-    raw: Vec<Vec<f64>>,
-    rows: Vec<StepRow>,
+/// What the bridge tests read from a run.csv beyond the shared [`Record`].
+trait BridgeRecord {
+    fn misses(&self, robot: usize, from: usize) -> usize;
+    fn latencies(&self, robots: &[usize]) -> Vec<f64>;
+    fn stands_still(&self, robot: usize, first: usize, last: usize);
 }
 
-fn record(out: &Path) -> Record {
-    let (header, raw) = read_run(&out.join("run.csv"));
-    let rows = rows_from_csv(&header, &raw).expect("run.csv rows");
-    Record { header, raw, rows }
-}
-
-impl Record {
-    fn col(&self, name: &str) -> Vec<f64> {
-        let c = column(&self.header, name);
-        self.raw.iter().map(|r| r[c]).collect()
-    }
-
-    fn missed(&self, robot: usize) -> Vec<bool> {
-        self.col(&format!("missed_{robot}"))
-            .iter()
-            .map(|&m| m != 0.0)
-            .collect()
-    }
-
+impl BridgeRecord for Record {
     fn misses(&self, robot: usize, from: usize) -> usize {
         self.missed(robot)[from..].iter().filter(|&&m| m).count()
-    }
-
-    /// First and last step of the first run of misses of `robot` at or after step `from`.
-    fn outage(&self, robot: usize, from: usize) -> (usize, usize) {
-        let m = self.missed(robot);
-        let first = (from..m.len())
-            .find(|&k| m[k])
-            .unwrap_or_else(|| panic!("robot {robot} never missed after step {from}"));
-        let last = (first..m.len())
-            .take_while(|&k| m[k])
-            .last()
-            .unwrap_or(first);
-        (first, last)
     }
 
     /// Command latencies (µs, plant clock: poses published → command received) of `robots`

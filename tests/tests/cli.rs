@@ -9,14 +9,6 @@ use std::time::Duration;
 
 use formation_tests::*;
 
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
-
 /// A valid two-robot file; the table below breaks it one edit at a time.
 const BASE: &str = r#"h = 0.01
 duration = 1.0

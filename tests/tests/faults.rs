@@ -6,14 +6,13 @@
 //! fleets would only measure each other. Every figure printed as "measured:" is what
 //! docs/faults.md reports; none is asserted, since wall-clock figures depend on the machine.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Output};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use formation::ipc::{probe, FleetSpec, Injector};
 use formation::msg::{CommandMsg, PerturbMsg, PoseEntry, PosesHeader};
-use formation::record::csv::rows_from_csv;
 use formation::record::errors::max_formation_error;
 use formation::record::StepRow;
 use formation_tests::*;
@@ -23,14 +22,6 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// One fleet at a time; a test that panicked while holding the lock does not block the rest.
 fn serial() -> MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
 }
 
 const SCENARIO: &str = "faults-20s.toml";
@@ -130,46 +121,6 @@ impl Fleet {
         let leaks = remove_prefix_files(&self.prefix);
         assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
         (out, log, self.out)
-    }
-}
-
-fn signal(pid: u32, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &pid.to_string()])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(ok, "kill {sig} {pid}");
-}
-
-struct Record {
-    header: Vec<String>,
-    raw: Vec<Vec<f64>>,
-    rows: Vec<StepRow>,
-}
-
-fn record(out: &Path) -> Record {
-    let (header, raw) = read_run(&out.join("run.csv"));
-    let rows = rows_from_csv(&header, &raw).expect("run.csv rows");
-    Record { header, raw, rows }
-}
-
-impl Record {
-    fn missed(&self, robot: usize) -> Vec<bool> {
-        let c = column(&self.header, &format!("missed_{robot}"));
-        self.raw.iter().map(|r| r[c] != 0.0).collect()
-    }
-
-    /// First and last step of the first run of misses of `robot` at or after step `from`.
-    fn outage(&self, robot: usize, from: usize) -> (usize, usize) {
-        let m = self.missed(robot);
-        let first = (from..m.len())
-            .find(|&k| m[k])
-            .unwrap_or_else(|| panic!("robot {robot} never missed after step {from}"));
-        let last = (first..m.len())
-            .take_while(|&k| m[k])
-            .last()
-            .unwrap_or(first);
-        (first, last)
     }
 }
 

@@ -1,18 +1,9 @@
 //! The fleet as users run it: launch.sh starting real plant, agent and monitor processes.
 
-use std::process::Output;
 use std::time::Duration;
 
 use formation::record::errors::{max_formation_error, max_tracking_error};
 use formation_tests::*;
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
 
 /// Asserts the run left no process and no iceoryx2 file behind.
 fn assert_clean(prefix: &str, run: &str) {

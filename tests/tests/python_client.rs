@@ -6,7 +6,7 @@
 //! it, so there a missing venv fails.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::OnceLock;
 use std::time::Duration;
 
@@ -14,14 +14,6 @@ use formation_tests::*;
 
 /// Exit code of setup-venv.sh when pip cannot reach the index.
 const EX_TEMPFAIL: i32 = 75;
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
 
 /// The venv's python, set up once per test process; `None`: skip (the reason is printed).
 fn python() -> Option<PathBuf> {
