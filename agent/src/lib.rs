@@ -95,12 +95,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     loop {
         match wait_step(&mut ports, &spec, &loaded, timeout, !joined)? {
             Wait::Poses => {}
-            Wait::Timeout => anyhow::bail!(
+            Wait::Timeout => {
+                ports.trace().dump(
+                    &format!("agent {}", cli.id),
+                    &format!("no poses for {:.1} s", timeout.as_secs_f64()),
+                );
+                anyhow::bail!(
                 "agent {}: no poses from the plant of fleet '{}' for {:.1} s; the plant is gone",
                 cli.id,
                 spec.run,
                 timeout.as_secs_f64()
-            ),
+                )
+            }
             Wait::Interrupted => {
                 tracing::info!("agent {}: interrupted, leaving the fleet", cli.id);
                 return Ok(());
@@ -121,6 +127,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .context("publishing the command")?;
         if k >= last_step {
             tracing::info!("agent {}: last step {k} done", cli.id);
+            if ports.late_wakeups() > 0 {
+                tracing::warn!(
+                    "agent {}: {} poses sample(s) found only when a bounded wait ran out (wake-up \
+                     lost or late)",
+                    cli.id,
+                    ports.late_wakeups()
+                );
+            }
             // A subscriber reads a sample only while its publisher lives: leaving at once can
             // take the last command away before the plant has read it (a miss at step N).
             let _ = ports.node().wait(LAST_STEP_LINGER);

@@ -51,7 +51,7 @@ pub struct Cli {
     pub zenoh_config: Option<PathBuf>,
 }
 
-/// A set of channels, in [`Channel::ALL`] order.
+/// A set of channels, in [`Channel::BRIDGED`] order.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Channels(pub Vec<Channel>);
 
@@ -70,13 +70,13 @@ impl Channels {
 /// Parses `all`, `none` or a comma list of channel names.
 pub fn parse_channels(s: &str) -> Result<Channels, String> {
     match s.trim() {
-        "all" => return Ok(Channels(Channel::ALL.to_vec())),
+        "all" => return Ok(Channels(Channel::BRIDGED.to_vec())),
         "none" | "" => return Ok(Channels(Vec::new())),
         _ => {}
     }
     let mut wanted = Vec::new();
     for part in s.split(',').map(str::trim) {
-        let c = Channel::ALL
+        let c = Channel::BRIDGED
             .into_iter()
             .find(|c| c.as_str() == part)
             .ok_or_else(|| {
@@ -87,7 +87,7 @@ pub fn parse_channels(s: &str) -> Result<Channels, String> {
         wanted.push(c);
     }
     Ok(Channels(
-        Channel::ALL
+        Channel::BRIDGED
             .into_iter()
             .filter(|c| wanted.contains(c))
             .collect(),

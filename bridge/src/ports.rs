@@ -76,12 +76,19 @@ pub enum PublishError {
     Ipc(#[from] IpcError),
 }
 
+/// The error for a channel the bridge does not carry (see [`Channel::BRIDGED`]).
+fn not_bridged(port: &'static str, service: &str) -> IpcError {
+    port_err(port, service)(boxed(std::io::Error::other(
+        "formation-bridge does not carry this channel",
+    )))
+}
+
 impl Services {
     /// Opens (or creates) every service of the run with the fleet's limits, so the bridge may
     /// start before or after the processes it serves.
     pub fn open(node: &Node<Svc>, spec: &FleetSpec) -> Result<Self, IpcError> {
         let lim = ServiceLimits::for_fleet(spec.n);
-        let names = Channel::ALL.map(|c| service_name(&spec.run, c, ServiceKind::Data));
+        let names = Channel::BRIDGED.map(|c| service_name(&spec.run, c, ServiceKind::Data));
         let [pn, cn, un, tn] = &names;
         let poses = with_limits(
             node.service_builder(&iox_service_name(pn)?)
@@ -119,7 +126,7 @@ impl Services {
         .map_err(|e| svc_err(tn)(boxed(e)))?;
         let channel_limits = [lim.poses, lim.commands, lim.perturb, lim.telemetry];
         let mut events = Vec::with_capacity(4);
-        for (c, l) in Channel::ALL.iter().zip(&channel_limits) {
+        for (c, l) in Channel::BRIDGED.iter().zip(&channel_limits) {
             let name = service_name(&spec.run, *c, ServiceKind::Event);
             events.push(open_event(node, &name, l, lim.max_nodes)?);
         }
@@ -195,6 +202,7 @@ impl Services {
                     .create()
                     .map_err(e)?,
             ),
+            Channel::Progress => return Err(not_bridged("subscriber", c.as_str())),
         })
     }
 
@@ -223,6 +231,7 @@ impl Services {
                     .create()
                     .map_err(e)?,
             ),
+            Channel::Progress => return Err(not_bridged("publisher", c.as_str())),
         })
     }
 

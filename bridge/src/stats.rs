@@ -102,9 +102,9 @@ pub struct Stats {
     per: [ChannelStats; 4],
 }
 
-/// Index of a channel in [`Channel::ALL`].
+/// Index of a channel in [`Channel::BRIDGED`].
 pub fn index(c: Channel) -> usize {
-    Channel::ALL.iter().position(|&x| x == c).unwrap_or(0)
+    Channel::BRIDGED.iter().position(|&x| x == c).unwrap_or(0)
 }
 
 impl Stats {
@@ -130,7 +130,7 @@ impl Stats {
 
     /// Per-channel reports, keyed by channel name.
     pub fn reports(&self) -> BTreeMap<String, ChannelReport> {
-        Channel::ALL
+        Channel::BRIDGED
             .iter()
             .map(|&c| (c.as_str().to_owned(), (&self.per[index(c)]).into()))
             .collect()

@@ -121,7 +121,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
         n: u32::try_from(n).map_err(|_| MonitorError::BadInput(format!("{n} robots")))?,
         scenario_hash: scenario.hash(),
     };
-    let mut ports = MonitorPorts::create(&spec)?;
+    let mut ports = MonitorPorts::create_recorder(&spec)?;
     let steps = scenario.steps();
     let meta = BTreeMap::from([
         ("run".to_owned(), run.clone()),
@@ -225,6 +225,10 @@ fn receive(
                     last_frame = Instant::now();
                     if k >= steps {
                         return Ok(Ending::Complete);
+                    }
+                    // The frame is in the writer's unbounded queue: it can no longer be lost.
+                    if let Err(e) = ports.ack_progress(k + 1, false) {
+                        return Ok(Ending::Transport(e.to_string()));
                     }
                 }
                 Ok(None) => break,

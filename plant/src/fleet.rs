@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use formation::app::Loaded;
-use formation::ipc::{FleetSpec, IpcError, PlantPorts};
+use formation::ipc::{FleetSpec, Gate, IpcError, PlantPorts};
 use formation::kinematics::{Command, Pose, Reposition};
 use formation::msg::{
     PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
@@ -143,6 +143,43 @@ fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
     }
 }
 
+/// Lockstep back-pressure: before step `k` (or before time starts, `None`), waits for the
+/// recorders that publish progress (see [`formation::ipc::RecorderGate`]). A recorder that
+/// stopped moving is cleaned up if its process is dead and the run goes on without it;
+/// a live one that holds the run for `timeout` fails it, as a silent agent would.
+fn hold_recorders(ports: &mut PlantPorts, k: Option<u64>, timeout: Duration) -> anyhow::Result<()> {
+    let hold = |ports: &mut PlantPorts| match k {
+        None => ports.hold_recorders_start(timeout),
+        Some(k) => ports.hold_recorders(k, timeout),
+    };
+    let Gate::Stalled { slowest, recorders } = hold(ports).context("waiting for the recorder")?
+    else {
+        return Ok(());
+    };
+    // A SIGKILLed recorder keeps its progress port until someone removes its leftovers.
+    let cleaned = formation::ipc::cleanup_dead_nodes(ports.node());
+    if cleaned.removed > 0 && hold(ports).context("waiting for the recorder")? == Gate::Open {
+        tracing::warn!(
+            "a recorder's process died ({} dead node(s) cleaned up); the run goes on without it",
+            cleaned.removed
+        );
+        return Ok(());
+    }
+    let when = k.map_or("before time started".to_owned(), |k| {
+        format!("lockstep step {k}")
+    });
+    let had = slowest.map_or("has acknowledged nothing".to_owned(), |s| {
+        format!("holds only the steps before {s}")
+    });
+    ports
+        .trace()
+        .dump("plant", &format!("{when}: stalled on a recorder"));
+    bail!(
+        "{when}: the slowest of {recorders} recorder(s) {had} and made no progress for {:.1} s",
+        timeout.as_secs_f64()
+    )
+}
+
 /// Serves the fleet until the scenario's last step; returns when it is done or interrupted.
 pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let Loaded {
@@ -197,6 +234,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             }
         }
     }
+    if opts.lockstep {
+        hold_recorders(&mut ports, None, opts.connect_timeout)?;
+    }
     let mode = if opts.lockstep {
         "lockstep".to_owned()
     } else {
@@ -219,6 +259,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let mut interrupted = false;
 
     for k in 0..=steps {
+        if opts.lockstep {
+            hold_recorders(&mut ports, Some(k), opts.lockstep_timeout)?;
+        }
         flags.iter_mut().for_each(|f| *f = 0);
         while let Some(d) = scenario.disturbances.get(next_disturbance) {
             if d.step > k {
@@ -289,6 +332,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         let t_done = formation::msg::monotonic_ns();
         if opts.lockstep && !set.is_complete() {
             let missing: Vec<String> = set.missing().map(|i| (i + 1).to_string()).collect();
+            ports
+                .trace()
+                .dump("plant", &format!("lockstep step {k} stalled"));
             bail!(
                 "lockstep step {k}: no command from agent(s) {} within {:.1} s",
                 missing.join(", "),
@@ -431,6 +477,20 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         tracing::warn!(
             "{} tick(s) started more than one period late",
             stats.overruns
+        );
+    }
+    if ports.recorder_holds() > 0 {
+        tracing::info!(
+            "waited {} time(s) for a recorder to catch up (lockstep back-pressure)",
+            ports.recorder_holds()
+        );
+    }
+    if ports.late_wakeups() > 0 {
+        tracing::warn!(
+            "{} command(s) found only when a bounded wait ran out (wake-up lost or late; {} µs \
+             at most each)",
+            ports.late_wakeups(),
+            formation::ipc::PLANT_WAIT_SLICE.as_micros()
         );
     }
     let rejects = ports.stats();

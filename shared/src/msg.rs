@@ -206,6 +206,23 @@ pub struct StepRobotEntry {
     pub flags: u32,
 }
 
+/// A recorder's acknowledgement to the plant: every step before `k_next` has reached it.
+///
+/// In lockstep the plant runs no more than [`crate::ipc::RECORDER_WINDOW`] steps ahead of
+/// the slowest recorder that publishes these, so a recorder starved of CPU slows the run
+/// instead of losing its oldest records to the telemetry buffer's overflow.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::ProgressMsgV1")]
+#[repr(C)]
+pub struct ProgressMsg {
+    /// The next step the recorder waits for: it holds every step `0..k_next`.
+    pub k_next: u64,
+    /// Scenario hash of the recorder.
+    pub scenario_hash: u64,
+    /// When the recorder published this acknowledgement [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+}
+
 /// The robot was repositioned (scheduled disturbance or `perturb`) at t_k.
 pub const FLAG_REPOSITIONED: u32 = 1;
 /// The actuator clamp changed v.
@@ -269,6 +286,13 @@ mod tests {
         assert_eq!(offset_of!(StepRobotEntry, cmd_latency_ns), 40);
         assert_eq!(offset_of!(StepRobotEntry, missed), 48);
         assert_eq!(offset_of!(StepRobotEntry, flags), 52);
+
+        assert_eq!(
+            (size_of::<ProgressMsg>(), align_of::<ProgressMsg>()),
+            (24, 8)
+        );
+        assert_eq!(offset_of!(ProgressMsg, scenario_hash), 8);
+        assert_eq!(offset_of!(ProgressMsg, t_publish_ns), 16);
     }
 
     #[test]
@@ -283,6 +307,7 @@ mod tests {
                 <PerturbMsg as ZeroCopySend>::type_name(),
                 <StepRecordHeader as ZeroCopySend>::type_name(),
                 <StepRobotEntry as ZeroCopySend>::type_name(),
+                <ProgressMsg as ZeroCopySend>::type_name(),
             ]
         };
         assert_eq!(
@@ -294,6 +319,7 @@ mod tests {
                 "formation::PerturbMsgV1",
                 "formation::StepRecordHeaderV1",
                 "formation::StepRobotEntryV1",
+                "formation::ProgressMsgV1",
             ]
         );
     }

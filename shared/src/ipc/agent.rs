@@ -1,5 +1,6 @@
 //! One agent's side: wait for the poses of a new step, answer with a command.
 
+use super::trace::{StepTrace, TraceEvent};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
     open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
@@ -30,8 +31,10 @@ pub struct AgentPorts {
     last_k: Option<u64>,
     stats: RejectStats,
     wakeups: u64,
+    late_wakeups: u64,
     spin: bool,
     last_step: Option<u64>,
+    trace: StepTrace,
 }
 
 impl AgentPorts {
@@ -85,8 +88,10 @@ impl AgentPorts {
             last_k: None,
             stats: RejectStats::default(),
             wakeups: 0,
+            late_wakeups: 0,
             spin: false,
             last_step: None,
+            trace: StepTrace::default(),
         })
     }
 
@@ -111,7 +116,10 @@ impl AgentPorts {
     /// The buffer is drained before any wait, and the plant sends before it notifies, so a
     /// sample is never missed; the wake-up of a sample already taken only makes the next wait
     /// return once more. Not clearing wake-ups with a `try_wait` first saves two system calls
-    /// per step and agent (measured with formation-bench, see docs/benchmarks.md).
+    /// per step and agent (measured with formation-bench, see docs/benchmarks.md). No sleep
+    /// is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost inside iceoryx2 (see
+    /// [`super::PlantPorts::wait_commands`]) delays this agent by one slice at most; poses
+    /// found only after a slice ran out are counted in [`Self::late_wakeups`].
     pub fn wait_poses(
         &mut self,
         timeout: Option<Duration>,
@@ -120,19 +128,34 @@ impl AgentPorts {
         if self.spin {
             return self.spin_poses(end);
         }
+        let mut slept_out = false;
         loop {
             if self.drain_newest()? {
+                if slept_out {
+                    self.late_wakeups += 1;
+                    self.trace.record(TraceEvent::LateWakeup);
+                }
                 return Ok(Some(&self.frame));
             }
-            let res = match end {
-                None => self.poses_listener.blocking_wait(|_| {}),
+            let slice = match end {
+                None => super::AGENT_WAIT_SLICE,
                 Some(end) => match end.checked_duration_since(Instant::now()) {
-                    Some(left) if !left.is_zero() => self.poses_listener.timed_wait(|_| {}, left),
+                    Some(left) if !left.is_zero() => left.min(super::AGENT_WAIT_SLICE),
                     _ => return Ok(None),
                 },
             };
-            super::not_a_termination(res, &self.node)
+            let started = Instant::now();
+            let res = self.poses_listener.timed_wait(|_| {}, slice);
+            let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
+            slept_out = events == 0 && started.elapsed() >= slice;
+            self.trace.record(if slept_out {
+                TraceEvent::TimedOut
+            } else {
+                TraceEvent::Woke {
+                    events: events as u32,
+                }
+            });
             self.wakeups += 1;
         }
     }
@@ -187,8 +210,10 @@ impl AgentPorts {
                 self.last_step,
                 poses,
             ) {
+                self.trace.record(TraceEvent::PosesRejected { k: h.k });
                 continue;
             }
+            self.trace.record(TraceEvent::PosesAccepted { k: h.k });
             if found {
                 // An agent that fell behind acts on the newest poses, not on a backlog.
                 self.stats.superseded += 1;
@@ -222,18 +247,30 @@ impl AgentPorts {
             agent_id: self.agent_id,
             _reserved: 0,
         };
-        self.cmd_pub
+        let delivered = self
+            .cmd_pub
             .send_copy(cmd)
             .map_err(|e| io_err("send", &self.commands_name)(boxed(e)))?;
-        self.cmd_notifier
+        let notified = self
+            .cmd_notifier
             .notify()
             .map_err(|e| io_err("notify", &self.commands_name)(boxed(e)))?;
+        self.trace.record(TraceEvent::CommandSent {
+            k,
+            delivered: delivered as u32,
+            notified: notified as u32,
+        });
         Ok(())
     }
 
     /// This agent's id.
     pub fn agent_id(&self) -> u32 {
         self.agent_id
+    }
+
+    /// This agent's step trace (see [`StepTrace`]).
+    pub fn trace(&self) -> &StepTrace {
+        &self.trace
     }
 
     /// Rejections so far.
@@ -244,6 +281,12 @@ impl AgentPorts {
     /// How often the poses wait woke up from a sleep (≈ one per step when healthy).
     pub fn wakeups(&self) -> u64 {
         self.wakeups
+    }
+
+    /// Poses found only after a bounded wait ran out (see [`Self::wait_poses`]): their wake-up
+    /// was lost, or still in flight when the wait ended.
+    pub fn late_wakeups(&self) -> u64 {
+        self.late_wakeups
     }
 
     /// The iceoryx2 node.

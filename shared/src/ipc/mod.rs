@@ -25,12 +25,16 @@ mod discover;
 mod inject;
 mod monitor;
 mod plant;
+mod progress;
+pub mod trace;
 
 pub use agent::AgentPorts;
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use inject::Injector;
 pub use monitor::MonitorPorts;
 pub use plant::{CommandSet, PlantPorts};
+pub use progress::{Gate, ProgressPublisher, RecorderGate, ACK_EVERY, RECORDER_WINDOW};
+pub use trace::{StepTrace, TraceEvent};
 
 use crate::msg::{PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
 use core::fmt::Debug;
@@ -160,7 +164,7 @@ pub fn boxed<E: std::error::Error + Send + Sync + 'static>(e: E) -> Iox2Error {
 /// service (quadratic in n) stops being negligible.
 pub const MAX_FLEET: u32 = 256;
 
-/// The four data channels of a run.
+/// The data channels of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Channel {
     /// Plant → agents, monitor: all poses of step k.
@@ -171,24 +175,38 @@ pub enum Channel {
     Perturb,
     /// Plant → monitor: the plant's record of step k.
     Telemetry,
+    /// Recorders → plant: how far each recorder has got (lockstep back-pressure).
+    Progress,
 }
 
 impl Channel {
     /// All channels, for tools that list or clean a run.
-    pub const ALL: [Channel; 4] = [
+    pub const ALL: [Channel; 5] = [
+        Channel::Poses,
+        Channel::Commands,
+        Channel::Perturb,
+        Channel::Telemetry,
+        Channel::Progress,
+    ];
+
+    /// The channels `formation-bridge` carries between hosts. A recorder's progress stays on
+    /// its host: the plant holds back only for recorders it can see.
+    pub const BRIDGED: [Channel; 4] = [
         Channel::Poses,
         Channel::Commands,
         Channel::Perturb,
         Channel::Telemetry,
     ];
 
-    /// The channel's name in service names: `poses`, `commands`, `perturb`, `telemetry`.
+    /// The channel's name in service names: `poses`, `commands`, `perturb`, `telemetry`,
+    /// `progress`.
     pub fn as_str(self) -> &'static str {
         match self {
             Channel::Poses => "poses",
             Channel::Commands => "commands",
             Channel::Perturb => "perturb",
             Channel::Telemetry => "telemetry",
+            Channel::Progress => "progress",
         }
     }
 }
@@ -278,6 +296,8 @@ pub struct ServiceLimits {
     pub perturb: ChannelLimits,
     /// Telemetry channel.
     pub telemetry: ChannelLimits,
+    /// Progress channel (recorders → plant).
+    pub progress: ChannelLimits,
     /// Receive buffer of an agent on poses: it only ever wants the newest.
     pub agent_poses_buffer: usize,
     /// Receive buffer of the plant on commands, per agent.
@@ -285,6 +305,18 @@ pub struct ServiceLimits {
     /// Receive buffer of the monitor on poses, commands and telemetry.
     pub monitor_buffer: usize,
 }
+
+/// Longest sleep of the plant's command wait. iceoryx2 0.10 can lose a wake-up when several
+/// notifiers share a listener (docs/iceoryx2-notes.md); the plant's listener has n of them,
+/// so it never trusts a sleep longer than this and re-checks its buffer after each one. A
+/// healthy step wakes on the notify long before.
+pub const PLANT_WAIT_SLICE: Duration = Duration::from_millis(1);
+
+/// Longest sleep of an agent's poses wait. An agent's listener has one notifier (the plant),
+/// which cannot race with itself in lockstep; in real time a late agent can still lose a
+/// wake-up to the plant's next tick, so it re-checks at least this often. Longer than any
+/// control period, so a healthy agent never wakes without poses.
+pub const AGENT_WAIT_SLICE: Duration = Duration::from_millis(20);
 
 /// Telemetry samples a recorder may lag behind the plant before it loses one.
 pub const TELEMETRY_BUFFER: usize = 4096;
@@ -334,6 +366,12 @@ impl ServiceLimits {
                 // n = 64) absorb a recorder descheduled for a while on a loaded machine.
                 max_buffer: TELEMETRY_BUFFER,
                 history: 1,
+            },
+            progress: ChannelLimits {
+                max_publishers: 2 + SPARE,
+                max_subscribers: 1 + SPARE,
+                max_buffer: 8,
+                history: 0,
             },
             agent_poses_buffer: 2,
             plant_commands_buffer: 4,

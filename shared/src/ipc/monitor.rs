@@ -1,5 +1,6 @@
 //! The monitor's side: watch everything, inject disturbances. Never slows the plant down.
 
+use super::progress::ProgressPublisher;
 use super::{
     accept_step, boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses,
     open_telemetry, port_err, robot, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reject,
@@ -35,6 +36,7 @@ pub struct MonitorPorts {
     telem_listener: Listener<Service>,
     perturb_pub: Publisher<Service, PerturbMsg, ()>,
     perturb_notifier: Notifier<Service>,
+    progress: Option<ProgressPublisher>,
     node: Node<Service>,
     spec: FleetSpec,
     names: Names,
@@ -47,9 +49,27 @@ pub struct MonitorPorts {
 }
 
 impl MonitorPorts {
-    /// Creates the monitor's node and ports.
+    /// Creates the monitor's node and ports: a watcher, which the plant never waits for.
     pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
+        Self::create_with(spec, false)
+    }
+
+    /// Creates a recorder's node and ports: like [`Self::create`], plus the progress channel
+    /// through which a lockstep plant holds back for it (see [`super::RecorderGate`]). The
+    /// progress publisher exists before the telemetry subscriber, and the first
+    /// acknowledgement is sent after it, so the plant cannot start time before this recorder
+    /// is connected. Call [`Self::ack_progress`] as frames arrive.
+    pub fn create_recorder(spec: &FleetSpec) -> Result<Self, IpcError> {
+        Self::create_with(spec, true)
+    }
+
+    fn create_with(spec: &FleetSpec, recorder: bool) -> Result<Self, IpcError> {
         let node = create_node(spec, "monitor")?;
+        let progress = if recorder {
+            Some(ProgressPublisher::create(&node, spec)?)
+        } else {
+            None
+        };
         let lim = ServiceLimits::for_fleet(spec.n);
         let names = Names {
             poses: spec.name(Channel::Poses, ServiceKind::Data),
@@ -87,7 +107,7 @@ impl MonitorPorts {
             .notifier_builder()
             .create()
             .map_err(|e| port_err("notifier", &perturb_event)(boxed(e)))?;
-        Ok(Self {
+        let mut ports = Self {
             poses_sub,
             cmd_sub,
             telem_sub,
@@ -103,7 +123,20 @@ impl MonitorPorts {
             last_telemetry_k: None,
             last_cmd_k: vec![None; spec.n as usize],
             stats: RejectStats::default(),
-        })
+            progress,
+        };
+        ports.ack_progress(0, true)?;
+        Ok(ports)
+    }
+
+    /// A recorder's acknowledgement that it holds every step before `k_next` (see
+    /// [`super::ProgressPublisher::ack`]: sent only every [`super::ACK_EVERY`] steps unless
+    /// `force`). Does nothing for a watcher.
+    pub fn ack_progress(&mut self, k_next: u64, force: bool) -> Result<(), IpcError> {
+        match &mut self.progress {
+            Some(p) => p.ack(k_next, force).map(|_| ()),
+            None => Ok(()),
+        }
     }
 
     /// Sleeps until the plant signals a new telemetry record or `timeout` passes; returns

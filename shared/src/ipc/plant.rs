@@ -1,5 +1,7 @@
 //! The plant's side: owns time, publishes poses, collects commands, serves the monitor.
 
+use super::progress::{Gate, RecorderGate};
+use super::trace::{StepTrace, TraceEvent};
 use super::{
     boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
     open_poses, open_telemetry, port_err, robot, wait_err, Channel, CommandsFactory,
@@ -80,15 +82,18 @@ pub struct PlantPorts {
     poses_service: PosesFactory,
     commands_service: CommandsFactory,
     telemetry_service: TelemetryFactory,
+    gate: RecorderGate,
     node: Node<Service>,
     spec: FleetSpec,
     names: Names,
     set: CommandSet,
     stats: RejectStats,
     wakeups: u64,
+    late_wakeups: u64,
     telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
     spin: bool,
+    trace: StepTrace,
 }
 
 impl PlantPorts {
@@ -152,6 +157,7 @@ impl PlantPorts {
             .create()
             .map_err(|e| port_err("notifier", &telem_event)(boxed(e)))?;
 
+        let gate = RecorderGate::create(&node, spec)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
         Ok(Self {
@@ -166,15 +172,18 @@ impl PlantPorts {
             poses_service,
             commands_service,
             telemetry_service,
+            gate,
             node,
             spec: spec.clone(),
             names,
             set,
             stats: RejectStats::default(),
             wakeups: 0,
+            late_wakeups: 0,
             telemetry_wake_every: 1,
             cleanup,
             spin: false,
+            trace: StepTrace::default(),
         })
     }
 
@@ -253,14 +262,20 @@ impl PlantPorts {
             n,
             _reserved: 0,
         };
-        sample
+        let delivered = sample
             .write_from_slice(poses)
             .send()
             .map_err(|e| io_err("send", &self.names.poses)(boxed(e)))?;
         self.set.reset(k, n as usize);
-        self.poses_notifier
+        let notified = self
+            .poses_notifier
             .notify()
             .map_err(|e| io_err("notify", &self.names.poses)(boxed(e)))?;
+        self.trace.record(TraceEvent::PosesSent {
+            k,
+            delivered: delivered as u32,
+            notified: notified as u32,
+        });
         Ok(t_publish_ns)
     }
 
@@ -270,29 +285,45 @@ impl PlantPorts {
     /// Sleeps in the command listener between arrivals (one `recvfrom` with timeout on a unix
     /// datagram socket in 0.10): it wakes per notify, never spins. Samples are drained before
     /// every sleep, and agents send before they notify, so a notify that raced the drain only
-    /// causes one extra, harmless wake-up, never a lost command.
+    /// causes one extra, harmless wake-up. A wake-up iceoryx2 itself loses (its event state
+    /// can end up "notified" on an empty socket when several notifiers race; see
+    /// docs/iceoryx2-notes.md) costs at most one [`super::PLANT_WAIT_SLICE`]: every sleep is
+    /// that long at most, the buffer is re-checked after it, and a command found only then
+    /// is counted in [`Self::late_wakeups`] (with the ones whose wake-up was merely late).
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
         }
+        let mut slept_out = false;
         loop {
+            let before = self.set.received;
             self.drain_commands()?;
+            if slept_out && self.set.received > before {
+                self.late_wakeups += 1;
+                self.trace.record(TraceEvent::LateWakeup);
+            }
             if self.set.is_complete() {
                 break;
             }
-            let wait = match deadline {
-                None => None,
+            let slice = match deadline {
+                None => super::PLANT_WAIT_SLICE,
                 Some(d) => match d.checked_duration_since(Instant::now()) {
-                    Some(left) if !left.is_zero() => Some(left),
+                    Some(left) if !left.is_zero() => left.min(super::PLANT_WAIT_SLICE),
                     _ => break,
                 },
             };
-            let res = match wait {
-                Some(left) => self.cmd_listener.timed_wait(|_| {}, left),
-                None => self.cmd_listener.blocking_wait(|_| {}),
-            };
-            super::not_a_termination(res, &self.node)
+            let started = Instant::now();
+            let res = self.cmd_listener.timed_wait(|_| {}, slice);
+            let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.names.commands_event, e))?;
+            slept_out = events == 0 && started.elapsed() >= slice;
+            self.trace.record(if slept_out {
+                TraceEvent::TimedOut
+            } else {
+                TraceEvent::Woke {
+                    events: events as u32,
+                }
+            });
             self.wakeups += 1;
         }
         Ok(&self.set)
@@ -330,76 +361,93 @@ impl PlantPorts {
     }
 
     fn drain_commands(&mut self) -> Result<(), IpcError> {
-        let service = self.names.commands.as_str();
         while let Some(sample) = self
             .cmd_sub
             .receive()
-            .map_err(|e| io_err("receive", service)(boxed(e)))?
+            .map_err(|e| io_err("receive", &self.names.commands)(boxed(e)))?
         {
             let cmd = *sample.payload();
             drop(sample);
-            let set = &mut self.set;
-            if cmd.scenario_hash != self.spec.scenario_hash {
-                self.stats.reject(
-                    Reject::Foreign,
-                    service,
-                    format_args!(
-                        "robot {} step {} has scenario hash {:#018x}, expected {:#018x}",
-                        robot(cmd.agent_id),
-                        cmd.k,
-                        cmd.scenario_hash,
-                        self.spec.scenario_hash
-                    ),
-                );
-                continue;
-            }
-            if cmd.agent_id >= self.spec.n || !cmd.v.is_finite() || !cmd.w.is_finite() {
-                self.stats.reject(
-                    Reject::Invalid,
-                    service,
-                    format_args!(
-                        "robot {} step {}: v = {}, w = {} (robots 1..={})",
-                        robot(cmd.agent_id),
-                        cmd.k,
-                        cmd.v,
-                        cmd.w,
-                        self.spec.n
-                    ),
-                );
-                continue;
-            }
-            if cmd.k < set.k {
-                self.stats.reject(
-                    Reject::Late,
-                    service,
-                    format_args!(
-                        "robot {} step {} arrived during step {}",
-                        robot(cmd.agent_id),
-                        cmd.k,
-                        set.k
-                    ),
-                );
-                continue;
-            }
-            let slot = &mut set.commands[cmd.agent_id as usize];
-            if cmd.k > set.k || slot.is_some() {
-                self.stats.reject(
-                    Reject::Stale,
-                    service,
-                    format_args!(
-                        "robot {} step {} during step {} (duplicate or from the future)",
-                        robot(cmd.agent_id),
-                        cmd.k,
-                        set.k
-                    ),
-                );
-                continue;
-            }
-            *slot = Some(cmd);
-            set.t_receive_ns[cmd.agent_id as usize] = monotonic_ns();
-            set.received += 1;
+            let accepted = self.accept_command(&cmd);
+            self.trace.record(if accepted {
+                TraceEvent::CommandAccepted {
+                    k: cmd.k,
+                    agent: cmd.agent_id,
+                }
+            } else {
+                TraceEvent::CommandRejected {
+                    k: cmd.k,
+                    agent: cmd.agent_id,
+                }
+            });
         }
         Ok(())
+    }
+
+    /// Files `cmd` into the open step's set, or counts and logs why not; returns which.
+    fn accept_command(&mut self, cmd: &CommandMsg) -> bool {
+        let service = self.names.commands.as_str();
+        let set = &mut self.set;
+        if cmd.scenario_hash != self.spec.scenario_hash {
+            self.stats.reject(
+                Reject::Foreign,
+                service,
+                format_args!(
+                    "robot {} step {} has scenario hash {:#018x}, expected {:#018x}",
+                    robot(cmd.agent_id),
+                    cmd.k,
+                    cmd.scenario_hash,
+                    self.spec.scenario_hash
+                ),
+            );
+            return false;
+        }
+        if cmd.agent_id >= self.spec.n || !cmd.v.is_finite() || !cmd.w.is_finite() {
+            self.stats.reject(
+                Reject::Invalid,
+                service,
+                format_args!(
+                    "robot {} step {}: v = {}, w = {} (robots 1..={})",
+                    robot(cmd.agent_id),
+                    cmd.k,
+                    cmd.v,
+                    cmd.w,
+                    self.spec.n
+                ),
+            );
+            return false;
+        }
+        if cmd.k < set.k {
+            self.stats.reject(
+                Reject::Late,
+                service,
+                format_args!(
+                    "robot {} step {} arrived during step {}",
+                    robot(cmd.agent_id),
+                    cmd.k,
+                    set.k
+                ),
+            );
+            return false;
+        }
+        let slot = &mut set.commands[cmd.agent_id as usize];
+        if cmd.k > set.k || slot.is_some() {
+            self.stats.reject(
+                Reject::Stale,
+                service,
+                format_args!(
+                    "robot {} step {} during step {} (duplicate or from the future)",
+                    robot(cmd.agent_id),
+                    cmd.k,
+                    set.k
+                ),
+            );
+            return false;
+        }
+        *slot = Some(*cmd);
+        set.t_receive_ns[cmd.agent_id as usize] = monotonic_ns();
+        set.received += 1;
+        true
     }
 
     /// Moves every pending, valid perturb request into `out`; returns how many were added.
@@ -477,10 +525,14 @@ impl PlantPorts {
             n,
             misses: robots.iter().filter(|r| r.missed != 0).count() as u32,
         };
-        sample
+        let delivered = sample
             .write_from_slice(robots)
             .send()
             .map_err(|e| io_err("send", service)(boxed(e)))?;
+        self.trace.record(TraceEvent::TelemetrySent {
+            k,
+            delivered: delivered as u32,
+        });
         if k.is_multiple_of(self.telemetry_wake_every) {
             self.wake_monitors()?;
         }
@@ -495,12 +547,53 @@ impl PlantPorts {
         self.telemetry_wake_every = every.max(1);
     }
 
+    /// Lockstep, before step 0: waits until every recorder that publishes progress has
+    /// acknowledged once, i.e. is connected (see [`RecorderGate`]).
+    pub fn hold_recorders_start(&mut self, timeout: Duration) -> Result<Gate, IpcError> {
+        let Self {
+            gate,
+            node,
+            stats,
+            telem_notifier,
+            names,
+            ..
+        } = self;
+        gate.hold_start(node, timeout, stats, || {
+            wake(telem_notifier, &names.telemetry)
+        })
+    }
+
+    /// Lockstep, before step `k`: waits while a recorder is more than
+    /// [`super::RECORDER_WINDOW`] steps behind, until it catches up or makes no progress for
+    /// `timeout`. Real time never calls this: there a slow recorder loses records, never
+    /// the loop its deadline.
+    pub fn hold_recorders(&mut self, k: u64, timeout: Duration) -> Result<Gate, IpcError> {
+        let Self {
+            gate,
+            node,
+            stats,
+            telem_notifier,
+            names,
+            ..
+        } = self;
+        gate.hold_step(k, node, timeout, stats, || {
+            wake(telem_notifier, &names.telemetry)
+        })
+    }
+
+    /// How often a lockstep plant waited for a recorder.
+    pub fn recorder_holds(&self) -> u64 {
+        self.gate.holds()
+    }
+
     /// Wakes every monitor now (after the last step, so they see it without waiting).
     pub fn wake_monitors(&mut self) -> Result<(), IpcError> {
-        self.telem_notifier
-            .notify()
-            .map(|_| ())
-            .map_err(|e| io_err("notify", &self.names.telemetry)(boxed(e)))
+        wake(&self.telem_notifier, &self.names.telemetry)
+    }
+
+    /// The plant's step trace (see [`StepTrace`]).
+    pub fn trace(&self) -> &StepTrace {
+        &self.trace
     }
 
     /// Rejections so far.
@@ -513,6 +606,13 @@ impl PlantPorts {
         self.wakeups
     }
 
+    /// Commands found only when a bounded wait ran out (see [`Self::wait_commands`]): their
+    /// wake-up was lost, or was still in flight (the agent preempted between its send and
+    /// its notify) when the wait ended.
+    pub fn late_wakeups(&self) -> u64 {
+        self.late_wakeups
+    }
+
     /// What the start-up dead-node cleanup did.
     pub fn dead_node_cleanup(&self) -> DeadNodeCleanup {
         self.cleanup
@@ -522,4 +622,11 @@ impl PlantPorts {
     pub fn node(&self) -> &Node<Service> {
         &self.node
     }
+}
+
+fn wake(notifier: &Notifier<Service>, service: &str) -> Result<(), IpcError> {
+    notifier
+        .notify()
+        .map(|_| ())
+        .map_err(|e| io_err("notify", service)(boxed(e)))
 }
