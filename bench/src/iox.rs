@@ -1,16 +1,22 @@
 //! The transport's own limit: a bare iceoryx2 round trip 1 → n → 1 with the fleet's payloads
 //! and wake-up mechanism (pub-sub sample + event notify, the receiver sleeping in its
 //! listener), and nothing else: no control law, no validation, no telemetry.
+//!
+//! With `--gate` the samples move exactly the same way, but the wake-ups go through the step
+//! gate of `formation::ipc::wake` (one futex wake for all echoes, one back from the last),
+//! instead of the event services: what the fleet would gain from the gate.
 
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context};
+use formation::ipc::{AgentGate, PlantGate, Wait};
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 
-use crate::roles::{DriverArgs, EchoArgs, Ticker};
+use crate::baseline::{DriverArgs, EchoArgs, Ticker};
 
 type S = ipc::Service;
 type Poses =
@@ -121,6 +127,20 @@ fn wait_for<T>(
     }
 }
 
+/// Run name of the step gate under the config's prefix.
+const GATE_RUN: &str = "bench";
+
+/// How the driver wakes the echoes and is woken back.
+enum DriverWake {
+    /// The poses event service (one notify → n sends) and a listener on the commands event.
+    Events {
+        notifier: Notifier<S>,
+        listener: Listener<S>,
+    },
+    /// The step gate.
+    Gate(PlantGate),
+}
+
 /// The "plant" side: publishes `n` poses per step, collects `n` commands.
 pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
@@ -132,27 +152,42 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
         .initial_max_slice_len(n)
         .create()
         .context("poses publisher")?;
-    let notifier = sv
-        .poses_ev
-        .notifier_builder()
-        .create()
-        .context("poses notifier")?;
     let sub = sv
         .cmds
         .subscriber_builder()
         .buffer_size(4)
         .create()
         .context("commands subscriber")?;
-    let listener = sv
-        .cmds_ev
-        .listener_builder()
-        .create()
-        .context("commands listener")?;
-    // Echoes create their notifier last: once all exist, every echo is subscribed.
+    let mut wake = if a.gate {
+        let gate = PlantGate::create(&a.prefix, GATE_RUN, n as u32)
+            .context("creating the step gate")?
+            .with_spin(a.gate_spin());
+        DriverWake::Gate(gate)
+    } else {
+        DriverWake::Events {
+            notifier: sv
+                .poses_ev
+                .notifier_builder()
+                .create()
+                .context("poses notifier")?,
+            listener: sv
+                .cmds_ev
+                .listener_builder()
+                .create()
+                .context("commands listener")?,
+        }
+    };
+    // Echoes create their last port (notifier; with the gate, the commands publisher) last:
+    // once all exist, every echo is subscribed.
     let end = std::time::Instant::now() + Duration::from_secs(60);
-    while sv.cmds_ev.dynamic_config().number_of_notifiers() < n
-        || sv.poses.dynamic_config().number_of_subscribers() < n
-    {
+    let last_ports = || {
+        if a.gate {
+            sv.cmds.dynamic_config().number_of_publishers()
+        } else {
+            sv.cmds_ev.dynamic_config().number_of_notifiers()
+        }
+    };
+    while last_ports() < n || sv.poses.dynamic_config().number_of_subscribers() < n {
         if std::time::Instant::now() >= end {
             bail!("the {n} echoes did not connect within 60 s");
         }
@@ -168,11 +203,16 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             theta: 0.5,
         })
         .collect();
-    let mut stats = crate::roles::DriverStats::new(n, a);
+    let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut seen = vec![false; n];
     let mut ticker = Ticker::new(a.rate_hz);
+    let mut cmd_rx = Vec::with_capacity(n);
     for k in 0..a.warmup + a.steps {
         let tick = ticker.wait(&mut stats);
+        if let DriverWake::Gate(gate) = &mut wake {
+            // Before the sample can reach an echo, so that its arrival counts.
+            gate.arm(k, 0..n as u32).context("arming the fan-in")?;
+        }
         let mut sample = publisher
             .loan_slice_uninit(n)
             .context("loaning a poses sample")?;
@@ -189,27 +229,56 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             .write_from_slice(&poses)
             .send()
             .context("sending poses")?;
-        notifier.notify().context("notifying poses")?;
         seen.iter_mut().for_each(|s| *s = false);
         let mut got = 0;
         let mut last = t_pub;
-        let mut cmd_rx = Vec::with_capacity(n);
-        while got < n {
-            let ((), w) = wait_for(&listener, a.spin, a.timeout(), "commands", || {
-                while let Some(s) = sub.receive().context("receiving a command")? {
-                    let c = *s.payload();
-                    let id = c.agent_id as usize;
-                    if c.k == k && id < n && !seen[id] {
-                        seen[id] = true;
-                        got += 1;
-                        let rx = monotonic_ns();
-                        last = last.max(rx);
-                        cmd_rx.push((c, rx));
+        cmd_rx.clear();
+        let mut drain = |got: &mut usize| -> anyhow::Result<bool> {
+            while let Some(s) = sub.receive().context("receiving a command")? {
+                let c = *s.payload();
+                let id = c.agent_id as usize;
+                if c.k == k && id < n && !seen[id] {
+                    seen[id] = true;
+                    *got += 1;
+                    let rx = monotonic_ns();
+                    last = last.max(rx);
+                    cmd_rx.push((c, rx));
+                }
+            }
+            Ok(*got >= n)
+        };
+        match &wake {
+            DriverWake::Events { notifier, listener } => {
+                notifier.notify().context("notifying poses")?;
+                while got < n {
+                    let ((), w) = wait_for(listener, a.spin, a.timeout(), "commands", || {
+                        Ok(drain(&mut got)?.then_some(()))
+                    })?;
+                    stats.wakeups += w;
+                }
+            }
+            DriverWake::Gate(gate) => {
+                gate.release(k).context("releasing the step")?;
+                loop {
+                    stats.wakeups += 1;
+                    match gate
+                        .wait_arrivals(k, a.timeout())
+                        .context("waiting for the echoes")?
+                    {
+                        Wait::Ready => break,
+                        Wait::Interrupted => {}
+                        Wait::TimedOut => bail!(
+                            "step {k}: echoes {:?} did not arrive within {:.0} s",
+                            gate.missing(k),
+                            a.timeout().as_secs_f64()
+                        ),
                     }
                 }
-                Ok((got >= n).then_some(()))
-            })?;
-            stats.wakeups += w;
+                // Every echo sent its command before it arrived.
+                if !drain(&mut got)? {
+                    bail!("step {k}: all {n} echoes arrived, but only {got} commands came");
+                }
+            }
         }
         if k >= a.warmup {
             stats.record(t_pub, last, tick, &cmd_rx);
@@ -218,16 +287,34 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     stats.write(a)
 }
 
+/// How an echo is woken.
+enum EchoWake {
+    Events(Listener<S>, Notifier<S>),
+    Gate(AgentGate),
+}
+
 /// One "agent": answers each poses sample with one command, no law.
 pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
     let sv = open(&a.prefix, n, &format!("echo-{}", a.id))?;
-    let listener = sv
-        .poses_ev
-        .listener_builder()
-        .create()
-        .context("poses listener")?;
+    let gate = if a.gate {
+        let gate = AgentGate::open(&a.prefix, GATE_RUN, a.id as u32)
+            .context("opening the step gate")?
+            .with_spin(a.gate_spin());
+        Some(gate)
+    } else {
+        None
+    };
+    let listener = match gate {
+        None => Some(
+            sv.poses_ev
+                .listener_builder()
+                .create()
+                .context("poses listener")?,
+        ),
+        Some(_) => None,
+    };
     let sub = sv
         .poses
         .subscriber_builder()
@@ -239,16 +326,22 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .context("commands publisher")?;
-    let notifier = sv
-        .cmds_ev
-        .notifier_builder()
-        .create()
-        .context("commands notifier")?;
+    let wake = match (gate, listener) {
+        (Some(gate), _) => EchoWake::Gate(gate),
+        (None, Some(listener)) => EchoWake::Events(
+            listener,
+            sv.cmds_ev
+                .notifier_builder()
+                .create()
+                .context("commands notifier")?,
+        ),
+        (None, None) => bail!("an echo needs a listener or a gate"),
+    };
     let mut copy: Vec<PoseEntry> = Vec::with_capacity(n);
     let mut last_k = None;
     let total = a.total_steps;
     loop {
-        let ((k, t_wake), _) = wait_for(&listener, a.spin, a.timeout(), "poses", || {
+        let mut poll = || -> anyhow::Result<Option<(u64, u64)>> {
             let mut newest = None;
             while let Some(s) = sub.receive().context("receiving poses")? {
                 let k = s.user_header().k;
@@ -261,7 +354,26 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
                 newest = Some((k, monotonic_ns()));
             }
             Ok(newest)
-        })?;
+        };
+        let (k, t_wake) = match &wake {
+            EchoWake::Events(listener, _) => {
+                wait_for(listener, a.spin, a.timeout(), "poses", poll)?.0
+            }
+            EchoWake::Gate(gate) => loop {
+                // The token before the check: a release after it ends the wait at once.
+                let token = gate.token();
+                if let Some(v) = poll()? {
+                    break v;
+                }
+                if gate
+                    .wait(token, a.timeout())
+                    .context("waiting for a step")?
+                    == Wait::TimedOut
+                {
+                    bail!("nothing on poses for {:.0} s", a.timeout().as_secs_f64());
+                }
+            },
+        };
         last_k = Some(k);
         let cmd = CommandMsg {
             k,
@@ -274,7 +386,14 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             _reserved: 0,
         };
         publisher.send_copy(cmd).context("sending a command")?;
-        notifier.notify().context("notifying the command")?;
+        match &wake {
+            EchoWake::Events(_, notifier) => {
+                notifier.notify().context("notifying the command")?;
+            }
+            EchoWake::Gate(gate) => {
+                gate.arrive(k).context("arriving")?;
+            }
+        }
         if k + 1 >= total {
             return Ok(());
         }

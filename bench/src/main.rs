@@ -2,7 +2,9 @@
 //! iceoryx2), blocking Unix sockets and the in-process step, and of the fleet stretched over
 //! two hosts by formation-bridge. See `formation-bench --help`.
 
+mod baseline;
 mod bridged;
+mod futex;
 mod iox;
 mod machine;
 mod procs;
@@ -113,6 +115,11 @@ struct Cli {
     /// Skip the bridged rows (no formation-bridge needed).
     #[arg(long)]
     no_bridged: bool,
+
+    /// How long the step-gate rows ("futex-limit", "iox2-gate") poll before they sleep on
+    /// the futex, µs.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    gate_spin_us: u64,
 }
 
 #[derive(Debug, Subcommand)]
@@ -144,6 +151,10 @@ enum Transport {
     /// The fleet with agents [`bridged::REMOTE`] behind two formation-bridge processes.
     FleetBridged,
     BareIox,
+    /// Bare iceoryx2 samples, wake-ups through the step gate.
+    IoxGate,
+    /// The futex limit: data and wake-ups in one step-gate segment.
+    Futex,
     Uds,
     InProcess,
 }
@@ -154,6 +165,8 @@ impl Transport {
             Transport::Fleet => "fleet",
             Transport::FleetBridged => "fleet-bridged",
             Transport::BareIox => "bare-iox2",
+            Transport::IoxGate => "iox2-gate",
+            Transport::Futex => "futex-limit",
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
         }
@@ -228,7 +241,9 @@ fn configs(cli: &Cli) -> Vec<Config> {
             Transport::InProcess,
             Transport::Fleet,
             Transport::BareIox,
+            Transport::IoxGate,
             Transport::Uds,
+            Transport::Futex,
         ] {
             v.push(c(t, n, None, lockstep_steps, false));
             // Right after its all-local twin: both see the machine in the same state.
@@ -264,7 +279,13 @@ fn configs(cli: &Cli) -> Vec<Config> {
                 };
                 (seconds * rate).round() as u64
             };
-            for t in [Transport::Fleet, Transport::BareIox, Transport::Uds] {
+            for t in [
+                Transport::Fleet,
+                Transport::BareIox,
+                Transport::IoxGate,
+                Transport::Uds,
+                Transport::Futex,
+            ] {
                 v.push(c(t, n, Some(rate), steps(t), false));
                 if t == Transport::Fleet && bridged(n) {
                     // The other configs' length: the goal's minute is the local fleet's.
@@ -314,6 +335,7 @@ struct Env {
     pin: bool,
     rt_priority: Option<i32>,
     quick: bool,
+    gate_spin_us: u64,
 }
 
 /// Removes the bench's scratch directory on every exit path.
@@ -361,6 +383,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         pin: cli.pin,
         rt_priority: cli.rt_priority,
         quick: cli.quick,
+        gate_spin_us: cli.gate_spin_us,
     };
     let configs = configs(cli);
     if cli.bridged && configs.is_empty() {
@@ -508,12 +531,24 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
             }
             kids.spawn("plant", c, &log("plant"))?;
         }
-        Transport::BareIox | Transport::Uds => {
-            let (driver, echo, addr) = if cfg.transport == Transport::BareIox {
-                ("iox-driver", "iox-echo", prefix.clone())
-            } else {
-                let sock = env.tmp.join(format!("cfg{idx}.sock"));
-                ("uds-driver", "uds-echo", sock.display().to_string())
+        Transport::BareIox | Transport::IoxGate | Transport::Futex | Transport::Uds => {
+            let (driver, echo, addr) = match cfg.transport {
+                Transport::BareIox | Transport::IoxGate => {
+                    ("iox-driver", "iox-echo", prefix.clone())
+                }
+                Transport::Futex => ("futex-driver", "futex-echo", prefix.clone()),
+                _ => {
+                    let sock = env.tmp.join(format!("cfg{idx}.sock"));
+                    ("uds-driver", "uds-echo", sock.display().to_string())
+                }
+            };
+            let gate_args = |c: &mut Command| {
+                if cfg.transport == Transport::IoxGate {
+                    c.arg("--gate");
+                }
+                if matches!(cfg.transport, Transport::IoxGate | Transport::Futex) {
+                    c.args(["--gate-spin-us", &env.gate_spin_us.to_string()]);
+                }
             };
             let mut c = child(&env.self_exe);
             c.args(["role", driver, "--n", &cfg.n.to_string()])
@@ -526,6 +561,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
             if cfg.spin {
                 c.arg("--spin");
             }
+            gate_args(&mut c);
             if let Some(cpu) = pin(0) {
                 c.args(["--pin-cpu", &cpu.to_string()]);
             }
@@ -550,6 +586,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 if cfg.spin {
                     c.arg("--spin");
                 }
+                gate_args(&mut c);
                 if let Some(cpu) = pin(1 + i) {
                     c.args(["--pin-cpu", &cpu.to_string()]);
                 }
@@ -574,8 +611,9 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let cpu = procs::children_cpu_us() - cpu0;
     let iox = matches!(
         cfg.transport,
-        Transport::Fleet | Transport::FleetBridged | Transport::BareIox
+        Transport::Fleet | Transport::FleetBridged | Transport::BareIox | Transport::IoxGate
     );
+    let hops = iox || cfg.transport == Transport::Futex;
     if iox && (waited.is_err() || stopped.is_err()) {
         procs::reclaim_dead_nodes(&prefix);
         if cfg.transport == Transport::FleetBridged {
@@ -590,7 +628,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         std::fs::read_to_string(&stats).with_context(|| format!("reading {}", stats.display()))?;
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
-    let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, iox);
+    let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, hops);
     if cfg.transport == Transport::FleetBridged {
         let b = bridged::stats(&bridge_json("A"), &bridge_json("B"))?;
         tracing::info!(

@@ -11,7 +11,8 @@ use crate::machine::Machine;
 /// One measured config.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
-    /// "fleet", "fleet-bridged", "bare-iox2", "uds" or "in-process".
+    /// "fleet", "fleet-bridged", "bare-iox2", "iox2-gate", "futex-limit", "uds" or
+    /// "in-process".
     pub transport: String,
     /// "lockstep" or "realtime".
     pub mode: String,
@@ -38,6 +39,10 @@ pub struct Row {
     pub hops_us: Option<[Percentiles; 3]>,
     /// This row's p50 ÷ the bare iceoryx2 p50 of the same n, mode, rate and wait.
     pub vs_bare: Option<f64>,
+    /// This row's p50 ÷ the futex-limit p50 of the same n, mode and rate (blocking rows).
+    pub vs_limit: Option<f64>,
+    /// This row's CPU µs/step ÷ the futex-limit row's (blocking rows).
+    pub cpu_vs_limit: Option<f64>,
     /// The socket loop's p50 of the same n, mode and rate ÷ this row's p50 (fleet rows).
     pub socket_over_fleet: Option<f64>,
     /// This row's p50 ÷ the all-local fleet p50 of the same n, mode, rate and wait
@@ -65,6 +70,8 @@ impl Row {
             plant_wakeups_per_step: s.plant_wakeups as f64 / steps as f64,
             hops_us: hops.then_some([s.hop_wake_us, s.hop_compute_us, s.hop_return_us]),
             vs_bare: None,
+            vs_limit: None,
+            cpu_vs_limit: None,
             socket_over_fleet: None,
             vs_local: None,
             bridge: None,
@@ -80,7 +87,14 @@ impl Row {
 pub fn add_ratios(rows: &mut [Row]) {
     let snapshot = rows.to_vec();
     for r in rows.iter_mut() {
-        if ["fleet", "fleet-bridged", "bare-iox2"].contains(&r.transport.as_str()) {
+        let limit = snapshot
+            .iter()
+            .find(|l| l.transport == "futex-limit" && l.same_loop(r) && l.wait == "block");
+        if let Some(l) = limit.filter(|_| r.wait == "block" && r.transport != "in-process") {
+            r.vs_limit = Some(r.latency_us.p50 / l.latency_us.p50);
+            r.cpu_vs_limit = Some(r.cpu_us_per_step / l.cpu_us_per_step);
+        }
+        if ["fleet", "fleet-bridged", "bare-iox2", "iox2-gate"].contains(&r.transport.as_str()) {
             r.vs_bare = snapshot
                 .iter()
                 .find(|b| b.transport == "bare-iox2" && b.same_loop(r) && b.wait == r.wait)
@@ -185,6 +199,37 @@ pub fn goals(rows: &[Row]) -> Vec<Goal> {
             });
         }
     }
+    // Issue 11, part 2: the fleet against the futex limit and the socket loop.
+    for r in rows
+        .iter()
+        .filter(|r| r.transport == "fleet" && r.mode == "lockstep" && r.wait == "block")
+    {
+        let bound = if r.n <= 4 { 1.15 } else { 1.3 };
+        if let Some(v) = r.vs_limit.filter(|_| r.n >= 4) {
+            g.push(Goal {
+                goal: format!(
+                    "n = {}: fleet p50 ≤ {bound} × futex-limit p50 (lockstep)",
+                    r.n
+                ),
+                verdict: verdict(v <= bound),
+                measured: format!("{v:.2}×"),
+            });
+        }
+        if let Some(v) = r.cpu_vs_limit {
+            g.push(Goal {
+                goal: format!("n = {}: fleet CPU/step ≤ 1.3 × futex-limit (lockstep)", r.n),
+                verdict: verdict(v <= 1.3),
+                measured: format!("{v:.2}×"),
+            });
+        }
+        if let Some(v) = r.socket_over_fleet.filter(|_| r.n == 64) {
+            g.push(Goal {
+                goal: "n = 64: fleet p50 ≤ 0.7 × socket-loop p50 (lockstep)".into(),
+                verdict: verdict(1.0 / v <= 0.7),
+                measured: format!("{:.2}×", 1.0 / v),
+            });
+        }
+    }
     for n in [4, 64] {
         if let Some(r) = find(rows, "fleet", "lockstep", n, None) {
             g.push(Goal {
@@ -207,17 +252,17 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
     s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n\n");
     let _ = writeln!(
         s,
-        "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | socket/fleet |"
+        "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | ÷limit | CPU÷limit | socket/fleet |"
     );
     let _ = writeln!(
         s,
-        "|---------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------------:|"
+        "|---------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------:|----------:|-------------:|"
     );
     for r in rows {
         let p = &r.latency_us;
         let _ = writeln!(
             s,
-            "| {:<13} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>12} |",
+            "| {:<13} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>6} | {:>9} | {:>12} |",
             r.transport,
             r.mode,
             r.wait,
@@ -234,6 +279,8 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             r.steps_per_s,
             r.plant_wakeups_per_step,
             opt(r.vs_bare, 2),
+            opt(r.vs_limit, 2),
+            opt(r.cpu_vs_limit, 2),
             opt(r.socket_over_fleet, 2),
         );
     }

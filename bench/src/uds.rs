@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
 
-use crate::roles::{DriverArgs, EchoArgs, Ticker};
+use crate::baseline::{DriverArgs, EchoArgs, Ticker};
 
 const HEADER: usize = 40;
 const POSE: usize = 24;
@@ -93,7 +93,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             theta: 0.5,
         })
         .collect();
-    let mut stats = crate::roles::DriverStats::new(n, a);
+    let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut buf = Vec::with_capacity(HEADER + POSE * n);
     let mut cmds = Vec::with_capacity(n);

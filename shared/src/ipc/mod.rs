@@ -25,12 +25,16 @@ mod discover;
 mod inject;
 mod monitor;
 mod plant;
+mod wake;
 
 pub use agent::AgentPorts;
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use inject::Injector;
 pub use monitor::MonitorPorts;
 pub use plant::{CommandSet, PlantPorts};
+pub use wake::{
+    AgentGate, Arrival, GatePayload, PlantGate, Token, Wait, WakeError, GATE_MAX_AGENTS,
+};
 
 use crate::msg::{PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
 use core::fmt::Debug;

@@ -1,0 +1,225 @@
+//! What every baseline loop (bare iceoryx2, iceoryx2 + step gate, futex limit, Unix sockets)
+//! shares: its arguments, the real-time ticker and the driver's statistics. A leaf module: the
+//! loops use it, and [`crate::roles`] dispatches to the loops.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use formation::msg::{monotonic_ns, CommandMsg};
+use formation::stats::{LatencyHistogram, LoopStats};
+
+/// The 1 side of a 1 → n → 1 loop.
+#[derive(Debug, Args)]
+pub struct DriverArgs {
+    /// Echoes.
+    #[arg(long)]
+    pub n: usize,
+    /// Timed steps.
+    #[arg(long)]
+    pub steps: u64,
+    /// Untimed steps before the timed ones.
+    #[arg(long, default_value_t = 0)]
+    pub warmup: u64,
+    /// Tick rate; lockstep (as fast as it goes) without it.
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// iceoryx2 prefix (iox) or socket path (uds).
+    #[arg(long)]
+    pub prefix: String,
+    /// Busy-poll instead of sleeping in the listener (iox only).
+    #[arg(long)]
+    pub spin: bool,
+    /// Wake through the step gate (`formation::ipc::PlantGate`/`AgentGate`) instead of
+    /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
+    #[arg(long)]
+    pub gate: bool,
+    /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
+    #[arg(long, default_value_t = 0)]
+    pub gate_spin_us: u64,
+    /// CPU to pin to.
+    #[arg(long)]
+    pub pin_cpu: Option<usize>,
+    /// Where to write the LoopStats JSON.
+    #[arg(long)]
+    pub stats_json: PathBuf,
+}
+
+impl DriverArgs {
+    pub(crate) fn timeout(&self) -> Duration {
+        Duration::from_secs(10)
+    }
+
+    /// How long the gate and futex loops poll before they sleep.
+    pub(crate) fn gate_spin(&self) -> Duration {
+        Duration::from_micros(self.gate_spin_us)
+    }
+}
+
+/// One of the n sides of a 1 → n → 1 loop.
+#[derive(Debug, Args)]
+pub struct EchoArgs {
+    /// Fleet size.
+    #[arg(long)]
+    pub n: usize,
+    /// This echo's id, 0..n.
+    #[arg(long)]
+    pub id: usize,
+    /// Steps in all (warm-up included); the echo exits after the last.
+    #[arg(long)]
+    pub total_steps: u64,
+    /// iceoryx2 prefix (iox) or socket path (uds).
+    #[arg(long)]
+    pub prefix: String,
+    /// Busy-poll instead of sleeping in the listener (iox only).
+    #[arg(long)]
+    pub spin: bool,
+    /// Wake through the step gate (`formation::ipc::PlantGate`/`AgentGate`) instead of
+    /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
+    #[arg(long)]
+    pub gate: bool,
+    /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
+    #[arg(long, default_value_t = 0)]
+    pub gate_spin_us: u64,
+    /// CPU to pin to.
+    #[arg(long)]
+    pub pin_cpu: Option<usize>,
+}
+
+impl EchoArgs {
+    pub(crate) fn timeout(&self) -> Duration {
+        // Generous: the first poses come once all n echoes are up, which on a loaded machine
+        // with n = 64 takes seconds.
+        Duration::from_secs(60)
+    }
+
+    /// How long the gate and futex loops poll before they sleep.
+    pub(crate) fn gate_spin(&self) -> Duration {
+        Duration::from_micros(self.gate_spin_us)
+    }
+}
+
+/// Wall-clock ticks of a real-time driver; lockstep when it has no rate.
+pub struct Ticker {
+    period_ns: Option<u64>,
+    t0: u64,
+    k: u64,
+}
+
+impl Ticker {
+    /// A ticker at `rate_hz` (None: lockstep).
+    pub fn new(rate_hz: Option<f64>) -> Self {
+        Self {
+            period_ns: rate_hz.map(|r| (1e9 / r) as u64),
+            t0: 0,
+            k: 0,
+        }
+    }
+
+    /// Sleeps until the next tick, like the plant's real-time loop; returns the step's
+    /// deadline [ns, CLOCK_MONOTONIC], None in lockstep.
+    pub fn wait(&mut self, stats: &mut DriverStats) -> Option<u64> {
+        let period = self.period_ns?;
+        if self.k == 0 {
+            self.t0 = monotonic_ns();
+        }
+        let tick = self.t0 + self.k * period;
+        self.k += 1;
+        let now = monotonic_ns();
+        if tick > now {
+            std::thread::sleep(Duration::from_nanos(tick - now));
+        } else if now - tick > period {
+            stats.overruns += 1;
+        }
+        Some(tick + period)
+    }
+}
+
+/// What a driver measures, written as [`LoopStats`] like the plant's `--stats-json`.
+pub struct DriverStats {
+    n: usize,
+    start: Instant,
+    loop_latency: LatencyHistogram,
+    wake: LatencyHistogram,
+    compute: LatencyHistogram,
+    ret: LatencyHistogram,
+    misses: Vec<u64>,
+    steps: u64,
+    pub(crate) overruns: u64,
+    pub(crate) wakeups: u64,
+}
+
+impl DriverStats {
+    /// Empty statistics for `a`'s loop.
+    pub fn new(n: usize, _a: &DriverArgs) -> Self {
+        Self {
+            n,
+            start: Instant::now(),
+            loop_latency: LatencyHistogram::new(),
+            wake: LatencyHistogram::new(),
+            compute: LatencyHistogram::new(),
+            ret: LatencyHistogram::new(),
+            misses: vec![0; n],
+            steps: 0,
+            overruns: 0,
+            wakeups: 0,
+        }
+    }
+
+    /// Records one timed step: published at `t_pub`, complete at `last`, each command with
+    /// its receive time. A command received after `deadline` is a miss.
+    pub fn record(
+        &mut self,
+        t_pub: u64,
+        last: u64,
+        deadline: Option<u64>,
+        cmds: &[(CommandMsg, u64)],
+    ) {
+        if self.steps == 0 {
+            self.start = Instant::now();
+        }
+        self.steps += 1;
+        self.loop_latency.record(last.saturating_sub(t_pub));
+        for (c, rx) in cmds {
+            self.wake.record(c.t_wake_ns.saturating_sub(t_pub));
+            self.compute
+                .record(c.t_publish_ns.saturating_sub(c.t_wake_ns));
+            self.ret.record(rx.saturating_sub(c.t_publish_ns));
+            if deadline.is_some_and(|d| *rx > d) {
+                self.misses[c.agent_id as usize] += 1;
+            }
+        }
+    }
+
+    /// Writes the statistics to `a.stats_json`.
+    pub fn write(&self, a: &DriverArgs) -> anyhow::Result<()> {
+        let elapsed = self.start.elapsed().as_secs_f64();
+        let report = LoopStats {
+            n: self.n,
+            steps: self.steps,
+            mode: if a.rate_hz.is_some() {
+                "realtime"
+            } else {
+                "lockstep"
+            }
+            .into(),
+            rate_hz: a.rate_hz,
+            elapsed_s: elapsed,
+            steps_per_s: self.steps as f64 / elapsed.max(1e-9),
+            loop_latency_us: self.loop_latency.percentiles(),
+            hop_wake_us: self.wake.percentiles(),
+            hop_compute_us: self.compute.percentiles(),
+            hop_return_us: self.ret.percentiles(),
+            misses: self.misses.clone(),
+            overruns: self.overruns,
+            plant_wakeups: self.wakeups,
+        };
+        write_stats(&a.stats_json, &report)
+    }
+}
+
+pub(crate) fn write_stats(path: &std::path::Path, report: &LoopStats) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(report).context("encoding stats")?;
+    std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
+}
