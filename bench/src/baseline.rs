@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
-use formation::msg::{monotonic_ns, CommandMsg};
+use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
 use formation::stats::{LatencyHistogram, LoopStats};
 
 /// The 1 side of a 1 → n → 1 loop.
@@ -31,13 +31,9 @@ pub struct DriverArgs {
     /// Busy-poll instead of sleeping in the listener (iox only).
     #[arg(long)]
     pub spin: bool,
-    /// Wake through the step gate (`formation::ipc::PlantGate`/`AgentGate`) instead of
-    /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
-    #[arg(long)]
-    pub gate: bool,
-    /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
-    #[arg(long, default_value_t = 0)]
-    pub gate_spin_us: u64,
+    /// The step gate's options.
+    #[command(flatten)]
+    pub gate: GateArgs,
     /// CPU to pin to.
     #[arg(long)]
     pub pin_cpu: Option<usize>,
@@ -50,11 +46,36 @@ impl DriverArgs {
     pub(crate) fn timeout(&self) -> Duration {
         Duration::from_secs(10)
     }
+}
 
+/// The step gate's options, the same on both sides of a loop.
+#[derive(Debug, Args)]
+pub struct GateArgs {
+    /// Wake through the step gate (`formation::ipc::PlantGate`/`AgentGate`) instead of
+    /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
+    #[arg(long = "gate")]
+    pub on: bool,
+    /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
+    #[arg(long, default_value_t = 0)]
+    pub gate_spin_us: u64,
+}
+
+impl GateArgs {
     /// How long the gate and futex loops poll before they sleep.
-    pub(crate) fn gate_spin(&self) -> Duration {
+    pub fn spin(&self) -> Duration {
         Duration::from_micros(self.gate_spin_us)
     }
+}
+
+/// The poses every baseline driver publishes: one per robot, fixed.
+pub fn poses(n: usize) -> Vec<PoseEntry> {
+    (0..n)
+        .map(|i| PoseEntry {
+            x: i as f64,
+            y: -(i as f64),
+            theta: 0.5,
+        })
+        .collect()
 }
 
 /// One of the n sides of a 1 → n → 1 loop.
@@ -75,13 +96,9 @@ pub struct EchoArgs {
     /// Busy-poll instead of sleeping in the listener (iox only).
     #[arg(long)]
     pub spin: bool,
-    /// Wake through the step gate (`formation::ipc::PlantGate`/`AgentGate`) instead of
-    /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
-    #[arg(long)]
-    pub gate: bool,
-    /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
-    #[arg(long, default_value_t = 0)]
-    pub gate_spin_us: u64,
+    /// The step gate's options.
+    #[command(flatten)]
+    pub gate: GateArgs,
     /// CPU to pin to.
     #[arg(long)]
     pub pin_cpu: Option<usize>,
@@ -92,11 +109,6 @@ impl EchoArgs {
         // Generous: the first poses come once all n echoes are up, which on a loaded machine
         // with n = 64 takes seconds.
         Duration::from_secs(60)
-    }
-
-    /// How long the gate and futex loops poll before they sleep.
-    pub(crate) fn gate_spin(&self) -> Duration {
-        Duration::from_micros(self.gate_spin_us)
     }
 }
 

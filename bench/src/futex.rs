@@ -53,14 +53,8 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     }
     let mut gate = PlantGate::<Exchange>::create(&a.prefix, RUN, n as u32)
         .context("creating the step gate")?
-        .with_spin(a.gate_spin());
-    let poses: Vec<PoseEntry> = (0..n)
-        .map(|i| PoseEntry {
-            x: i as f64,
-            y: -(i as f64),
-            theta: 0.5,
-        })
-        .collect();
+        .with_spin(a.gate.spin());
+    let poses = crate::baseline::poses(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmds = Vec::with_capacity(n);
@@ -127,7 +121,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let n = a.n.min(MAX);
     let gate = AgentGate::<Exchange>::open(&a.prefix, RUN, a.id as u32)
         .context("opening the step gate")?
-        .with_spin(a.gate_spin());
+        .with_spin(a.gate.spin());
     let x = gate.payload();
     let slot = x.cmds.get(a.id).context("--id beyond the gate")?;
     let mut copy: Vec<PoseEntry> = Vec::with_capacity(n);

@@ -131,6 +131,8 @@ fn wait_for<T>(
 const GATE_RUN: &str = "bench";
 
 /// How the driver wakes the echoes and is woken back.
+// One value per process, never moved in a loop: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 enum DriverWake {
     /// The poses event service (one notify → n sends) and a listener on the commands event.
     Events {
@@ -158,10 +160,10 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
         .buffer_size(4)
         .create()
         .context("commands subscriber")?;
-    let mut wake = if a.gate {
+    let mut wake = if a.gate.on {
         let gate = PlantGate::create(&a.prefix, GATE_RUN, n as u32)
             .context("creating the step gate")?
-            .with_spin(a.gate_spin());
+            .with_spin(a.gate.spin());
         DriverWake::Gate(gate)
     } else {
         DriverWake::Events {
@@ -181,7 +183,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     // once all exist, every echo is subscribed.
     let end = std::time::Instant::now() + Duration::from_secs(60);
     let last_ports = || {
-        if a.gate {
+        if a.gate.on {
             sv.cmds.dynamic_config().number_of_publishers()
         } else {
             sv.cmds_ev.dynamic_config().number_of_notifiers()
@@ -196,13 +198,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow!("interrupted: {e:?}"))?;
     }
 
-    let poses: Vec<PoseEntry> = (0..n)
-        .map(|i| PoseEntry {
-            x: i as f64,
-            y: -(i as f64),
-            theta: 0.5,
-        })
-        .collect();
+    let poses = crate::baseline::poses(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut seen = vec![false; n];
     let mut ticker = Ticker::new(a.rate_hz);
@@ -288,6 +284,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
 }
 
 /// How an echo is woken.
+#[allow(clippy::large_enum_variant)]
 enum EchoWake {
     Events(Listener<S>, Notifier<S>),
     Gate(AgentGate),
@@ -298,10 +295,10 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
     let sv = open(&a.prefix, n, &format!("echo-{}", a.id))?;
-    let gate = if a.gate {
+    let gate = if a.gate.on {
         let gate = AgentGate::open(&a.prefix, GATE_RUN, a.id as u32)
             .context("opening the step gate")?
-            .with_spin(a.gate_spin());
+            .with_spin(a.gate.spin());
         Some(gate)
     } else {
         None

@@ -86,13 +86,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut streams: Vec<UnixStream> = streams.into_iter().flatten().collect();
     let _ = std::fs::remove_file(&a.prefix);
 
-    let poses: Vec<PoseEntry> = (0..n)
-        .map(|i| PoseEntry {
-            x: i as f64,
-            y: -(i as f64),
-            theta: 0.5,
-        })
-        .collect();
+    let poses = crate::baseline::poses(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut buf = Vec::with_capacity(HEADER + POSE * n);

@@ -68,7 +68,14 @@ fn quick_run_has_every_row_and_no_nan() {
     }
     let mut missing = Vec::new();
     for n in [1, 4, 16] {
-        for t in ["in-process", "fleet", "bare-iox2", "uds"] {
+        for t in [
+            "in-process",
+            "fleet",
+            "bare-iox2",
+            "iox2-gate",
+            "uds",
+            "futex-limit",
+        ] {
             if !has(t, "lockstep", "block", n, None) {
                 missing.push(format!("{t} lockstep n={n}"));
             }
@@ -81,7 +88,7 @@ fn quick_run_has_every_row_and_no_nan() {
     }
     for rate in [100.0, 1000.0] {
         for n in [1, 4] {
-            for t in ["fleet", "bare-iox2", "uds"] {
+            for t in ["fleet", "bare-iox2", "iox2-gate", "uds", "futex-limit"] {
                 if !has(t, "realtime", "block", n, Some(rate)) {
                     missing.push(format!("{t} realtime {rate} Hz n={n}"));
                 }
@@ -98,6 +105,14 @@ fn quick_run_has_every_row_and_no_nan() {
         if !has("fleet-bridged", mode, "block", 4, rate) {
             missing.push(format!("fleet-bridged {mode} {rate:?} n=4"));
         }
+    }
+    // Every blocking row but in-process is compared with the futex limit of its loop.
+    for r in rows
+        .iter()
+        .filter(|r| r["wait"] == "block" && r["transport"] != "in-process")
+    {
+        assert!(r["vs_limit"].is_number(), "vs_limit of {r}");
+        assert!(r["cpu_vs_limit"].is_number(), "cpu_vs_limit of {r}");
     }
     for r in rows.iter().filter(|r| r["transport"] == "fleet-bridged") {
         assert!(r["vs_local"].is_number(), "vs_local of {r}");
