@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
 
-use crate::roles::{DriverArgs, EchoArgs, Ticker};
+use crate::baseline::{DriverArgs, EchoArgs, Ticker};
 
 const HEADER: usize = 40;
 const POSE: usize = 24;
@@ -86,14 +86,8 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut streams: Vec<UnixStream> = streams.into_iter().flatten().collect();
     let _ = std::fs::remove_file(&a.prefix);
 
-    let poses: Vec<PoseEntry> = (0..n)
-        .map(|i| PoseEntry {
-            x: i as f64,
-            y: -(i as f64),
-            theta: 0.5,
-        })
-        .collect();
-    let mut stats = crate::roles::DriverStats::new(n, a);
+    let poses = crate::baseline::poses(n);
+    let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut buf = Vec::with_capacity(HEADER + POSE * n);
     let mut cmds = Vec::with_capacity(n);
