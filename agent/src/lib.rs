@@ -90,6 +90,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let model = &loaded.model;
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut refs = Vec::with_capacity(n);
+    let mut errors = formation::control::FleetErrors::default();
     let mut timeout = start_timeout;
     let mut joined = false;
     loop {
@@ -121,7 +122,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         poses.clear();
         poses.extend(frame.poses.iter().map(|p| Pose::new(p.x, p.y, p.theta)));
         model.references_for_agent_into(i, k, &mut refs);
-        let cmd = model.command_for(i, &poses, &refs);
+        let cmd = model.command_for_with(i, &poses, &refs, &mut errors);
         ports
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;

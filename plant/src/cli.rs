@@ -72,6 +72,11 @@ pub struct Cli {
     #[arg(long)]
     pub spin: bool,
 
+    /// Poll with sched_yield for up to US microseconds before sleeping on the step gate while
+    /// the commands of a step are outstanding (0: sleep at once). See docs/benchmarks.md.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    pub yield_poll_us: u64,
+
     /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
     #[arg(long, value_name = "C")]
     pub pin_cpu: Option<usize>,

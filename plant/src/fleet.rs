@@ -39,6 +39,8 @@ pub struct FleetOptions {
     pub stats_json: Option<PathBuf>,
     /// Busy-poll for commands instead of sleeping (see [`PlantPorts::set_spin`]).
     pub spin: bool,
+    /// `sched_yield` poll before sleeping on the step gate (see [`PlantPorts::set_yield_poll`]).
+    pub yield_poll: Duration,
 }
 
 /// Per-robot bookkeeping of late controllers.
@@ -192,6 +194,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let mut ports = PlantPorts::create(&opts.spec)
         .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
     ports.set_spin(opts.spin);
+    ports.set_yield_poll(opts.yield_poll);
     // Monitors keep up from their buffer; a wake per step would cost the loop a context switch.
     ports.set_telemetry_wake_every(TELEMETRY_WAKE_EVERY);
     let cleaned = ports.dead_node_cleanup();

@@ -60,6 +60,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         max_perturb: (1.0, std::f64::consts::PI),
         stats_json: cli.stats_json.clone(),
         spin: cli.spin,
+        yield_poll: Duration::from_micros(cli.yield_poll_us),
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     formation_plant::fleet::run(loaded, opts)

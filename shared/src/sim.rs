@@ -88,8 +88,20 @@ impl FleetModel {
     /// The command (24) of agent `i` from the poses of the whole fleet: what one agent process
     /// computes. `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
     pub fn command_for(&self, i: usize, poses: &[Pose], refs: &[RefSample]) -> Command {
-        let errors = FleetErrors::new(poses, refs, &self.gains);
-        control::command(i, &poses[i], &refs[i], &errors, &self.gains, &self.limits)
+        self.command_for_with(i, poses, refs, &mut FleetErrors::default())
+    }
+
+    /// [`Self::command_for`] with the caller's `errors` buffer: no allocation once the buffer
+    /// has held n agents (the agent process keeps one across steps).
+    pub fn command_for_with(
+        &self,
+        i: usize,
+        poses: &[Pose],
+        refs: &[RefSample],
+        errors: &mut FleetErrors,
+    ) -> Command {
+        errors.update(poses, refs, &self.gains);
+        control::command(i, &poses[i], &refs[i], errors, &self.gains, &self.limits)
     }
 
     /// The commands (24) of every agent: the in-process fleet step, O(n).

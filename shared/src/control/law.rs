@@ -10,7 +10,7 @@ use crate::kinematics::{sinc, Command, Limits, Pose};
 use crate::reference::RefSample;
 
 /// World-frame tracking errors of every agent and the fleet-wide sums (25), (26) need.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct FleetErrors {
     /// e_i = q_r,i − q_i (11a), world frame, m.
     pub e: Vec<[f64; 2]>,
@@ -26,16 +26,22 @@ impl FleetErrors {
     /// Σ_{i<j}|e_i − e_j|² = n·Σ_i|e_i − ē|²: the two-pass form avoids the cancellation of
     /// n·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
     pub fn new(poses: &[Pose], refs: &[RefSample], gains: &Gains) -> Self {
+        let mut errors = Self::default();
+        errors.update(poses, refs, gains);
+        errors
+    }
+
+    /// [`FleetErrors::new`] in place: reuses `e`'s buffer, so a process that keeps one
+    /// `FleetErrors` allocates nothing per step once it has seen n agents.
+    pub fn update(&mut self, poses: &[Pose], refs: &[RefSample], gains: &Gains) {
         assert_eq!(poses.len(), refs.len(), "one reference per pose");
         let n = poses.len();
-        let e: Vec<[f64; 2]> = poses
-            .iter()
-            .zip(refs)
-            .map(|(p, r)| [r.x - p.x, r.y - p.y])
-            .collect();
+        let e = &mut self.e;
+        e.clear();
+        e.extend(poses.iter().zip(refs).map(|(p, r)| [r.x - p.x, r.y - p.y]));
         let mut sum = [0.0, 0.0];
         let mut sq = 0.0;
-        for ei in &e {
+        for ei in e.iter() {
             sum[0] += ei[0];
             sum[1] += ei[1];
             sq += ei[0] * ei[0] + ei[1] * ei[1];
@@ -43,12 +49,12 @@ impl FleetErrors {
         let nf = n as f64;
         let mean = [sum[0] / nf, sum[1] / nf];
         let mut spread = 0.0;
-        for ei in &e {
+        for ei in e.iter() {
             let d = [ei[0] - mean[0], ei[1] - mean[1]];
             spread += d[0] * d[0] + d[1] * d[1];
         }
-        let alpha = (gains.k * gains.k + sq + gains.l * nf * spread).sqrt(); // (26)
-        Self { e, mean, alpha }
+        self.mean = mean;
+        self.alpha = (gains.k * gains.k + sq + gains.l * nf * spread).sqrt(); // (26)
     }
 
     /// Number of agents.

@@ -1,6 +1,7 @@
 //! One agent's side: wait for the poses of a new step, answer with a command.
 
 use super::trace::{StepTrace, TraceEvent};
+use super::wake::{AgentGate, Arrival, Wait};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
     open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
@@ -12,15 +13,30 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use std::time::{Duration, Instant};
+
+impl Drop for AgentPorts {
+    fn drop(&mut self) {
+        self.forget_dead_plant();
+    }
+}
+
+/// Poll period of an agent whose host has no plant on the step gate, before its first poses.
+const NO_PLANT_POLL: Duration = Duration::from_millis(10);
 
 /// Ports of one agent process.
 pub struct AgentPorts {
     // Ports before the node: fields drop in declaration order.
     poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
-    poses_listener: Listener<Service>,
+    // Only while the plant is not on this host's step gate (it is remote, behind the
+    // bridge): a listener here costs the plant one `sendto` per step.
+    poses_listener: Option<Listener<Service>>,
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,
+    poses_event: EventFactory<Service>,
+    step_gate: AgentGate,
+    joined: u32,
     node: Node<Service>,
     spec: FleetSpec,
     agent_id: u32,
@@ -60,10 +76,8 @@ impl AgentPorts {
             .buffer_size(lim.agent_poses_buffer)
             .create()
             .map_err(|e| port_err("subscriber", &poses_name)(boxed(e)))?;
-        let poses_listener = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", &poses_event_name)(boxed(e)))?;
+        let poses_event = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?;
+        let step_gate = AgentGate::open(&spec.prefix, &spec.run, agent_id)?;
         let cmd_pub = open_commands(&node, &commands_name, &lim)?
             .publisher_builder()
             .create()
@@ -75,9 +89,12 @@ impl AgentPorts {
 
         Ok(Self {
             poses_sub,
-            poses_listener,
+            poses_listener: None,
             cmd_pub,
             cmd_notifier,
+            poses_event,
+            step_gate,
+            joined: 0,
             node,
             spec: spec.clone(),
             agent_id,
@@ -112,14 +129,15 @@ impl AgentPorts {
     /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
     /// passes (`None`: wait forever). Returns `None` on timeout.
     ///
-    /// One plant publish + one notify per step means one wake-up per step, whatever n is.
-    /// The buffer is drained before any wait, and the plant sends before it notifies, so a
-    /// sample is never missed; the wake-up of a sample already taken only makes the next wait
-    /// return once more. Not clearing wake-ups with a `try_wait` first saves two system calls
-    /// per step and agent (measured with formation-bench, see docs/benchmarks.md). No sleep
-    /// is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost inside iceoryx2 (see
-    /// [`super::PlantPorts::wait_commands`]) delays this agent by one slice at most; poses
-    /// found only after a slice ran out are counted in [`Self::late_wakeups`].
+    /// When a plant holds this host's step gate (see [`super::wake`]), the agent joins it and
+    /// sleeps on it: one `FUTEX_WAKE` from the plant wakes every agent. Otherwise the plant
+    /// is remote (behind the bridge): before its first poses the agent polls every
+    /// [`NO_PLANT_POLL`], then it sleeps in a listener on the poses event, which the bridge
+    /// notifies. The gate's token (or the listener's pending notify) is taken before the
+    /// buffer is drained, and the plant sends before it releases (notifies), so a sample is
+    /// never missed. No sleep is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost
+    /// on the way delays this agent by one slice at most; poses found only after a slice ran
+    /// out are counted in [`Self::late_wakeups`].
     pub fn wait_poses(
         &mut self,
         timeout: Option<Duration>,
@@ -130,6 +148,14 @@ impl AgentPorts {
         }
         let mut slept_out = false;
         loop {
+            let epoch = self.step_gate.plant_epoch();
+            if epoch != self.joined {
+                if epoch != 0 {
+                    self.step_gate.join(epoch);
+                }
+                self.joined = epoch;
+            }
+            let token = self.step_gate.token();
             if self.drain_newest()? {
                 if slept_out {
                     self.late_wakeups += 1;
@@ -144,8 +170,40 @@ impl AgentPorts {
                     _ => return Ok(None),
                 },
             };
+            if self.joined != 0 || self.last_k.is_none() {
+                // The gate's futex does not return on SIGINT/SIGTERM by itself (SA_RESTART).
+                if super::termination_requested() {
+                    return Err(IpcError::Interrupted {
+                        service: self.poses_event_name.clone(),
+                    });
+                }
+                let slice = if self.joined == 0 {
+                    slice.min(NO_PLANT_POLL)
+                } else {
+                    slice
+                };
+                let woke = self.step_gate.wait(token, slice)?;
+                // Without a plant on the gate, running out of the poll slice is the plan.
+                slept_out = woke == Wait::TimedOut && self.joined != 0;
+                self.trace.record(if woke == Wait::TimedOut {
+                    TraceEvent::TimedOut
+                } else {
+                    TraceEvent::Woke { events: 1 }
+                });
+                self.wakeups += 1;
+                continue;
+            }
+            let listener = match &mut self.poses_listener {
+                Some(l) => l,
+                None => self.poses_listener.insert(
+                    self.poses_event
+                        .listener_builder()
+                        .create()
+                        .map_err(|e| port_err("listener", &self.poses_event_name)(boxed(e)))?,
+                ),
+            };
             let started = Instant::now();
-            let res = self.poses_listener.timed_wait(|_| {}, slice);
+            let res = listener.timed_wait(|_| {}, slice);
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
             slept_out = events == 0 && started.elapsed() >= slice;
@@ -166,9 +224,10 @@ impl AgentPorts {
             if self.drain_newest()? {
                 // Clears the notification, so the plant's next notify is a real `sendto` only
                 // when someone sleeps; pending datagrams would otherwise pile up.
-                self.poses_listener
-                    .try_wait(|_| {})
-                    .map_err(|e| wait_err(&self.poses_event_name, e))?;
+                if let Some(l) = &self.poses_listener {
+                    l.try_wait(|_| {})
+                        .map_err(|e| wait_err(&self.poses_event_name, e))?;
+                }
                 return Ok(Some(&self.frame));
             }
             polls = polls.wrapping_add(1);
@@ -233,8 +292,11 @@ impl AgentPorts {
         self.last_k.map(|_| &self.frame)
     }
 
-    /// Publishes this agent's command `(v [m/s], w [rad/s])` for step `k` and wakes the plant.
-    /// The wake timestamp is the receive time of the last poses frame.
+    /// Publishes this agent's command `(v [m/s], w [rad/s])` for step `k` and wakes the plant:
+    /// on the step gate if this agent has joined the plant's gate and the plant expects it
+    /// for `k` (only the last arrival of a step wakes the plant), else with a notify of the
+    /// commands event (a remote plant's bridge, or a plant that armed `k` before this agent
+    /// joined). The wake timestamp is the receive time of the last poses frame.
     pub fn publish_command(&mut self, k: u64, v: f64, w: f64) -> Result<(), IpcError> {
         let t_wake_ns = self.frame.t_receive_ns;
         let cmd = CommandMsg {
@@ -251,16 +313,33 @@ impl AgentPorts {
             .cmd_pub
             .send_copy(cmd)
             .map_err(|e| io_err("send", &self.commands_name)(boxed(e)))?;
-        let notified = self
-            .cmd_notifier
-            .notify()
-            .map_err(|e| io_err("notify", &self.commands_name)(boxed(e)))?;
+        let on_gate = self.joined != 0 && self.step_gate.arrive(k)? != Arrival::NotExpected;
+        let notified = if on_gate {
+            0
+        } else {
+            self.cmd_notifier
+                .notify()
+                .map_err(|e| io_err("notify", &self.commands_name)(boxed(e)))?
+        };
         self.trace.record(TraceEvent::CommandSent {
             k,
             delivered: delivered as u32,
             notified: notified as u32,
         });
         Ok(())
+    }
+
+    /// If iceoryx2 reports the plant's node dead (SIGKILL), this agent may take over the
+    /// step gate's segment so that it is removed when the agent leaves (only one agent
+    /// does); a live or remote plant's gate is left alone. Runs when the ports are dropped.
+    fn forget_dead_plant(&self) {
+        if super::dead_roles(&self.node, &self.spec.run)
+            .iter()
+            .any(|r| r == "plant")
+        {
+            self.step_gate
+                .take_over_removal(self.step_gate.plant_epoch());
+        }
     }
 
     /// This agent's id.

@@ -147,6 +147,9 @@ pub enum IpcError {
         /// The iceoryx2 prefix.
         prefix: String,
     },
+    /// The step gate (see [`wake`]) failed.
+    #[error(transparent)]
+    StepGate(#[from] WakeError),
     /// A slice passed to a publish call does not have one entry per robot.
     #[error("{what} has {got} entries but the fleet has n = {n}")]
     WrongLength {
@@ -850,6 +853,12 @@ fn not_a_termination(
         }
         other => other,
     }
+}
+
+/// Whether SIGINT or SIGTERM arrived (and consumes it): the step gate's futex waits are
+/// restarted after iceoryx2's signal handler, so its callers ask between bounded waits.
+fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
 /// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.

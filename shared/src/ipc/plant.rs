@@ -2,6 +2,7 @@
 
 use super::progress::{Gate, RecorderGate};
 use super::trace::{StepTrace, TraceEvent};
+use super::wake::{PlantGate, Wait};
 use super::{
     boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
     open_poses, open_telemetry, port_err, robot, wait_err, Channel, CommandsFactory,
@@ -79,6 +80,7 @@ pub struct PlantPorts {
     perturb_listener: Listener<Service>,
     telem_pub: Publisher<Service, [StepRobotEntry], StepRecordHeader>,
     telem_notifier: Notifier<Service>,
+    step_gate: PlantGate,
     poses_service: PosesFactory,
     commands_service: CommandsFactory,
     telemetry_service: TelemetryFactory,
@@ -158,6 +160,7 @@ impl PlantPorts {
             .map_err(|e| port_err("notifier", &telem_event)(boxed(e)))?;
 
         let gate = RecorderGate::create(&node, spec)?;
+        let step_gate = PlantGate::create(&spec.prefix, &spec.run, spec.n)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
         Ok(Self {
@@ -169,6 +172,7 @@ impl PlantPorts {
             perturb_listener,
             telem_pub,
             telem_notifier,
+            step_gate,
             poses_service,
             commands_service,
             telemetry_service,
@@ -192,6 +196,12 @@ impl PlantPorts {
     /// notify, so blocking and spinning processes interoperate.
     pub fn set_spin(&mut self, spin: bool) {
         self.spin = spin;
+    }
+
+    /// In [`Self::wait_commands`], polls with `sched_yield` for up to `poll` before sleeping
+    /// on the step gate (`formation-plant --yield-poll-us`; default none).
+    pub fn set_yield_poll(&mut self, poll: Duration) {
+        self.step_gate.set_yield_poll(poll);
     }
 
     /// Number of agents that are ready: they subscribe to poses and have a command notifier.
@@ -238,8 +248,10 @@ impl PlantPorts {
     }
 
     /// Publishes the poses of step `k` at simulation time `t` [s] in one sample and wakes every
-    /// agent with one notify. Opens step `k` for [`Self::wait_commands`]. Returns the publish
-    /// timestamp [ns, CLOCK_MONOTONIC].
+    /// agent: the ones on the step gate with one `FUTEX_WAKE`, everyone else (the bridge,
+    /// clients, agents not on the gate) with one notify of the poses event, which costs no
+    /// system call when nobody listens on it. Opens step `k` for [`Self::wait_commands`].
+    /// Returns the publish timestamp [ns, CLOCK_MONOTONIC].
     pub fn publish_poses(&mut self, k: u64, t: f64, poses: &[PoseEntry]) -> Result<u64, IpcError> {
         let n = self.spec.n;
         if poses.len() != n as usize {
@@ -249,6 +261,8 @@ impl PlantPorts {
                 n,
             });
         }
+        // Armed before the sample is out: an agent's arrival for k must find its slot armed.
+        self.step_gate.arm_joined(k)?;
         let mut sample = self
             .poses_pub
             .loan_slice_uninit(poses.len())
@@ -267,6 +281,7 @@ impl PlantPorts {
             .send()
             .map_err(|e| io_err("send", &self.names.poses)(boxed(e)))?;
         self.set.reset(k, n as usize);
+        self.step_gate.release(k)?;
         let notified = self
             .poses_notifier
             .notify()
@@ -282,14 +297,18 @@ impl PlantPorts {
     /// Collects the commands of the step opened by the last [`Self::publish_poses`] until all
     /// n are there or `deadline` passes (`None`: lockstep, wait for all).
     ///
-    /// Sleeps in the command listener between arrivals (one `recvfrom` with timeout on a unix
-    /// datagram socket in 0.10): it wakes per notify, never spins. Samples are drained before
-    /// every sleep, and agents send before they notify, so a notify that raced the drain only
-    /// causes one extra, harmless wake-up. A wake-up iceoryx2 itself loses (its event state
-    /// can end up "notified" on an empty socket when several notifiers race; see
-    /// docs/iceoryx2-notes.md) costs at most one [`super::PLANT_WAIT_SLICE`]: every sleep is
-    /// that long at most, the buffer is re-checked after it, and a command found only then
-    /// is counted in [`Self::late_wakeups`] (with the ones whose wake-up was merely late).
+    /// The commands subscriber is the truth; the wake-ups come in two phases. While an agent
+    /// armed on the step gate has not arrived, the plant sleeps on the gate (one `FUTEX_WAKE`
+    /// from the last of them); once the gate's fan-in is complete and commands are still
+    /// missing (agents not on the gate: remote ones behind the bridge, or one that joined
+    /// after the step was armed), it sleeps in the command listener (one `recvfrom` with
+    /// timeout on a unix datagram socket in 0.10), which those agents notify. Samples are
+    /// drained before every sleep, and agents send before they arrive or notify, so nothing
+    /// is missed. Every sleep is [`super::PLANT_WAIT_SLICE`] at most and the buffer is
+    /// re-checked after it, so a wake-up lost in iceoryx2 (its event state can end up
+    /// "notified" on an empty socket when several notifiers race; see
+    /// docs/iceoryx2-notes.md) costs one slice at most; a command found only when a slice ran
+    /// out is counted in [`Self::late_wakeups`].
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
@@ -312,6 +331,23 @@ impl PlantPorts {
                     _ => break,
                 },
             };
+            if !self.step_gate.complete(self.set.k) {
+                // The gate's futex does not return on SIGINT/SIGTERM by itself (SA_RESTART).
+                if super::termination_requested() {
+                    return Err(IpcError::Interrupted {
+                        service: self.names.commands_event.clone(),
+                    });
+                }
+                let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
+                slept_out = woke == Wait::TimedOut;
+                self.trace.record(if slept_out {
+                    TraceEvent::TimedOut
+                } else {
+                    TraceEvent::Woke { events: 1 }
+                });
+                self.wakeups += 1;
+                continue;
+            }
             let started = Instant::now();
             let res = self.cmd_listener.timed_wait(|_| {}, slice);
             let events = super::not_a_termination(res, &self.node)

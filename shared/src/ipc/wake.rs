@@ -191,11 +191,11 @@ pub struct Token(u32);
 /// The gate's words, each hot word on its own cache line so the plant's and the agents'
 /// traffic do not share one.
 #[derive(Debug, ZeroCopySend)]
-#[type_name("formation::StepGateWordsV1")]
+#[type_name("formation::StepGateWordsV2")]
 #[repr(C)]
 struct Words {
     generation: AtomicU32,
-    _pad0: u32,
+    plant: AtomicU32,
     published: AtomicU64,
     _line0: [u64; 6],
     done: AtomicU32,
@@ -203,13 +203,14 @@ struct Words {
     fanin: AtomicU64,
     _line1: [u64; 6],
     slots: [AtomicU64; SLOTS],
+    joined: [AtomicU32; SLOTS],
 }
 
 impl Words {
     fn new() -> Self {
         Self {
             generation: AtomicU32::new(0),
-            _pad0: 0,
+            plant: AtomicU32::new(0),
             published: AtomicU64::new(0),
             _line0: [0; 6],
             done: AtomicU32::new(0),
@@ -217,6 +218,7 @@ impl Words {
             fanin: AtomicU64::new(0),
             _line1: [0; 6],
             slots: core::array::from_fn(|_| AtomicU64::new(0)),
+            joined: core::array::from_fn(|_| AtomicU32::new(0)),
         }
     }
 }
@@ -310,6 +312,23 @@ fn spin_until(spin: Duration, mut ready: impl FnMut() -> bool) -> bool {
     }
 }
 
+/// Polls `ready` with `sched_yield` between checks for up to `poll`; whether it became true.
+fn yield_until(poll: Duration, mut ready: impl FnMut() -> bool) -> bool {
+    if poll.is_zero() {
+        return false;
+    }
+    let start = Instant::now();
+    loop {
+        if ready() {
+            return true;
+        }
+        if start.elapsed() >= poll {
+            return false;
+        }
+        std::thread::yield_now();
+    }
+}
+
 /// Sleeps on `word` until `ready(value of word)` holds or `timeout` passes. `ready` is checked
 /// after each load of the word and before each sleep (see the module docs for why that order
 /// loses no wake-up).
@@ -384,8 +403,10 @@ fn wake(word: &core::sync::atomic::AtomicU32, count: u32) -> Result<usize, WakeE
 pub struct PlantGate<T: GatePayload = ()> {
     storage: Storage<Shared<T>>,
     n: u32,
+    epoch: u32,
     armed: Option<u64>,
     spin: Duration,
+    yield_poll: Duration,
 }
 
 impl<T: GatePayload> PlantGate<T> {
@@ -403,6 +424,9 @@ impl<T: GatePayload> PlantGate<T> {
             s.store(0, Ordering::Relaxed);
         }
         w.fanin.store(0, Ordering::Relaxed);
+        // A new epoch (never 0): agents that joined a crashed plant's gate must join again.
+        let epoch = w.plant.load(Ordering::Relaxed).wrapping_add(1).max(1);
+        w.plant.store(epoch, Ordering::Relaxed);
         // Release: an agent that sees published = 0 after this sees the cleared slots.
         w.published.store(0, Ordering::Release);
         // The generation is never reset: a waiter that loaded an old value must see a change.
@@ -411,9 +435,39 @@ impl<T: GatePayload> PlantGate<T> {
         Ok(Self {
             storage,
             n,
+            epoch,
             armed: None,
             spin: Duration::ZERO,
+            yield_poll: Duration::ZERO,
         })
+    }
+
+    /// Polls with `sched_yield` for up to `poll` before sleeping in
+    /// [`PlantGate::wait_arrivals`] (default: none): gives the CPU to an agent that is ready
+    /// to run, and returns without a futex sleep and wake when the fan-in completes meanwhile.
+    pub fn set_yield_poll(&mut self, poll: Duration) {
+        self.yield_poll = poll;
+    }
+
+    /// Arms step `k` (see [`PlantGate::arm`]) for the agents that have joined this plant's
+    /// gate ([`PlantGate::joined`]); returns how many.
+    pub fn arm_joined(&mut self, k: u64) -> Result<u32, WakeError> {
+        let mut ids = [0u32; SLOTS];
+        let mut m = 0;
+        for id in 0..self.n {
+            if self.joined(id) {
+                ids[m] = id;
+                m += 1;
+            }
+        }
+        self.arm(k, ids[..m].iter().copied())
+    }
+
+    /// Whether agent `id` has joined this plant's gate ([`AgentGate::join`]) and so arrives
+    /// on it; agents that have not (remote ones behind a bridge, or not started yet) answer
+    /// only through the commands service.
+    pub fn joined(&self, id: u32) -> bool {
+        id < self.n && self.words().joined[id as usize].load(Ordering::Acquire) == self.epoch
     }
 
     /// Polls for up to `spin` before sleeping in [`PlantGate::wait_arrivals`] (default: none).
@@ -500,6 +554,9 @@ impl<T: GatePayload> PlantGate<T> {
         if spin_until(self.spin.min(timeout), || self.complete(k)) {
             return Ok(Wait::Ready);
         }
+        if yield_until(self.yield_poll.min(timeout), || self.complete(k)) {
+            return Ok(Wait::Ready);
+        }
         let w = self.words();
         futex_wait_until(&w.done, timeout, |_| self.complete(k))
     }
@@ -516,6 +573,19 @@ impl<T: GatePayload> PlantGate<T> {
         (0..self.n)
             .filter(|&id| w.slots[id as usize].load(Ordering::Acquire) == k | PENDING)
             .collect()
+    }
+}
+
+impl<T: GatePayload> Drop for PlantGate<T> {
+    /// Says the plant is gone (epoch 0) and wakes every agent sleeping on the gate, so they
+    /// stop waiting on it at once.
+    fn drop(&mut self) {
+        let w = self.words();
+        w.plant.store(0, Ordering::Release);
+        w.generation.fetch_add(1, Ordering::Release);
+        if let Err(e) = wake(&w.generation, i32::MAX as u32) {
+            tracing::warn!("step gate: waking the agents on the plant's exit failed: {e}");
+        }
     }
 }
 
@@ -584,6 +654,34 @@ impl<T: GatePayload> AgentGate<T> {
     /// This agent's id.
     pub fn id(&self) -> u32 {
         self.id
+    }
+
+    /// The epoch of the plant that holds the gate now (0: no plant; a new one per plant).
+    pub fn plant_epoch(&self) -> u32 {
+        self.words().plant.load(Ordering::Acquire)
+    }
+
+    /// Joins the gate of the plant of `epoch` (from [`AgentGate::plant_epoch`]): from the
+    /// next step it arms, that plant expects this agent's [`AgentGate::arrive`] instead of a
+    /// wake-up through the commands service.
+    pub fn join(&self, epoch: u32) {
+        self.words().joined[self.id as usize].store(epoch, Ordering::Release);
+    }
+
+    /// After the plant of `epoch` died without removing the gate (SIGKILL): takes the
+    /// segment over so that dropping this gate removes it. Only one agent wins (a CAS of the
+    /// epoch to 0); returns whether it was this one.
+    pub fn take_over_removal(&self, epoch: u32) -> bool {
+        let won = epoch != 0
+            && self
+                .words()
+                .plant
+                .compare_exchange(epoch, 0, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok();
+        if won {
+            self.storage.acquire_ownership();
+        }
+        won
     }
 
     /// The current generation, to wait on after checking the data.
