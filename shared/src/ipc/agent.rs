@@ -333,7 +333,10 @@ impl AgentPorts {
     /// step gate's segment so that it is removed when the agent leaves (only one agent
     /// does); a live or remote plant's gate is left alone. Runs when the ports are dropped.
     fn forget_dead_plant(&self) {
-        if super::dead_roles(&self.node, &self.spec.run)
+        if self.step_gate.plant_epoch() == 0 && self.joined == 0 && self.last_k.is_some() {
+            // Served by a remote plant: the segment was only ever this host's agents'.
+            self.step_gate.take_over_removal(0);
+        } else if super::dead_roles(&self.node, &self.spec.run)
             .iter()
             .any(|r| r == "plant")
         {

@@ -94,6 +94,9 @@ const SLOTS: usize = MAX_FLEET as usize;
 /// Marks a slot whose agent is expected and has not arrived yet.
 const PENDING: u64 = 1 << 63;
 
+/// The plant word of a segment that a leaving agent is removing (no plant on this host).
+const REMOVING: u32 = u32::MAX;
+
 /// Suffix of the gate's shared-memory file.
 const SUFFIX: &[u8] = b".step_gate";
 
@@ -658,7 +661,10 @@ impl<T: GatePayload> AgentGate<T> {
 
     /// The epoch of the plant that holds the gate now (0: no plant; a new one per plant).
     pub fn plant_epoch(&self) -> u32 {
-        self.words().plant.load(Ordering::Acquire)
+        match self.words().plant.load(Ordering::Acquire) {
+            REMOVING => 0,
+            e => e,
+        }
     }
 
     /// Joins the gate of the plant of `epoch` (from [`AgentGate::plant_epoch`]): from the
@@ -672,12 +678,14 @@ impl<T: GatePayload> AgentGate<T> {
     /// segment over so that dropping this gate removes it. Only one agent wins (a CAS of the
     /// epoch to 0); returns whether it was this one.
     pub fn take_over_removal(&self, epoch: u32) -> bool {
-        let won = epoch != 0
-            && self
-                .words()
-                .plant
-                .compare_exchange(epoch, 0, Ordering::AcqRel, Ordering::Acquire)
-                .is_ok();
+        // Epoch 0 (no plant ever held it here: the plant is remote) becomes REMOVING, so that
+        // one leaving agent removes a segment that only agents used.
+        let to = if epoch == 0 { REMOVING } else { 0 };
+        let won = self
+            .words()
+            .plant
+            .compare_exchange(epoch, to, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
         if won {
             self.storage.acquire_ownership();
         }
