@@ -205,15 +205,18 @@ fn receive(
     let mut got_one = false;
     let mut last_frame = Instant::now();
     let mut foreign_since: Option<Instant> = None;
+    let mut k_next = 0;
     loop {
         match ports.wait(SLICE) {
             Ok(_) => {}
             Err(IpcError::Interrupted { .. }) => return Ok(Ending::Interrupted),
             Err(e) => return Ok(Ending::Transport(e.to_string())),
         }
+        let mut took = false;
         loop {
             match ports.try_recv_telemetry() {
                 Ok(Some(frame)) => {
+                    took = true;
                     let k = frame.header.k;
                     if tx.send(Msg::Frame(frame.clone())).is_err() {
                         return Ok(Ending::WriterStopped);
@@ -227,12 +230,21 @@ fn receive(
                         return Ok(Ending::Complete);
                     }
                     // The frame is in the writer's unbounded queue: it can no longer be lost.
-                    if let Err(e) = ports.ack_progress(k + 1, false) {
+                    k_next = k + 1;
+                    if let Err(e) = ports.ack_progress(k_next, false) {
                         return Ok(Ending::Transport(e.to_string()));
                     }
                 }
                 Ok(None) => break,
                 Err(e) => return Ok(Ending::Transport(e.to_string())),
+            }
+        }
+        // Woken (or timed out) with nothing new: a plant holding for this recorder, or one
+        // that subscribed after the last acknowledgement (a late subscriber gets no old
+        // sample), hears where it stands.
+        if !took {
+            if let Err(e) = ports.ack_progress(k_next, true) {
+                return Ok(Ending::Transport(e.to_string()));
             }
         }
         // The wait only sees a signal that lands during its syscall; one that arrived while

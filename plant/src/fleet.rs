@@ -487,10 +487,8 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     }
     if ports.late_wakeups() > 0 {
         tracing::warn!(
-            "{} command(s) found only when a bounded wait ran out (wake-up lost or late; {} µs \
-             at most each)",
-            ports.late_wakeups(),
-            formation::ipc::PLANT_WAIT_SLICE.as_micros()
+            "{} command(s) found only when a bounded wait ran out (wake-up lost or late)",
+            ports.late_wakeups()
         );
     }
     let rejects = ports.stats();

@@ -405,3 +405,64 @@ fn fleets_with_different_prefixes_do_not_see_each_other() {
     assert_clean(&a);
     assert_clean(&b);
 }
+
+/// A command published without its notify (what a wake-up lost inside iceoryx2 looks like to
+/// the plant) is still taken by a lockstep wait, which has no deadline: every sleep is
+/// bounded and the buffer re-checked, so the step completes instead of hanging.
+#[test]
+fn a_command_whose_wake_up_is_lost_still_completes_a_lockstep_step() {
+    use formation::ipc::{with_limits, ServiceLimits};
+    use formation::msg::CommandMsg;
+    use iceoryx2::prelude::*;
+    let prefix = unique_prefix("lostwake");
+    let spec = spec(&prefix, 1);
+    {
+        let mut plant = PlantPorts::create(&spec).expect("plant");
+        plant
+            .publish_poses(0, 0.0, &poses_of_step(1, 0))
+            .expect("publish");
+        // The command comes while the plant sleeps, and without its notify: the plant's
+        // listener is never told.
+        let sender = {
+            let prefix = prefix.clone();
+            thread::spawn(move || {
+                let lim = ServiceLimits::for_fleet(1);
+                let node = NodeBuilder::new()
+                    .config(&formation::ipc::config(&prefix).expect("config"))
+                    .create::<formation::ipc::Service>()
+                    .expect("node");
+                let service = with_limits(
+                    node.service_builder(
+                        &ServiceName::new("formation/roundtrip/commands").expect("name"),
+                    )
+                    .publish_subscribe::<CommandMsg>(),
+                    &lim.commands,
+                    lim.max_nodes,
+                )
+                .open_or_create()
+                .expect("commands service");
+                let publisher = service.publisher_builder().create().expect("publisher");
+                thread::sleep(Duration::from_millis(200));
+                publisher
+                    .send_copy(CommandMsg {
+                        k: 0,
+                        scenario_hash: HASH,
+                        v: 0.1,
+                        w: 0.2,
+                        agent_id: 0,
+                        ..CommandMsg::default()
+                    })
+                    .expect("send");
+                // A subscriber reads a sample only while its publisher lives.
+                thread::sleep(Duration::from_millis(500));
+            })
+        };
+        let set = plant.wait_commands(None).expect("wait");
+        assert!(set.is_complete());
+        assert_eq!(set.commands[0].map(|c| (c.v, c.w)), Some((0.1, 0.2)));
+        assert_eq!(plant.late_wakeups(), 1);
+        assert!(plant.sleeps_ran_out() >= 1);
+        sender.join().expect("sender");
+    }
+    assert_clean(&prefix);
+}

@@ -31,6 +31,7 @@ pub struct AgentPorts {
     last_k: Option<u64>,
     stats: RejectStats,
     wakeups: u64,
+    sleeps_ran_out: u64,
     late_wakeups: u64,
     spin: bool,
     last_step: Option<u64>,
@@ -88,6 +89,7 @@ impl AgentPorts {
             last_k: None,
             stats: RejectStats::default(),
             wakeups: 0,
+            sleeps_ran_out: 0,
             late_wakeups: 0,
             spin: false,
             last_step: None,
@@ -149,6 +151,11 @@ impl AgentPorts {
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
             slept_out = events == 0 && started.elapsed() >= slice;
+            if slept_out {
+                self.sleeps_ran_out += 1;
+            } else {
+                self.wakeups += 1;
+            }
             self.trace.record(if slept_out {
                 TraceEvent::TimedOut
             } else {
@@ -156,7 +163,6 @@ impl AgentPorts {
                     events: events as u32,
                 }
             });
-            self.wakeups += 1;
         }
     }
 
@@ -278,9 +284,15 @@ impl AgentPorts {
         self.stats
     }
 
-    /// How often the poses wait woke up from a sleep (≈ one per step when healthy).
+    /// How often the poses wait was woken by a notification (≈ one per step when healthy);
+    /// sleeps that ran out are [`Self::sleeps_ran_out`].
     pub fn wakeups(&self) -> u64 {
         self.wakeups
+    }
+
+    /// How often a bounded sleep of the poses wait ran out without a wake-up.
+    pub fn sleeps_ran_out(&self) -> u64 {
+        self.sleeps_ran_out
     }
 
     /// Poses found only after a bounded wait ran out (see [`Self::wait_poses`]): their wake-up

@@ -306,11 +306,15 @@ pub struct ServiceLimits {
     pub monitor_buffer: usize,
 }
 
-/// Longest sleep of the plant's command wait. iceoryx2 0.10 can lose a wake-up when several
-/// notifiers share a listener (docs/iceoryx2-notes.md); the plant's listener has n of them,
-/// so it never trusts a sleep longer than this and re-checks its buffer after each one. A
-/// healthy step wakes on the notify long before.
+/// Longest sleep of the plant's command wait right after a wake-up. iceoryx2 0.10 can lose a
+/// wake-up when several notifiers share a listener (docs/iceoryx2-notes.md), and the plant's
+/// listener has n of them, so it re-checks its buffer after every sleep; a healthy step wakes
+/// on the notify long before.
 pub const PLANT_WAIT_SLICE: Duration = Duration::from_millis(1);
+
+/// Longest sleep of the plant's command wait: each sleep without a wake-up doubles the next,
+/// from [`PLANT_WAIT_SLICE`] up to this.
+pub const PLANT_WAIT_SLICE_MAX: Duration = Duration::from_millis(64);
 
 /// Longest sleep of an agent's poses wait. An agent's listener has one notifier (the plant),
 /// which cannot race with itself in lockstep; in real time a late agent can still lose a

@@ -89,6 +89,7 @@ pub struct PlantPorts {
     set: CommandSet,
     stats: RejectStats,
     wakeups: u64,
+    sleeps_ran_out: u64,
     late_wakeups: u64,
     telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
@@ -179,6 +180,7 @@ impl PlantPorts {
             set,
             stats: RejectStats::default(),
             wakeups: 0,
+            sleeps_ran_out: 0,
             late_wakeups: 0,
             telemetry_wake_every: 1,
             cleanup,
@@ -287,14 +289,16 @@ impl PlantPorts {
     /// every sleep, and agents send before they notify, so a notify that raced the drain only
     /// causes one extra, harmless wake-up. A wake-up iceoryx2 itself loses (its event state
     /// can end up "notified" on an empty socket when several notifiers race; see
-    /// docs/iceoryx2-notes.md) costs at most one [`super::PLANT_WAIT_SLICE`]: every sleep is
-    /// that long at most, the buffer is re-checked after it, and a command found only then
+    /// docs/iceoryx2-notes.md) costs little: after a wake-up the plant sleeps at most
+    /// [`super::PLANT_WAIT_SLICE`], each further sleep without one doubles up to
+    /// [`super::PLANT_WAIT_SLICE_MAX`], the buffer is re-checked after each, and a command found only then
     /// is counted in [`Self::late_wakeups`] (with the ones whose wake-up was merely late).
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
         }
         let mut slept_out = false;
+        let mut cap = super::PLANT_WAIT_SLICE;
         loop {
             let before = self.set.received;
             self.drain_commands()?;
@@ -306,9 +310,9 @@ impl PlantPorts {
                 break;
             }
             let slice = match deadline {
-                None => super::PLANT_WAIT_SLICE,
+                None => cap,
                 Some(d) => match d.checked_duration_since(Instant::now()) {
-                    Some(left) if !left.is_zero() => left.min(super::PLANT_WAIT_SLICE),
+                    Some(left) if !left.is_zero() => left.min(cap),
                     _ => break,
                 },
             };
@@ -317,6 +321,20 @@ impl PlantPorts {
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.names.commands_event, e))?;
             slept_out = events == 0 && started.elapsed() >= slice;
+            if slept_out {
+                self.sleeps_ran_out += 1;
+            } else {
+                self.wakeups += 1;
+            }
+            // The race that loses a wake-up follows a wake-up (a notifier preempted between
+            // its send and its state update): sleep briefly right after one, and longer the
+            // longer nothing comes, so a missing agent costs a few wake-ups per step, not one
+            // per millisecond.
+            cap = if slept_out {
+                (cap * 2).min(super::PLANT_WAIT_SLICE_MAX)
+            } else {
+                super::PLANT_WAIT_SLICE
+            };
             self.trace.record(if slept_out {
                 TraceEvent::TimedOut
             } else {
@@ -324,7 +342,6 @@ impl PlantPorts {
                     events: events as u32,
                 }
             });
-            self.wakeups += 1;
         }
         Ok(&self.set)
     }
@@ -601,9 +618,16 @@ impl PlantPorts {
         self.stats
     }
 
-    /// How often the command wait woke up (for checking that the plant does not spin).
+    /// How often the command wait was woken by a notification (for checking that the plant
+    /// does not spin); the bounded sleeps that ran out are [`Self::sleeps_ran_out`].
     pub fn wakeups(&self) -> u64 {
         self.wakeups
+    }
+
+    /// How often a bounded sleep of the command wait ran out without a wake-up: each sleep
+    /// doubles while nothing comes, so a missing agent costs a few per step.
+    pub fn sleeps_ran_out(&self) -> u64 {
+        self.sleeps_ran_out
     }
 
     /// Commands found only when a bounded wait ran out (see [`Self::wait_commands`]): their

@@ -92,13 +92,15 @@ impl ProgressPublisher {
         })
     }
 
-    /// Acknowledges every step before `k_next`, if that is at least [`ACK_EVERY`] beyond the
-    /// last acknowledgement, or `force`, or the first one. Returns whether it published.
+    /// Acknowledges every step before `k_next` if that is at least [`ACK_EVERY`] beyond the
+    /// last acknowledgement, or it is the first one, or `force` (which repeats the last one
+    /// too: a plant that subscribed after it never saw it). Returns whether it published.
     pub fn ack(&mut self, k_next: u64, force: bool) -> Result<bool, IpcError> {
-        let due = match self.acked {
-            None => true,
-            Some(last) => k_next > last && (force || k_next - last >= ACK_EVERY),
-        };
+        let due = force
+            || match self.acked {
+                None => true,
+                Some(last) => k_next >= last + ACK_EVERY,
+            };
         if !due {
             return Ok(false);
         }

@@ -1,0 +1,181 @@
+//! Lockstep under stress: no participant ever loses a step, the recorder included.
+//!
+//! The two failures these tests were written for (docs/iceoryx2-notes.md, "Lost wake-ups"):
+//! a wake-up lost inside iceoryx2 0.10 stalled a lockstep fleet for its 5 s timeout (about 1
+//! run in 150 beside a build), and a recorder starved of CPU lost its oldest records while
+//! the plant ran thousands of steps ahead (about 1 in 50). The first test makes the second
+//! failure certain; the second runs fleets back to back under load for a bounded time.
+//! `FORMATION_STRESS_STEPS` raises the second test's step budget (e.g. 1000000 for the long
+//! run quoted in docs/benchmarks.md).
+
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use formation_tests::*;
+
+/// Starts a lockstep fleet (recorder, n agents, plant) of `scenario` as separate processes,
+/// the way launch.sh does, and returns them recorder first.
+fn spawn_fleet(prefix: &str, run: &str, scenario: &std::path::Path, out: &std::path::Path) -> Vec<Proc> {
+    let s = scenario.to_str().expect("utf-8 path");
+    let common = |cmd: &mut Command| {
+        cmd.env("FORMATION_PREFIX", prefix)
+            .env("IOX2_LOG_LEVEL", "Error")
+            .env("FORMATION_TRACE_DIR", out);
+    };
+    let mut procs = Vec::new();
+    let mut rec = Command::new(bin("formation-monitor"));
+    rec.args(["record", "--scenario", s, "--run", run, "--lockstep", "--out"])
+        .arg(out);
+    common(&mut rec);
+    procs.push(Proc::spawn("recorder", &mut rec));
+    for i in 1..=4 {
+        let mut a = Command::new(bin("formation-agent"));
+        a.args(["--scenario", s, "--id", &i.to_string(), "--run", run]);
+        common(&mut a);
+        procs.push(Proc::spawn(&format!("agent {i}"), &mut a));
+    }
+    let mut plant = Command::new(bin("formation-plant"));
+    plant.args(["--scenario", s, "--run", run, "--lockstep", "--wait-recorder"]);
+    common(&mut plant);
+    procs.push(Proc::spawn("plant", &mut plant));
+    procs
+}
+
+/// Waits for every process of a fleet; returns the plant's log and whether all exited 0.
+fn finish(procs: Vec<Proc>) -> (String, Vec<(String, bool, String)>) {
+    let mut plant_log = String::new();
+    let mut results = Vec::new();
+    for p in procs {
+        let name = p.name.clone();
+        let out = p.wait_output(Duration::from_secs(120));
+        let log = text(&out);
+        if name == "plant" {
+            plant_log = log.clone();
+        }
+        results.push((name, out.status.success(), log));
+    }
+    (plant_log, results)
+}
+
+fn assert_all_ok(results: &[(String, bool, String)], what: &str) {
+    for (name, ok, log) in results {
+        assert!(ok, "{what}: {name} failed:\n{log}");
+    }
+}
+
+/// paper-ellipse, ten times as long: long enough that the recorder can be stopped mid-run.
+fn long_scenario(dir: &std::path::Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(scenario("paper-ellipse.toml")).expect("scenario");
+    let longer = text.replacen("duration = 60.0", "duration = 600.0", 1);
+    assert_ne!(longer, text, "paper-ellipse.toml sets duration = 60.0");
+    let path = dir.join("paper-ellipse-600s.toml");
+    std::fs::write(&path, longer).expect("write scenario");
+    path
+}
+
+#[test]
+fn a_recorder_stopped_for_a_second_holds_a_lockstep_run_and_records_every_step() {
+    watchdog(Duration::from_secs(240));
+    let prefix = unique_prefix("stress_rec");
+    let dir = temp_dir("stress_rec");
+    let s = long_scenario(&dir);
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let out = dir.join("fleet");
+    std::fs::create_dir_all(&out).expect("out dir");
+    let run = format!("stressrec-{}", std::process::id());
+    let procs = spawn_fleet(&prefix, &run, &s, &out);
+    // Stop the recorder once it writes, for longer than the plant needs for the whole run
+    // (60 001 steps at > 10 000 steps/s) and less than the lockstep timeout (5 s).
+    let partial = out.join("run.csv.partial");
+    let start = Instant::now();
+    while !partial.exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the recorder never wrote");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    procs[0].signal(19); // SIGSTOP
+    std::thread::sleep(Duration::from_millis(1500));
+    procs[0].signal(18); // SIGCONT
+    let (plant_log, results) = finish(procs);
+    assert_all_ok(&results, "the stopped-recorder run");
+    assert!(
+        plant_log.contains("for a recorder to catch up"),
+        "the plant held for the recorder:\n{plant_log}"
+    );
+    let got = std::fs::read(out.join("run.csv")).expect("the recorder wrote run.csv");
+    assert!(got == expected, "run.csv differs from the in-process run");
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+}
+
+#[test]
+fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
+    watchdog(Duration::from_secs(300));
+    let budget: u64 = std::env::var("FORMATION_STRESS_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60_000);
+    let time_limit = if budget > 60_000 {
+        Duration::from_secs(3600 * 4)
+    } else {
+        Duration::from_secs(90)
+    };
+    let s = scenario("paper-ellipse.toml");
+    let dir = temp_dir("stress_loop");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    // Two busy loops: the failures showed up when the fleet had less CPU than it wanted.
+    let stop = Arc::new(AtomicBool::new(false));
+    let hogs: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 1u64;
+                while !stop.load(Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect();
+    let start = Instant::now();
+    let (mut runs, mut steps, mut late) = (0u64, 0u64, 0u64);
+    // Two fleets at a time, each with its own prefix and run name.
+    while steps < budget && start.elapsed() < time_limit {
+        let pair: Vec<_> = (0..2)
+            .map(|j| {
+                let prefix = unique_prefix(&format!("stress{runs}_{j}"));
+                let run = format!("stress-{}-{runs}-{j}", std::process::id());
+                let out = dir.join(&run);
+                std::fs::create_dir_all(&out).expect("out dir");
+                (prefix.clone(), out.clone(), spawn_fleet(&prefix, &run, &s, &out))
+            })
+            .collect();
+        for (prefix, out, procs) in pair {
+            let (plant_log, results) = finish(procs);
+            assert_all_ok(&results, &format!("run {runs}"));
+            let got = std::fs::read(out.join("run.csv")).expect("run.csv");
+            assert!(got == expected, "run {runs}: run.csv differs from the in-process run");
+            late += plant_log
+                .lines()
+                .filter_map(|l| l.split(" command(s) found only").next()?.split_whitespace().last()?.parse::<u64>().ok())
+                .sum::<u64>();
+            steps += 6001;
+            let leaks = remove_prefix_files(&prefix);
+            assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+            let _ = std::fs::remove_dir_all(&out);
+        }
+        runs += 1;
+    }
+    stop.store(true, Ordering::Relaxed);
+    for h in hogs {
+        h.join().expect("busy loop");
+    }
+    eprintln!(
+        "stress: {} lockstep fleets, {steps} steps in {:.1} s under 2 busy loops, 0 lost; \
+         {late} command(s) found only after a bounded sleep ran out",
+        runs * 2,
+        start.elapsed().as_secs_f64()
+    );
+    assert!(steps >= 6001 * 2, "ran at least one pair");
+}
