@@ -17,7 +17,12 @@ use formation_tests::*;
 
 /// Starts a lockstep fleet (recorder, n agents, plant) of `scenario` as separate processes,
 /// the way launch.sh does, and returns them recorder first.
-fn spawn_fleet(prefix: &str, run: &str, scenario: &std::path::Path, out: &std::path::Path) -> Vec<Proc> {
+fn spawn_fleet(
+    prefix: &str,
+    run: &str,
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+) -> Vec<Proc> {
     let s = scenario.to_str().expect("utf-8 path");
     let common = |cmd: &mut Command| {
         cmd.env("FORMATION_PREFIX", prefix)
@@ -26,8 +31,16 @@ fn spawn_fleet(prefix: &str, run: &str, scenario: &std::path::Path, out: &std::p
     };
     let mut procs = Vec::new();
     let mut rec = Command::new(bin("formation-monitor"));
-    rec.args(["record", "--scenario", s, "--run", run, "--lockstep", "--out"])
-        .arg(out);
+    rec.args([
+        "record",
+        "--scenario",
+        s,
+        "--run",
+        run,
+        "--lockstep",
+        "--out",
+    ])
+    .arg(out);
     common(&mut rec);
     procs.push(Proc::spawn("recorder", &mut rec));
     for i in 1..=4 {
@@ -37,7 +50,14 @@ fn spawn_fleet(prefix: &str, run: &str, scenario: &std::path::Path, out: &std::p
         procs.push(Proc::spawn(&format!("agent {i}"), &mut a));
     }
     let mut plant = Command::new(bin("formation-plant"));
-    plant.args(["--scenario", s, "--run", run, "--lockstep", "--wait-recorder"]);
+    plant.args([
+        "--scenario",
+        s,
+        "--run",
+        run,
+        "--lockstep",
+        "--wait-recorder",
+    ]);
     common(&mut plant);
     procs.push(Proc::spawn("plant", &mut plant));
     procs
@@ -91,7 +111,10 @@ fn a_recorder_stopped_for_a_second_holds_a_lockstep_run_and_records_every_step()
     let partial = out.join("run.csv.partial");
     let start = Instant::now();
     while !partial.exists() {
-        assert!(start.elapsed() < Duration::from_secs(60), "the recorder never wrote");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the recorder never wrote"
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     procs[0].signal(19); // SIGSTOP
@@ -148,17 +171,31 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
                 let run = format!("stress-{}-{runs}-{j}", std::process::id());
                 let out = dir.join(&run);
                 std::fs::create_dir_all(&out).expect("out dir");
-                (prefix.clone(), out.clone(), spawn_fleet(&prefix, &run, &s, &out))
+                (
+                    prefix.clone(),
+                    out.clone(),
+                    spawn_fleet(&prefix, &run, &s, &out),
+                )
             })
             .collect();
         for (prefix, out, procs) in pair {
             let (plant_log, results) = finish(procs);
             assert_all_ok(&results, &format!("run {runs}"));
             let got = std::fs::read(out.join("run.csv")).expect("run.csv");
-            assert!(got == expected, "run {runs}: run.csv differs from the in-process run");
+            assert!(
+                got == expected,
+                "run {runs}: run.csv differs from the in-process run"
+            );
             late += plant_log
                 .lines()
-                .filter_map(|l| l.split(" command(s) found only").next()?.split_whitespace().last()?.parse::<u64>().ok())
+                .filter_map(|l| {
+                    l.split(" command(s) found only")
+                        .next()?
+                        .split_whitespace()
+                        .last()?
+                        .parse::<u64>()
+                        .ok()
+                })
                 .sum::<u64>();
             steps += 6001;
             let leaks = remove_prefix_files(&prefix);
