@@ -4,7 +4,11 @@
 #   ./launch.sh [SCENARIO] [--lockstep] [--out DIR] [--rate-hz R] [--run NAME]
 #               [--prefix PREFIX] [--allow-violations] [--no-record] [--plant-timeout S]
 #               [--only PARTS] [--bridge-listen EP]... [--bridge-connect EP]...
-#               [--bridge-export LIST] [--bridge-import LIST]
+#               [--bridge-export LIST] [--bridge-import LIST] [--verbose]
+#
+# Every option is checked before anything is built or started (exit 2, naming the option).
+# --verbose: the plant prints every check of Theorem 1's assumptions with every agent's
+# figures (by default: the failures and a one-line verdict).
 #
 # Time starts once every agent and the recorder are connected. The fleet stops cleanly at the
 # end of the scenario, on Ctrl-C (SIGINT) or SIGTERM, when the plant fails, or when a process
@@ -27,8 +31,13 @@
 # robots are held, then stopped, until it is back. The plant waits for a recorder only if
 # this host starts one.
 #
-# Environment: FORMATION_BIN_DIR (use these binaries, do not build), FORMATION_PREFIX
-# (iceoryx2 resource prefix, default formation_), FORMATION_LOG (log filter, default info).
+# Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
+# terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
+# tracking error, deadline misses); with output to a file or pipe it stays off.
+#
+# Environment: FORMATION_BIN_DIR (use these binaries, do not build), CARGO_TARGET_DIR (where
+# cargo builds, honoured like any cargo setting), FORMATION_PREFIX (iceoryx2 resource prefix,
+# default formation_), FORMATION_LOG (log filter, default info).
 set -uo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -36,7 +45,7 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 usage() { sed -n '2,/^[^#]/p' "${BASH_SOURCE[0]}" | sed '$d' | sed 's/^# \{0,1\}//'; }
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
-scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout=""
+scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout="" verbose=()
 only=() listen=() connect=() export_list="" import_list=""
 while (($#)); do
   case $1 in
@@ -47,6 +56,7 @@ while (($#)); do
     --run) [[ $# -ge 2 ]] || die "--run needs a name"; run=$2; shift ;;
     --prefix) [[ $# -ge 2 ]] || die "--prefix needs a value"; export FORMATION_PREFIX=$2; shift ;;
     --allow-violations) allow=(--allow-violations) ;;
+    --verbose) verbose=(--verbose) ;;
     --no-record) no_record=1 ;;
     --plant-timeout) [[ $# -ge 2 ]] || die "--plant-timeout needs seconds"; plant_timeout=$2; shift ;;
     --only) [[ $# -ge 2 ]] || die "--only needs a list of parts (see --help)"; only+=("$2"); shift ;;
@@ -65,6 +75,15 @@ if [[ -n $rate && $lockstep == 1 ]]; then die "--rate-hz and --lockstep exclude 
 if [[ -n $plant_timeout && ! $plant_timeout =~ ^[0-9]+([.][0-9]+)?$ ]]; then
   die "--plant-timeout needs seconds (a number), got '$plant_timeout'"
 fi
+if [[ -n $rate ]]; then
+  # The plant's own rule (0 < R ≤ 100 kHz), checked here so that nothing is built or started.
+  [[ $rate =~ ^[0-9]*[.]?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk -v r="$rate" 'BEGIN { exit !(r > 0 && r <= 100000) }' \
+    || die "--rate-hz needs a positive rate in Hz of at most 100000, got '$rate'"
+fi
+token='^[A-Za-z0-9_-]{1,64}$'
+[[ -z $run || $run =~ $token ]] || die "--run '$run': a run name is 1..=64 characters of [A-Za-z0-9_-]"
+[[ -z ${FORMATION_PREFIX:-} || $FORMATION_PREFIX =~ $token ]] \
+  || die "--prefix / FORMATION_PREFIX '$FORMATION_PREFIX': 1..=64 characters of [A-Za-z0-9_-]"
 
 # What this host starts: everything, or the parts named by --only.
 start_plant=1 start_agents=all only_ids=()
@@ -112,9 +131,13 @@ export IOX2_LOG_LEVEL=${IOX2_LOG_LEVEL:-Error}
 if [[ -n ${FORMATION_BIN_DIR:-} ]]; then
   bin=$FORMATION_BIN_DIR
 else
-  echo "launch.sh: building (cargo build --release)…" >&2
-  (cd "$here" && cargo build --release --quiet --bins) || { echo "launch.sh: build failed" >&2; exit 1; }
-  bin=$here/target/release
+  # cargo's own progress is shown: the first build takes minutes.
+  echo "launch.sh: building (cargo build --release --bins)…" >&2
+  (cd "$here" && cargo build --release --bins) || { echo "launch.sh: build failed" >&2; exit 1; }
+  # Where cargo put them: CARGO_TARGET_DIR, build.target-dir of a config, or ./target.
+  target=$(cd "$here" && cargo metadata --format-version 1 --no-deps 2>/dev/null \
+    | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')
+  bin=${target:-$here/target}/release
 fi
 # formation-plant is always needed: it vets the scenario (and tells n) before anything starts.
 needed=(formation-plant)
@@ -155,9 +178,17 @@ out=${out:-$here/runs/$run}
 mkdir -p "$out" || die "cannot create output directory $out"
 
 pids=() names=()
+# On a terminal every prefixed line first clears the line, where the recorder's progress line
+# may stand; that line is then drawn again below it.
+clear_line=""
+[[ -t 2 ]] && clear_line=$'\r\e[K'
 spawn() { # spawn LABEL CMD...: runs CMD with its output prefixed by LABEL
   local label=$1; shift
-  "$@" > >(sed -u "s/^/[$label] /") 2> >(sed -u "s/^/[$label] /" >&2) &
+  # The prefixers ignore SIGINT: a Ctrl-C in the terminal reaches the whole foreground group,
+  # and a prefixer that died with it would take the fleet's last words (the plant's report,
+  # the recorder's summary) with it, and fail the writes of the process it served.
+  "$@" > >(trap '' INT; exec sed -u "s/^/[$label] /") \
+    2> >(trap '' INT; exec sed -u "s/^/$clear_line[$label] /" >&2) &
   pids+=($!) names+=("$label")
 }
 
@@ -178,7 +209,9 @@ on_signal() {
   echo "launch.sh: interrupted; stopping the fleet" >&2
   stop_all TERM
   wait 2>/dev/null
-  echo "launch.sh: run recorded in $out (interrupted)" >&2
+  if ((record)) && ! rmdir "$out" 2>/dev/null; then
+    echo "launch.sh: run recorded in $out (interrupted)" >&2
+  fi
   exit 130
 }
 trap on_signal INT TERM
@@ -208,7 +241,9 @@ if ((bridge)); then
   bridge_pid=${pids[-1]}
 fi
 if ((record)); then
-  spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" "${mode[@]}"
+  progress=(); [[ -t 2 ]] && progress=(--progress)
+  spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" \
+    "${mode[@]}" "${progress[@]}"
 fi
 for i in "${ids[@]}"; do
   spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run" "${timeout_arg[@]}"
@@ -216,8 +251,11 @@ done
 if ((start_plant)); then
   wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
   spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-    "${wait_rec[@]}" "${allow[@]}"
+    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}"
 fi
+env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
+echo "launch.sh: watch it:     $env_prefix $bin/formation-monitor watch --scenario $scenario --run $run" >&2
+echo "launch.sh: push robot 1: $env_prefix $bin/formation-monitor perturb --run $run --agent 1 --by 0,0.15" >&2
 
 how() { # how STATUS: "status 1" or "status 137 (killed by SIGKILL)"
   local rc=$1
@@ -296,6 +334,11 @@ if ((${#casualties[@]})); then
 fi
 wait 2>/dev/null
 if ((record)); then
-  echo "launch.sh: run recorded in $out" >&2
+  if rmdir "$out" 2>/dev/null; then
+    # Nothing was written: the run never started.
+    echo "launch.sh: nothing recorded (the run never started)" >&2
+  else
+    echo "launch.sh: run recorded in $out" >&2
+  fi
 fi
 exit $status

@@ -32,11 +32,21 @@ pub struct Cli {
     pub prefix: Option<String>,
 
     /// Seconds without poses after which the plant is taken to be gone and the agent exits.
-    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 5.0,
+        allow_negative_numbers = true
+    )]
     pub plant_timeout: f64,
 
     /// Seconds to wait for the first poses (the plant may start after the agents).
-    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 60.0,
+        allow_negative_numbers = true
+    )]
     pub start_timeout: f64,
 
     /// Busy-poll for new samples instead of sleeping until notified: lower latency, but one
@@ -78,7 +88,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         .into());
     }
     let i = cli.id - 1;
-    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref());
+    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref())?;
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;

@@ -7,7 +7,7 @@ fn main() {
     app::init_logging();
     if let Err(e) = formation_agent::run(formation_agent::Cli::parse()) {
         let code = e.downcast_ref::<AppError>().map_or(1, AppError::exit_code);
-        eprintln!("formation-agent: error: {e:#}");
+        app::eprint_line(format_args!("formation-agent: error: {e:#}"));
         std::process::exit(code);
     }
 }

@@ -50,7 +50,7 @@ mod tests {
             let path = write(&dir, &format!("ring{n}"), &ring(n, h, 1.0)).expect("write");
             let loaded = formation::app::load(&path).expect("ring loads");
             assert_eq!(loaded.model.n(), n);
-            formation::app::vet(&loaded, false).expect("no assumption of Theorem 1 fails");
+            formation::app::vet(&loaded, false, false).expect("no assumption of Theorem 1 fails");
         }
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -18,7 +18,7 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
-    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref());
+    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref())?;
     bridge::run(Options {
         spec,
         listen: cli.listen,

@@ -102,6 +102,10 @@ pub struct RecordArgs {
     /// Seconds without telemetry, after the first frame, that mean the plant is gone.
     #[arg(long, value_name = "S", default_value = "5", value_parser = seconds)]
     pub idle_timeout: Duration,
+    /// Draw a live progress line (step, time, worst errors, misses) on the terminal
+    /// (/dev/tty); off without a terminal. launch.sh sets it when its stderr is a terminal.
+    #[arg(long)]
+    pub progress: bool,
 }
 
 /// Flags of `watch`.
@@ -168,8 +172,9 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                 lockstep: a.lockstep,
                 idle_timeout: a.idle_timeout,
                 prefix,
+                progress: a.progress,
             })?;
-            print!("{report}");
+            formation::app::print_text(&report);
             Ok(report.exit_code())
         }
         Command::Watch(a) => {
@@ -181,9 +186,11 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                 prefix,
             })?;
             match end {
-                WatchEnd::Finished => println!("the fleet finished its run"),
-                WatchEnd::Silent => println!("the fleet went silent: no telemetry any more"),
-                WatchEnd::Interrupted => println!("interrupted"),
+                WatchEnd::Finished => formation::app::print_line("the fleet finished its run"),
+                WatchEnd::Silent => {
+                    formation::app::print_line("the fleet went silent: no telemetry any more")
+                }
+                WatchEnd::Interrupted => formation::app::print_line("interrupted"),
             }
             Ok(0)
         }
@@ -198,7 +205,7 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                     timeout: a.timeout,
                 },
             )?;
-            println!("{applied}");
+            formation::app::print_line(&applied);
             Ok(0)
         }
         Command::Replay(a) => {
@@ -212,7 +219,7 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                 linger: a.linger,
                 prefix,
             })?;
-            print!("{report}");
+            formation::app::print_text(&report);
             // An interrupted replay was stopped on purpose, like an interrupted recording.
             Ok(0)
         }

@@ -70,6 +70,10 @@ impl MonitorError {
             MonitorError::BadInput(_)
             | MonitorError::App(_)
             | MonitorError::ForeignScenario { .. } => EXIT_BAD_INPUT,
+            // A run name or prefix that cannot name a service is the user's input.
+            MonitorError::Ipc(IpcError::InvalidRunName { .. } | IpcError::InvalidPrefix { .. }) => {
+                EXIT_BAD_INPUT
+            }
             MonitorError::NoFleet(_)
             | MonitorError::Ipc(_)
             | MonitorError::Record(_)

@@ -19,6 +19,7 @@ pub mod error;
 pub mod fleet;
 pub mod mcap_log;
 pub mod perturb;
+pub mod progress;
 pub mod record;
 pub mod replay;
 pub mod watch;

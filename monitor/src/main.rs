@@ -14,7 +14,7 @@ fn main() {
             let code = e
                 .downcast_ref::<MonitorError>()
                 .map_or(1, MonitorError::exit_code);
-            eprintln!("formation-monitor: error: {e:#}");
+            app::eprint_line(format_args!("formation-monitor: error: {e:#}"));
             code
         }
     };

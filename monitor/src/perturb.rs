@@ -30,11 +30,17 @@ pub struct Request {
 
 /// Parses `--agent`: an integer (its range is checked against the fleet later).
 pub fn parse_agent(text: &str) -> Result<i64, MonitorError> {
-    text.trim().parse::<i64>().map_err(|_| {
+    let id = text.trim().parse::<i64>().map_err(|_| {
         MonitorError::BadInput(format!(
             "--agent {text:?}: not a robot id (an integer, 1-based as in the scenario)"
         ))
-    })
+    })?;
+    if id < 1 {
+        return Err(MonitorError::BadInput(format!(
+            "--agent {id}: robot ids start at 1 (1-based, as in the scenario)"
+        )));
+    }
+    Ok(id)
 }
 
 /// Parses a comma-separated list of `min..=3` finite numbers of `flag`; missing trailing

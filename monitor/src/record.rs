@@ -43,6 +43,8 @@ pub struct RecordOptions {
     pub idle_timeout: Duration,
     /// iceoryx2 prefix.
     pub prefix: String,
+    /// Draw a live progress line on the terminal (see [`crate::progress`]).
+    pub progress: bool,
 }
 
 /// Why the recording ended.
@@ -163,6 +165,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
         lockstep: opts.lockstep,
         meta,
         run: run.clone(),
+        progress: crate::progress::Progress::new(opts.progress, steps),
     };
     let handle = std::thread::Builder::new()
         .name("record-writer".to_owned())
@@ -259,6 +262,7 @@ struct Writer {
     lockstep: bool,
     meta: BTreeMap<String, String>,
     run: String,
+    progress: crate::progress::Progress,
 }
 
 /// The open outputs, created with the first frame so that a recorder that never saw its fleet
@@ -302,7 +306,7 @@ impl Writer {
         })
     }
 
-    fn run(self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
+    fn run(mut self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
         let extra_names = if self.lockstep {
             Vec::new()
         } else {
@@ -348,6 +352,7 @@ impl Writer {
                 .write_step(&row, &frame)
                 .map_err(mcap_err(&s.mcap_path))?;
             counters.add(&frame, row.t);
+            self.progress.step(&row, frame.header.misses);
             latencies_us.push(frame.header.loop_latency_ns as f64 / 1e3);
             rows.push(row);
         }
@@ -355,7 +360,7 @@ impl Writer {
     }
 
     fn finish(
-        self,
+        mut self,
         streams: Option<Streams>,
         rows: Vec<StepRow>,
         mut counters: Counters,
@@ -363,6 +368,7 @@ impl Writer {
         mut latencies_us: Vec<f64>,
         ending: Ending,
     ) -> Result<RecordReport, MonitorError> {
+        self.progress.finish();
         let mut files = Vec::new();
         if let Some(s) = streams {
             let mut inner = s.csv.into_inner().map_err(io_err(&s.csv_partial))?;

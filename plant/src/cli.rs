@@ -33,6 +33,11 @@ pub struct Cli {
     #[arg(long)]
     pub allow_violations: bool,
 
+    /// Log every assumption of Theorem 1 with every agent's figures, not only the failures and
+    /// the verdict.
+    #[arg(long)]
+    pub verbose: bool,
+
     /// Fleet run name, part of every service name [default: the scenario's name].
     #[arg(long, value_name = "NAME")]
     pub run: Option<String>,
@@ -43,7 +48,8 @@ pub struct Cli {
 
     /// Wall-clock tick rate in real-time mode [default: 1/h]. The simulated period stays h,
     /// so at another rate simulated time runs rate·h times faster than the wall clock.
-    #[arg(long, value_name = "HZ", conflicts_with_all = ["in_process", "lockstep"])]
+    #[arg(long, value_name = "HZ", conflicts_with_all = ["in_process", "lockstep"],
+          allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
 
     /// Consecutive deadline misses after which a robot is stopped (v = ω = 0) until its
@@ -52,7 +58,12 @@ pub struct Cli {
     pub stop_after_misses: u32,
 
     /// Seconds to wait for every agent (and the recorder) to connect before time starts.
-    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 30.0,
+        allow_negative_numbers = true
+    )]
     pub connect_timeout: f64,
 
     /// Also wait for a recorder (formation-monitor record) before time starts.

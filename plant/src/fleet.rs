@@ -95,7 +95,7 @@ fn refuse(
     }
     let r = reposition_of(p).ok_or_else(|| format!("unknown kind {}", p.kind))?;
     if !r.is_finite() {
-        return Err(format!("robot {}: non-finite values {r:?}", i + 1));
+        return Err(format!("robot {}: non-finite values ({r})", i + 1));
     }
     let after = r.apply(current[i]);
     let dist = (after.x - current[i].x).hypot(after.y - current[i].y);
@@ -241,7 +241,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     plant.reposition(i, &r);
                     flags[i] |= FLAG_REPOSITIONED;
                     stats.perturbs_applied += 1;
-                    tracing::info!("step {k}: robot {} repositioned by request ({r:?})", i + 1);
+                    tracing::info!("step {k}: robot {} repositioned by request ({r})", i + 1);
                 }
                 Err(why) => {
                     stats.perturbs_refused += 1;

@@ -59,10 +59,10 @@ pub fn run(loaded: Loaded, out: PathBuf) -> anyhow::Result<()> {
         end.clamps_w,
     )
     .with_context(|| format!("writing the run to {}", out.display()))?;
-    println!("{summary}");
-    println!("run recorded in {}", out.display());
+    formation::app::print_line(&summary);
+    formation::app::print_line(format_args!("run recorded in {}", out.display()));
     for f in [&files.csv, &files.paths, &files.errors, &files.summary] {
-        println!("  {}", f.display());
+        formation::app::print_line(format_args!("  {}", f.display()));
     }
     Ok(())
 }

@@ -11,21 +11,21 @@ fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         let code = e.downcast_ref::<AppError>().map_or(1, AppError::exit_code);
-        eprintln!("formation-plant: error: {e:#}");
+        app::eprint_line(format_args!("formation-plant: error: {e:#}"));
         std::process::exit(code);
     }
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
-    app::vet(&loaded, cli.allow_violations)?;
+    app::vet(&loaded, cli.allow_violations, cli.verbose)?;
     if cli.describe {
         let s = &loaded.scenario;
-        println!("name={}", s.name);
-        println!("n={}", s.n());
-        println!("steps={}", s.steps());
-        println!("h={}", s.h);
-        println!("hash={:016x}", s.hash());
+        app::print_line(format_args!("name={}", s.name));
+        app::print_line(format_args!("n={}", s.n()));
+        app::print_line(format_args!("steps={}", s.steps()));
+        app::print_line(format_args!("h={}", s.h));
+        app::print_line(format_args!("hash={:016x}", s.hash()));
         return Ok(());
     }
     if cli.in_process {
@@ -35,7 +35,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .unwrap_or_else(|| ["runs", &loaded.scenario.name].iter().collect());
         return formation_plant::in_process::run(loaded, out);
     }
-    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref());
+    let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref())?;
     let rate = cli.rate_hz.unwrap_or(1.0 / loaded.scenario.h);
     if !(rate.is_finite() && rate > 0.0 && rate <= 100_000.0) {
         return Err(AppError::BadInput(format!(

@@ -42,14 +42,38 @@ pub fn init_logging_with_default(default_filter: &str) {
         .unwrap_or_else(|_| default_filter.into());
     use std::io::IsTerminal;
     // No timestamps: these are command-line tools; launch.sh prefixes each process's name.
+    // A closed stderr (the terminal or the pipe's reader gone, e.g. after Ctrl-C) must not
+    // stop a process that is writing its run record: tracing-subscriber would report the
+    // failed write with eprintln!, which panics on that same closed stderr.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .with_target(false)
         .without_time()
+        .log_internal_errors(false)
         .try_init();
     crate::ipc::init_iceoryx2_logging();
+}
+
+/// Writes `text` and a newline to stdout, ignoring a closed stdout (`println!` would panic):
+/// a process whose reader has gone still finishes its run and its files.
+pub fn print_line(text: impl std::fmt::Display) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stdout(), "{text}");
+}
+
+/// Writes `text` to stdout as it is (no newline), ignoring a closed stdout.
+pub fn print_text(text: impl std::fmt::Display) {
+    use std::io::Write;
+    let mut out = std::io::stdout();
+    let _ = write!(out, "{text}").and_then(|()| out.flush());
+}
+
+/// Writes `text` and a newline to stderr, ignoring a closed stderr (`eprintln!` would panic).
+pub fn eprint_line(text: impl std::fmt::Display) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{text}");
 }
 
 /// The iceoryx2 prefix: the flag if given, else [`crate::ipc::prefix_from_env`].
@@ -81,10 +105,16 @@ pub fn load(path: &Path) -> Result<Loaded, AppError> {
 }
 
 /// Checks Theorem 1's assumptions, logs the report, and refuses a scenario that breaks one
-/// unless `allow_violations` is set.
-pub fn vet(loaded: &Loaded, allow_violations: bool) -> Result<Report, AppError> {
+/// unless `allow_violations` is set. The log is the failures and a one-line verdict, or with
+/// `verbose` every assumption with every agent's figures.
+pub fn vet(loaded: &Loaded, allow_violations: bool, verbose: bool) -> Result<Report, AppError> {
     let report = validate::check(&loaded.scenario, &loaded.model.trajectories);
-    for line in report.to_string().lines() {
+    let text = if verbose {
+        report.to_string()
+    } else {
+        report.brief()
+    };
+    for line in text.lines() {
         tracing::info!("{line}");
     }
     let errors = report.errors().count();
@@ -106,16 +136,37 @@ pub fn vet(loaded: &Loaded, allow_violations: bool) -> Result<Report, AppError> 
 
 /// The identity of fleet `run` (default: the scenario's name) of `loaded` under the prefix of
 /// `prefix` (see [`prefix`]): what the plant and every agent must agree on.
+///
+/// A run name (given, or the scenario's name) that cannot be part of a service name is bad
+/// input, named with the flag (or the file) it came from.
 pub fn fleet_spec(
     loaded: &Loaded,
     run: Option<&str>,
     prefix_flag: Option<&str>,
-) -> crate::ipc::FleetSpec {
-    crate::ipc::FleetSpec {
-        prefix: prefix(prefix_flag),
-        run: run.map_or_else(|| loaded.scenario.name.clone(), str::to_owned),
+) -> Result<crate::ipc::FleetSpec, AppError> {
+    let name = run.map_or_else(|| loaded.scenario.name.clone(), str::to_owned);
+    if !crate::ipc::valid_token(&name) {
+        let rule = "a run name is 1..=64 characters of [A-Za-z0-9_-]";
+        return Err(AppError::BadInput(match run {
+            Some(r) => format!("--run {r:?}: {rule}"),
+            None => format!(
+                "{}: the scenario's name {name:?} (its `name` key or file name) is not a valid \
+                 run name ({rule}); pass --run NAME or rename the scenario",
+                loaded.scenario.origin()
+            ),
+        }));
+    }
+    let prefix = prefix(prefix_flag);
+    if !crate::ipc::valid_token(&prefix) {
+        return Err(AppError::BadInput(format!(
+            "--prefix / FORMATION_PREFIX {prefix:?}: 1..=64 characters of [A-Za-z0-9_-]"
+        )));
+    }
+    Ok(crate::ipc::FleetSpec {
+        prefix,
+        run: name,
         // More than u32::MAX robots is refused by the ipc layer's own fleet-size check.
         n: u32::try_from(loaded.model.n()).unwrap_or(u32::MAX),
         scenario_hash: loaded.scenario.hash(),
-    }
+    })
 }

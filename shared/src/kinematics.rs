@@ -99,6 +99,20 @@ pub enum Reposition {
     },
 }
 
+/// As a user writes it: `by dx = 0 m, dy = 0.15 m, dθ = 0 rad` or `to x = …, y = …, θ = …`.
+impl std::fmt::Display for Reposition {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Reposition::By { dx, dy, dtheta } => {
+                write!(f, "by dx = {dx} m, dy = {dy} m, dθ = {dtheta} rad")
+            }
+            Reposition::To { x, y, theta } => {
+                write!(f, "to x = {x} m, y = {y} m, θ = {theta} rad")
+            }
+        }
+    }
+}
+
 impl Reposition {
     /// The pose after the repositioning of `p`.
     pub fn apply(&self, p: Pose) -> Pose {

@@ -4,12 +4,19 @@
 //! error (the run is refused unless the user overrides); failures are aggregated into one
 //! finding per (agent, assumption) with the first failing time and the worst value.
 //!
+//! Theorem 1 also needs v_r uniformly continuous, and θ_r is the integral of a bounded ω_r, so
+//! neither may jump. Between two samples a jump looks like a fast change; the check tells them
+//! apart by bisecting the step (references are pure functions of t): a continuous function's
+//! change over h/2³⁰ vanishes, a jump's does not. A formation's heading θ_r,i is lifted onto
+//! the leader's, which is defined only while |θ_r,i − θ_L| < π; that is checked too.
+//!
 //! One warning concerns the paper itself: it claims (27c,d) keep |ω| ≤ ω_max, but the last
 //! term of (24b) is v_r·sinc(θ_e)·k·c_γ·γ_i/α and, by Cauchy–Schwarz on (25)-(26),
 //! |γ_i|/α ≤ √(1+(n−1)l), so that term is bounded by k·√(1+(n−1)l)·c_γ·v_r — not by c_γ·v_r.
 //! With the paper's gains (k = 10, l = 2, n = 4) the bound is ~26·c_γ·v_r, and a robot
 //! displaced by 1 m already commands more than ω_max.
 
+use std::f64::consts::PI;
 use std::fmt;
 
 use crate::control::KChi;
@@ -39,13 +46,22 @@ pub enum Assumption {
     KChiBound,
     /// (27d): k_θ + c_γ·v_r(t) ≤ ω_max − |ω_r(t)|.
     SteeringBudget,
+    /// Thm 1: v_r(t) uniformly continuous: no jump (a piecewise path whose pieces have other
+    /// speeds, or an offset sideways of a piecewise leader).
+    VrContinuous,
+    /// (9), (10): θ_r(t) continuous, being ∫ω_r with ω_r bounded (an offset along the track of
+    /// a piecewise leader turns it at every joint).
+    ThetaContinuous,
+    /// The formation form: |θ_r,i − θ_L| < π, where lifting θ_r,i onto the leader's heading is
+    /// defined (an offset beyond the leader's turning radius reaches π and flips it by 2π).
+    LiftDefined,
     /// Not an assumption: the true worst case |ω_r| + k_θ + k·√(1+(n−1)l)·c_γ·v_r ≤ ω_max.
     SteeringWorstCase,
 }
 
 impl Assumption {
     /// Every assumption, in report order.
-    pub const ALL: [Assumption; 9] = [
+    pub const ALL: [Assumption; 12] = [
         Assumption::GainsPositive,
         Assumption::KChiPositive,
         Assumption::CouplingPositive,
@@ -54,6 +70,9 @@ impl Assumption {
         Assumption::WrBelowWmax,
         Assumption::KChiBound,
         Assumption::SteeringBudget,
+        Assumption::VrContinuous,
+        Assumption::ThetaContinuous,
+        Assumption::LiftDefined,
         Assumption::SteeringWorstCase,
     ];
 
@@ -68,6 +87,9 @@ impl Assumption {
             Assumption::WrBelowWmax => "Thm 1: |ω_r(t)| < ω_max",
             Assumption::KChiBound => "(27c) k_χ(t) ≤ v_max − v_r(t)",
             Assumption::SteeringBudget => "(27d) k_θ + c_γ·v_r(t) ≤ ω_max − |ω_r(t)|",
+            Assumption::VrContinuous => "Thm 1: v_r(t) uniformly continuous (no jump)",
+            Assumption::ThetaContinuous => "θ_r(t) continuous (ω_r bounded, no jump)",
+            Assumption::LiftDefined => "formation: |θ_r,i(t) − θ_L(t)| < π (heading lift defined)",
             Assumption::SteeringWorstCase => {
                 "|ω| ≤ ω_max for any error: |ω_r| + k_θ + k·√(1+(n−1)l)·c_γ·v_r ≤ ω_max"
             }
@@ -184,23 +206,68 @@ impl fmt::Display for Report {
                 )?;
             }
             for x in found {
-                let who = match x.agent {
-                    Some(id) => format!("agent {id}"),
-                    None => "all agents".to_owned(),
-                };
-                writeln!(
-                    f,
-                    "      {who}: {} = {:.6} vs bound {:.6} at t = {:.2} s (first at t = {:.2} s, {} sample(s))",
-                    x.field, x.value, x.bound, x.worst_t, x.first_t, x.failures
-                )?;
+                writeln!(f, "      {}", x.line())?;
             }
         }
-        let (e, w) = (self.errors().count(), self.warnings().count());
-        if e == 0 {
-            write!(f, "OK: every assumption holds ({w} warning(s))")
-        } else {
-            write!(f, "FAILED: {e} error(s), {w} warning(s)")
+        write!(f, "{}", self.verdict())
+    }
+}
+
+impl Report {
+    /// One line: whether the theorem's assumptions hold and, if the worst-case steering
+    /// warning is raised, that the clamp may cut ω for large errors (which is not a failure).
+    pub fn verdict(&self) -> String {
+        let e = self.errors().count();
+        let scope = format!("{} agent(s) × {} samples", self.agents, self.samples);
+        if e > 0 {
+            let which: std::collections::BTreeSet<_> =
+                self.errors().map(|x| x.assumption.describe()).collect();
+            let which: Vec<_> = which.into_iter().collect();
+            return format!(
+                "Theorem 1: {e} failure(s) of its assumptions ({scope}): {}",
+                which.join("; ")
+            );
         }
+        let worst = self.warnings().max_by(|a, b| a.value.total_cmp(&b.value));
+        match worst {
+            None => format!("Theorem 1: every assumption holds ({scope})"),
+            Some(x) => format!(
+                "Theorem 1: every assumption holds ({scope}). Note: for large errors (24b) can \
+                 command |ω| up to {:.2} rad/s, above ω_max = {}; the actuator clamp then cuts ω \
+                 (counted in summary.txt), the guarantee is unaffected",
+                x.value, x.bound
+            ),
+        }
+    }
+
+    /// What to show by default: every failing assumption with its agents, times and sizes
+    /// (nothing when all hold), then [`Self::verdict`]. The full table is the `Display`.
+    pub fn brief(&self) -> String {
+        let mut out = String::new();
+        let mut last = None;
+        for x in self.errors() {
+            if last != Some(x.assumption) {
+                out.push_str(&format!("  ✗ {}\n", x.assumption.describe()));
+                last = Some(x.assumption);
+            }
+            out.push_str(&format!("      {}\n", x.line()));
+        }
+        out.push_str(&self.verdict());
+        out
+    }
+}
+
+impl Finding {
+    /// `agent 2: jump of v_r [m/s] = 0.030000 vs bound 0.000001 at t = 20.00 s (…)`.
+    pub fn line(&self) -> String {
+        let who = match self.agent {
+            Some(id) => format!("agent {id}"),
+            None => "all agents".to_owned(),
+        };
+        format!(
+            "{who}: {} = {:.6} vs bound {:.6} at t = {:.2} s (first at t = {:.2} s, {} sample(s))",
+            self.field, self.value, self.bound, self.worst_t, self.first_t, self.failures
+        )
     }
 }
 
@@ -288,6 +355,7 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
     let gamma_gain = g.k * (1.0 + (n.saturating_sub(1) as f64) * g.l).max(0.0).sqrt();
 
     let mut per_agent: Vec<Finding> = Vec::new();
+    let mut samples = Vec::new();
     for (i, tr) in trajectories.iter().enumerate() {
         let id = scenario.agents.get(i).map_or(i + 1, |a| a.id);
         let mut kchi_pos = Tally::new(Assumption::KChiPositive, "k_chi");
@@ -297,20 +365,17 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
         let mut c27 = Tally::new(Assumption::KChiBound, "k_chi");
         let mut d27 = Tally::new(Assumption::SteeringBudget, "k_theta + c_gamma·v_r");
         let mut worst = Tally::new(Assumption::SteeringWorstCase, "worst |ω|");
-        for k in 0..=steps {
+        let mut v_jump = Tally::new(Assumption::VrContinuous, "jump of v_r [m/s]");
+        let mut th_jump = Tally::new(Assumption::ThetaContinuous, "jump of θ_r [rad]");
+        let mut lift = Tally::new(Assumption::LiftDefined, "|θ_r − θ_L| [rad]");
+        samples.clear();
+        samples.extend((0..=steps).map(|k| tr.sample(k as f64 * scenario.h)));
+        for (k, r) in samples.iter().enumerate() {
             let t = k as f64 * scenario.h;
-            let r = tr.sample(t);
             let (v, w) = (r.v, r.w.abs());
             let kchi = g.k_chi.at(v, lim.v_max);
             // Written as `bound − value` with the failing side as `> 0` via negation, so a NaN
             // anywhere makes the comparison fail rather than pass.
-            let fails = |ok: bool, e: f64| {
-                if ok {
-                    0.0
-                } else {
-                    e.abs().max(f64::MIN_POSITIVE)
-                }
-            };
             kchi_pos.record(t, kchi, 0.0, fails(kchi > 0.0, kchi));
             vr_pos.record(t, v, 0.0, fails(v > 0.0, v));
             vr_max.record(
@@ -332,8 +397,22 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
                 lim.w_max,
                 fails(val <= lim.w_max + TOL, val - lim.w_max),
             );
+            if let Some(guide) = tr.leader_heading(t) {
+                let gap = (r.theta - guide).abs();
+                lift.record(t, gap, PI, fails(gap < PI - LIFT_MARGIN, gap - PI));
+            }
         }
-        for tally in [kchi_pos, vr_pos, vr_max, wr_max, c27, d27, worst] {
+        for jump in jumps(tr.as_ref(), &samples, scenario.h) {
+            let tally = match jump.of {
+                Jumping::Speed => &mut v_jump,
+                Jumping::Heading => &mut th_jump,
+            };
+            let size = jump.size.abs();
+            tally.record(jump.t, size, JUMP_TOL, size - JUMP_TOL);
+        }
+        for tally in [
+            kchi_pos, vr_pos, vr_max, wr_max, c27, d27, v_jump, th_jump, lift, worst,
+        ] {
             tally.finish(Some(id), &mut per_agent);
         }
     }
@@ -353,6 +432,99 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
         samples: steps + 1,
         agents: n,
     }
+}
+
+/// `0` when `ok`, else a positive excess (at least the smallest positive number, so that a
+/// failing sample with a zero difference still counts).
+fn fails(ok: bool, e: f64) -> f64 {
+    if ok {
+        0.0
+    } else {
+        e.abs().max(f64::MIN_POSITIVE)
+    }
+}
+
+/// Smallest jump of v_r (m/s) or θ_r (rad) refused: far above rounding, far below anything a
+/// robot would notice.
+const JUMP_TOL: f64 = 1e-6;
+/// Halvings of a suspect step: h/2³⁰ ≈ 10 ps at h = 10 ms, where a continuous reference
+/// changes by nothing measurable and a jump by its whole size.
+const BISECTIONS: u32 = 30;
+/// |θ_r − θ_L| this close to π counts as reaching it: the 2π copy is then a coin toss.
+const LIFT_MARGIN: f64 = 1e-9;
+
+/// Which quantity jumps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Jumping {
+    Speed,
+    Heading,
+}
+
+/// A jump found inside one step.
+#[derive(Clone, Copy, Debug)]
+struct Jump {
+    of: Jumping,
+    /// Where bisection located it, s.
+    t: f64,
+    /// The change across the last bisected interval.
+    size: f64,
+}
+
+/// The jumps of v_r and θ_r of `tr` between its samples `s` (at k·h), by step.
+///
+/// A step is suspect when its change of v_r differs from a neighbouring step's by more than
+/// [`JUMP_TOL`] / 2 (smooth: they differ by ≈ h²·v̈_r), or when θ_r moves away from the
+/// trapezoid of ω_r by that much (smooth: ≈ h³·ω̈_r; a jump of ω_r, which Theorem 1 allows,
+/// by at most h·|Δω_r|/2). Only suspects are bisected, so smooth references cost no extra
+/// samples.
+fn jumps(tr: &dyn Trajectory, s: &[crate::reference::RefSample], h: f64) -> Vec<Jump> {
+    let mut out = Vec::new();
+    let dv: Vec<f64> = s.windows(2).map(|w| w[1].v - w[0].v).collect();
+    for (k, w) in s.windows(2).enumerate() {
+        let (t0, t1) = (k as f64 * h, (k + 1) as f64 * h);
+        let prev = if k > 0 { dv[k - 1] } else { 0.0 };
+        let next = dv.get(k + 1).copied().unwrap_or(0.0);
+        if (dv[k] - prev).abs() > JUMP_TOL / 2.0 || (dv[k] - next).abs() > JUMP_TOL / 2.0 {
+            let (t, size) = bisect(t0, t1, w[0].v, w[1].v, |t| tr.sample(t).v);
+            if size.abs() > JUMP_TOL {
+                out.push(Jump {
+                    of: Jumping::Speed,
+                    t,
+                    size,
+                });
+            }
+        }
+        let defect = w[1].theta - w[0].theta - 0.5 * (w[0].w + w[1].w) * h;
+        if defect.abs() > JUMP_TOL / 2.0 {
+            let (t, size) = bisect(t0, t1, w[0].theta, w[1].theta, |t| tr.sample(t).theta);
+            if size.abs() > JUMP_TOL {
+                out.push(Jump {
+                    of: Jumping::Heading,
+                    t,
+                    size,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Halves [a, b] [`BISECTIONS`] times, keeping the half across which `f` changes more; returns
+/// the final interval's midpoint and the change of `f` across it.
+fn bisect(mut a: f64, mut b: f64, mut fa: f64, mut fb: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    for _ in 0..BISECTIONS {
+        let m = 0.5 * (a + b);
+        if m <= a || m >= b {
+            break;
+        }
+        let fm = f(m);
+        if (fm - fa).abs() >= (fb - fm).abs() {
+            (b, fb) = (m, fm);
+        } else {
+            (a, fa) = (m, fm);
+        }
+    }
+    (0.5 * (a + b), fb - fa)
 }
 
 #[cfg(test)]

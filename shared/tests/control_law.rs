@@ -57,7 +57,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(200))]
 
     #[test]
-    fn det_m_n_equals_the_closed_form_of_45(n in 2usize..=8, l in 0.01..20.0f64, seed in proptest::collection::vec(-10.0..10.0f64, 8)) {
+    fn det_m_n_equals_the_closed_form_of_45(n in 1usize..=8, l in 0.01..20.0f64, seed in proptest::collection::vec(-10.0..10.0f64, 8)) {
         let m = lyapunov::m_n(&seed[..n], l);
         let det = m.determinant();
         let closed = lyapunov::det_m_n_closed_form(n, l);
@@ -111,8 +111,17 @@ proptest! {
 }
 
 #[test]
+fn det_m_n_of_a_single_robot_is_one_not_nan() {
+    // M_1 = I₂: nothing couples a lone robot.
+    for l in [0.1, 2.0, 20.0] {
+        assert_eq!(lyapunov::det_m_n_closed_form(1, l), 1.0);
+        assert_eq!(lyapunov::m_n(&[0.7], l).determinant(), 1.0);
+    }
+}
+
+#[test]
 fn the_papers_27d_does_not_keep_omega_within_its_limit() {
-    // One robot 1 m to the left of its path, the others on theirs, paper gains, n = 4.
+    // One robot 1 m to the right of its +x path (y − 1), the others on theirs, paper gains, n = 4.
     let refs: Vec<RefSample> = (0..4)
         .map(|i| RefSample {
             x: i as f64 * 0.1,

@@ -162,6 +162,11 @@ impl Proc {
         }
     }
 
+    /// Its stdin, if `cmd` was given `Stdio::piped()` for it (once).
+    pub fn take_stdin(&mut self) -> Option<std::process::ChildStdin> {
+        self.child.as_mut().and_then(|c| c.stdin.take())
+    }
+
     /// The process id.
     pub fn pid(&self) -> u32 {
         self.child.as_ref().map(Child::id).unwrap_or(0)
@@ -233,6 +238,14 @@ pub fn watchdog(limit: Duration) {
         prefixes().iter().for_each(|p| purge_prefix(p));
         std::process::abort();
     });
+}
+
+/// Reports that `test` did not test what it is for, and why, where a reader of `cargo test`
+/// sees it: libtest captures `eprintln!` of a passing test, but not a write to the stderr
+/// handle itself, so the line shows up in cargo's output next to the test's "ok".
+pub fn skip(test: &str, reason: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "\nSKIPPED {test}: {reason}");
 }
 
 /// A fresh temporary directory for one test's outputs.

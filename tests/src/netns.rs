@@ -135,7 +135,7 @@ pub fn create_or_skip(test: &str) -> Option<NetPair> {
             if std::env::var("FORMATION_REQUIRE_NETNS").is_ok_and(|v| v == "1") {
                 panic!("{test}: network namespaces required (FORMATION_REQUIRE_NETNS=1): {reason}");
             }
-            eprintln!("{test}: skipped: {reason}");
+            crate::skip(test, &reason);
             None
         }
     }

@@ -459,3 +459,175 @@ fn a_second_bridge_of_one_run_on_one_host_is_refused_and_the_first_runs_on() {
     let leaks = remove_prefix_files(&prefix);
     assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
 }
+
+/// Ctrl-C typed into the terminal that runs `./launch.sh` (`pipe`: `./launch.sh … | tee`): the
+/// terminal's SIGINT reaches every process of the foreground group, the prefixers and `tee`
+/// included. `script` gives launch.sh a pseudo-terminal, and the test types ^C into it.
+fn ctrl_c_through_a_terminal(tag: &str, pipe: bool) {
+    watchdog(Duration::from_secs(120));
+    let have_script = Command::new("sh")
+        .args(["-c", "command -v script"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have_script {
+        skip(tag, "needs script(1) (util-linux) for a pseudo-terminal");
+        return;
+    }
+    let prefix = unique_prefix(tag);
+    let dir = temp_dir(tag);
+    let out = dir.join("run");
+    let run = format!("ctrlc{}", std::process::id());
+    let bin_dir = bin("formation-plant")
+        .parent()
+        .expect("binaries sit in a directory")
+        .to_path_buf();
+    let mut line = format!(
+        "exec {} {} --run {run} --out {}",
+        repo_root().join("launch.sh").display(),
+        scenario("ellipse-10s.toml").display(),
+        out.display()
+    );
+    if pipe {
+        line = format!("{} | tee {}", &line[5..], dir.join("log").display());
+    }
+    let mut cmd = Command::new("script");
+    cmd.args(["-qefc", &line, "/dev/null"])
+        .env("FORMATION_PREFIX", &prefix)
+        .env("FORMATION_BIN_DIR", &bin_dir)
+        .env("IOX2_LOG_LEVEL", "Error")
+        .stdin(std::process::Stdio::piped());
+    let mut p = Proc::spawn("launch.sh in a terminal", &mut cmd);
+    let mut stdin = p.take_stdin().expect("piped stdin");
+    // Mid-run: the recorder has its first frames.
+    let started = std::time::Instant::now();
+    while !out.join("run.csv.partial").exists() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the fleet never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    use std::io::Write;
+    stdin.write_all(b"\x03").expect("type ^C");
+    stdin.flush().expect("flush ^C");
+    let o = p.wait_output(Duration::from_secs(60));
+    drop(stdin);
+    let t = text(&o);
+    for f in ["run.csv", "paths.png", "errors.png", "summary.txt"] {
+        assert!(out.join(f).exists(), "{f} missing after ^C:\n{t}");
+    }
+    assert!(!t.contains("panicked"), "a process panicked:\n{t}");
+    if !pipe {
+        // The terminal still shows the fleet's last words.
+        assert!(
+            t.contains("[monitor] run recorded in"),
+            "recorder's report:\n{t}"
+        );
+        assert!(t.contains("launch.sh: interrupted"), "{t}");
+    }
+    let summary = std::fs::read_to_string(out.join("summary.txt")).expect("summary.txt");
+    assert!(!summary.is_empty());
+    let procs = processes_mentioning(&run);
+    assert!(procs.is_empty(), "processes left behind: {procs:#?}");
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn ctrl_c_in_the_terminal_of_launch_sh_keeps_the_run_record() {
+    ctrl_c_through_a_terminal("ctrl_c_tty", false);
+}
+
+#[test]
+fn ctrl_c_in_the_terminal_of_launch_sh_piped_to_tee_keeps_the_run_record() {
+    ctrl_c_through_a_terminal("ctrl_c_tee", true);
+}
+
+#[test]
+fn launch_sh_checks_every_option_before_building_or_starting_anything() {
+    let prefix = unique_prefix("launch_opts");
+    let dir = temp_dir("launch_opts");
+    for (args, flag) in [
+        (vec!["--rate-hz", "0"], "--rate-hz"),
+        (vec!["--rate-hz", "abc"], "--rate-hz"),
+        (vec!["--rate-hz", "-100"], "--rate-hz"),
+        (vec!["--run", "bad name"], "--run"),
+        (vec!["--plant-timeout", "soon"], "--plant-timeout"),
+    ] {
+        let out_dir = dir.join("never");
+        let mut all = args.clone();
+        let o = dir.join("never");
+        all.extend(["--out", o.to_str().expect("utf-8")]);
+        // No FORMATION_BIN_DIR: a check that came after the build would build (and take
+        // minutes) before failing; this one must fail at once, with nothing started.
+        let out = Command::new(repo_root().join("launch.sh"))
+            .args(&all)
+            .env("FORMATION_PREFIX", &prefix)
+            .env_remove("FORMATION_BIN_DIR")
+            .output()
+            .expect("launch.sh runs");
+        let t = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{args:?}:\n{t}");
+        assert!(t.contains(flag), "{args:?} names {flag}:\n{t}");
+        assert!(!t.contains("building"), "{args:?} built first:\n{t}");
+        assert!(!out_dir.exists(), "{args:?} left a run folder");
+    }
+    assert!(remove_prefix_files(&prefix).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_flags_exit_2_naming_the_flag_before_any_fleet_is_asked() {
+    let dir = temp_dir("bad_flags");
+    // A scenario whose file name is no run name: "my scenario.toml".
+    let odd = dir.join("my scenario.toml");
+    std::fs::copy(scenario("ellipse-10s.toml"), &odd).expect("copy scenario");
+    let odd = odd.to_str().expect("utf-8").to_owned();
+    let s = scenario("ellipse-10s.toml");
+    let s = s.to_str().expect("utf-8");
+    let cases: [(&str, Vec<&str>, &str); 5] = [
+        (
+            "formation-plant",
+            vec!["--scenario", s, "--rate-hz", "-100"],
+            "--rate-hz -100",
+        ),
+        (
+            "formation-plant",
+            vec!["--scenario", s, "--rate-hz", "0"],
+            "--rate-hz 0",
+        ),
+        ("formation-plant", vec!["--scenario", &odd], "--run NAME"),
+        (
+            "formation-agent",
+            vec!["--scenario", &odd, "--id", "1"],
+            "--run NAME",
+        ),
+        (
+            "formation-monitor",
+            vec![
+                "perturb",
+                "--run",
+                "nosuchfleet",
+                "--agent",
+                "0",
+                "--by",
+                "0,0.1",
+            ],
+            "--agent 0",
+        ),
+    ];
+    for (binary, args, needle) in cases {
+        let out = Command::new(bin(binary))
+            .args(&args)
+            .env("FORMATION_PREFIX", unique_prefix("bad_flags"))
+            .env("IOX2_LOG_LEVEL", "Error")
+            .output()
+            .expect("runs");
+        let t = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{binary} {args:?}:\n{t}");
+        assert!(t.contains(needle), "{binary} {args:?} names {needle}:\n{t}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

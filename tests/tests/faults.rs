@@ -729,7 +729,10 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
             .is_ok_and(|o| o.status.success())
     };
     if !is_root || !have("useradd") || !have("userdel") || !have("runuser") {
-        eprintln!("skipped: needs root, useradd, userdel and runuser to create a second user");
+        skip(
+            "a_process_of_another_user_cannot_perturb_the_fleet",
+            "needs root, useradd, userdel and runuser to create a second user",
+        );
         return;
     }
     let user = format!("fmt{}", std::process::id() % 100_000);
@@ -738,7 +741,10 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
         .status()
         .is_ok_and(|s| s.success());
     if !created {
-        eprintln!("skipped: useradd {user} failed");
+        skip(
+            "a_process_of_another_user_cannot_perturb_the_fleet",
+            &format!("useradd {user} failed"),
+        );
         return;
     }
     struct RemoveUser(String);

@@ -27,9 +27,12 @@ fn python() -> Option<PathBuf> {
         match out.status.code() {
             Some(0) => Some(repo_root().join("target/py-venv/bin/python")),
             Some(EX_TEMPFAIL) if !required => {
-                eprintln!(
-                    "SKIP: pip cannot reach the package index, no Python venv:\n{}",
-                    text(&out)
+                skip(
+                    "the Python client tests",
+                    &format!(
+                        "pip cannot reach the package index, no Python venv:\n{}",
+                        text(&out)
+                    ),
                 );
                 None
             }

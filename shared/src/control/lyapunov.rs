@@ -102,9 +102,10 @@ pub fn m_n(thetas: &[f64], l: f64) -> DMatrix<f64> {
     m
 }
 
-/// det(M_n) = (n−1)² (p − 1/(n−1))² (p+1)^{2(n−1)} (45).
+/// det(M_n) = (n−1)² (p − 1/(n−1))² (p+1)^{2(n−1)} (45), evaluated as
+/// ((n−1)p − 1)² (p+1)^{2(n−1)} so that n = 1 (M_1 = I₂) gives 1 instead of 0·∞.
 pub fn det_m_n_closed_form(n: usize, l: f64) -> f64 {
     let p = p_gain(n, l);
     let m = n as f64 - 1.0;
-    m * m * (p - 1.0 / m).powi(2) * (p + 1.0).powi(2 * (n as i32 - 1))
+    (m * p - 1.0).powi(2) * (p + 1.0).powi(2 * (n as i32 - 1))
 }

@@ -212,7 +212,7 @@ pub fn service_name(run: &str, channel: Channel, kind: ServiceKind) -> String {
     format!("formation/{run}/{}{suffix}", channel.as_str())
 }
 
-fn valid_token(s: &str) -> bool {
+pub(crate) fn valid_token(s: &str) -> bool {
     (1..=64).contains(&s.len())
         && s.bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')

@@ -146,10 +146,11 @@ fn check_rows(path: &Path, rows: &[StepRow]) -> Result<usize, RecordError> {
 
 /// A legend entry's key.
 enum Key {
-    Line(RGBColor),
+    Line(RGBAColor),
     Dotted(RGBColor),
     Dashed(RGBColor),
     Cross(RGBColor),
+    Square(RGBColor),
     Ring(RGBColor),
 }
 
@@ -195,6 +196,10 @@ fn draw_legend<DB: DrawingBackend>(
                 }
             }
             Key::Cross(c) => area.draw(&Cross::new((32, y), 6, c.stroke_width(2)))?,
+            Key::Square(c) => area.draw(&Rectangle::new(
+                [(26, y - 6), (38, y + 6)],
+                c.stroke_width(2),
+            ))?,
             Key::Ring(c) => area.draw(&Circle::new((32, y), 6, c.stroke_width(2)))?,
         }
         area.draw(&Text::new(label.clone(), (x1 + 10, y), text.clone()))?;
@@ -218,21 +223,37 @@ fn paths_builder<'a, 'b, DB: DrawingBackend>(
     b
 }
 
-/// A tick label with as many decimals as ticks about `step` apart need, and never "-0".
+/// Tick labels per axis of the paths figure (plotters' default, stated so that the decimals
+/// are computed for the ticks plotters draws).
+const PATH_LABELS: usize = 11;
+
+/// Decimals that label every tick plotters draws on `range` with at most `labels` labels
+/// exactly: as many as the step between its ticks needs (0.5 → 1, 0.25 → 2, 2 → 0).
 ///
-/// `step` is rounded up to 1, 2 or 5 times a power of ten, as plotters' own tick steps are.
-fn tick(v: f64, step: f64) -> String {
-    let decimals = if step > 0.0 && step.is_finite() {
-        let decade = 10f64.powf(step.log10().floor());
-        let nice = [1.0, 2.0, 5.0, 10.0]
-            .into_iter()
-            .map(|m| m * decade)
-            .find(|&s| s >= step * (1.0 - 1e-9))
-            .unwrap_or(10.0 * decade);
-        (-nice.log10().floor()).clamp(0.0, 9.0) as usize
-    } else {
-        3
-    };
+/// The ticks are plotters' own key points (the mesh asks for the same ones), not a guess of
+/// its step, so a step of 0.5 is never labelled with whole numbers.
+fn tick_decimals(range: &std::ops::Range<f64>, labels: usize) -> usize {
+    use plotters::coord::ranged1d::Ranged;
+    use plotters::coord::types::RangedCoordf64;
+    let keys = RangedCoordf64::from(range.clone()).key_points(labels);
+    let step = keys
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if !step.is_finite() {
+        return 3;
+    }
+    (0..=9)
+        .find(|&d| {
+            let scaled = step * 10f64.powi(d as i32);
+            (scaled - scaled.round()).abs() <= 1e-6 * scaled.max(1.0)
+        })
+        .unwrap_or(9)
+}
+
+/// A tick label with `decimals` decimals, and never "-0".
+fn tick(v: f64, decimals: usize) -> String {
     let s = format!("{v:.decimals$}");
     if s.trim_start_matches('-')
         .chars()
@@ -244,6 +265,42 @@ fn tick(v: f64, step: f64) -> String {
     }
 }
 
+/// The labels one figure's formatters produced, per axis, as (tick value, label) in drawing
+/// order: what a test reads to check what the figure shows.
+#[derive(Debug, Default)]
+struct Labels {
+    x: std::cell::RefCell<Vec<(f64, String)>>,
+    y: std::cell::RefCell<Vec<(f64, String)>>,
+}
+
+impl Labels {
+    fn x(&self, v: f64, decimals: usize) -> String {
+        let s = tick(v, decimals);
+        self.x.borrow_mut().push((v, s.clone()));
+        s
+    }
+
+    fn y(&self, v: f64, decimals: usize) -> String {
+        let s = tick(v, decimals);
+        self.y.borrow_mut().push((v, s.clone()));
+        s
+    }
+}
+
+/// The figure's title: its kind and the run (the name of the directory it is written to).
+fn title(kind: &str, path: &Path) -> String {
+    match path
+        .parent()
+        .and_then(Path::file_name)
+        .and_then(|n| n.to_str())
+    {
+        Some(run) if !run.is_empty() => format!("{kind} — {run}"),
+        _ => kind.to_string(),
+    }
+}
+
+const TITLE_SIZE: u32 = 26;
+
 /// Extends `[lo, hi]` to cover `span_px` pixels at `m_per_px`, about its centre.
 fn centred(lo: f64, hi: f64, m_per_px: f64, span_px: u32) -> std::ops::Range<f64> {
     let c = 0.5 * (lo + hi);
@@ -251,14 +308,26 @@ fn centred(lo: f64, hi: f64, m_per_px: f64, span_px: u32) -> std::ops::Range<f64
     c - half..c + half
 }
 
-/// Fig. 1: per agent the reference path solid and the actual path dotted in one colour, actual
-/// start and end marked '×', the position right after each disturbance ringed; equal axes.
+/// Fig. 1: per agent the reference path solid and the actual path dotted in one colour, the
+/// actual start marked '×' and the end '□', the position right after each disturbance ringed;
+/// equal axes; titled with the run (the directory's name).
 ///
-/// The actual path is broken at the disturbances of its agent, where the robot was moved.
+/// The references are drawn over the actual paths, lighter, so that an actual path lying on
+/// its reference (or a shared closed curve) stays visible. The actual path is broken at the
+/// disturbances of its agent, where the robot was moved.
 pub fn plot_paths(
     path: &Path,
     rows: &[StepRow],
     disturbances: &[AppliedDisturbance],
+) -> Result<(), RecordError> {
+    draw_paths(path, rows, disturbances, &Labels::default())
+}
+
+fn draw_paths(
+    path: &Path,
+    rows: &[StepRow],
+    disturbances: &[AppliedDisturbance],
+    labels: &Labels,
 ) -> Result<(), RecordError> {
     let n = check_rows(path, rows)?;
     ensure_font().at(path)?;
@@ -279,6 +348,9 @@ pub fn plot_paths(
 
     let root = BitMapBackend::new(path, PATHS_SIZE).into_drawing_area();
     root.fill(&WHITE).at(path)?;
+    let root = root
+        .titled(&title("paths", path), (FONT, TITLE_SIZE))
+        .at(path)?;
     let (w, _) = root.dim_in_pixel();
     let (plot_area, legend_area) = root.split_horizontally(w - LEGEND_WIDTH);
 
@@ -296,8 +368,10 @@ pub fn plot_paths(
         centred(x_lo, x_hi, m_per_px, pw),
         centred(y_lo, y_hi, m_per_px, ph),
     );
-    // Plotters picks round steps near span / count; this is close enough to size decimals.
-    let (x_step, y_step) = ((xr.end - xr.start) / 10.0, (yr.end - yr.start) / 10.0);
+    let (x_dec, y_dec) = (
+        tick_decimals(&xr, PATH_LABELS),
+        tick_decimals(&yr, PATH_LABELS),
+    );
     let mut chart = paths_builder(&plot_area)
         .build_cartesian_2d(xr, yr)
         .at(path)?;
@@ -309,20 +383,16 @@ pub fn plot_paths(
         .axis_desc_style((FONT, 22))
         .bold_line_style(BLACK.mix(0.12))
         .light_line_style(TRANSPARENT)
-        .x_label_formatter(&|v| tick(*v, x_step))
-        .y_label_formatter(&|v| tick(*v, y_step))
+        .x_labels(PATH_LABELS)
+        .y_labels(PATH_LABELS)
+        .x_label_formatter(&|v| labels.x(*v, x_dec))
+        .y_label_formatter(&|v| labels.y(*v, y_dec))
         .draw()
         .at(path)?;
 
     let stroke = if n <= 16 { 2 } else { 1 };
     for i in 0..n {
         let c = color(i);
-        chart
-            .draw_series(LineSeries::new(
-                idx.iter().map(|&k| (rows[k].refs[i].x, rows[k].refs[i].y)),
-                c.stroke_width(stroke),
-            ))
-            .at(path)?;
         // Segments of the actual path between this agent's disturbances.
         let mut cuts: Vec<usize> = disturbances
             .iter()
@@ -351,29 +421,53 @@ pub fn plot_paths(
             Circle::new((p.x, p.y), 7, c.stroke_width(2))
         });
         chart.draw_series(ring).at(path)?;
-        let ends = [rows[0].poses[i], rows[rows.len() - 1].poses[i]];
+    }
+    // References last, lighter, so they neither hide the actual paths nor vanish under them.
+    for i in 0..n {
         chart
-            .draw_series(
-                ends.iter()
-                    .map(|p| Cross::new((p.x, p.y), 7, c.stroke_width(2))),
-            )
+            .draw_series(LineSeries::new(
+                idx.iter().map(|&k| (rows[k].refs[i].x, rows[k].refs[i].y)),
+                color(i).mix(REFERENCE_ALPHA).stroke_width(stroke),
+            ))
+            .at(path)?;
+    }
+    // Start and end markers on top of everything: after a lap they coincide.
+    for i in 0..n {
+        let c = color(i);
+        let (p0, p1) = (rows[0].poses[i], rows[rows.len() - 1].poses[i]);
+        chart
+            .draw_series(std::iter::once(Cross::new(
+                (p0.x, p0.y),
+                7,
+                c.stroke_width(2),
+            )))
+            .at(path)?;
+        chart
+            .draw_series(std::iter::once(
+                EmptyElement::at((p1.x, p1.y))
+                    + Rectangle::new([(-6, -6), (6, 6)], c.stroke_width(2)),
+            ))
             .at(path)?;
     }
 
     let mut entries: Vec<(Key, String)> = vec![
-        (Key::Line(BLACK), "reference".into()),
+        (Key::Line(BLACK.mix(REFERENCE_ALPHA)), "reference".into()),
         (Key::Dotted(BLACK), "actual".into()),
-        (Key::Cross(BLACK), "start / end".into()),
+        (Key::Cross(BLACK), "start".into()),
+        (Key::Square(BLACK), "end".into()),
     ];
     if !disturbances.is_empty() {
         entries.push((Key::Ring(BLACK), "moved to".into()));
     }
-    entries.extend((0..n).map(|i| (Key::Line(color(i)), format!("robot {}", i + 1))));
+    entries.extend((0..n).map(|i| (Key::Line(color(i).to_rgba()), format!("robot {}", i + 1))));
     draw_legend(&legend_area, "paths", &entries).at(path)?;
     root.present().at(path)?;
     tracing::debug!(path = %path.display(), agents = n, points = idx.len(), "paths plotted");
     Ok(())
 }
+
+/// Opacity of the reference paths, drawn over the actual ones.
+const REFERENCE_ALPHA: f64 = 0.45;
 
 /// One panel of the errors figure: a y-axis label and one value per series per row.
 struct Panel {
@@ -382,11 +476,30 @@ struct Panel {
 }
 
 /// Fig. 2: stacked panels over time of e_x,i, e_y,i, θ_e,i (11a,b) and δ_ij (47), one line per
-/// agent or pair, with a dashed vertical line at each disturbance.
+/// agent or pair, with a dashed vertical line at each disturbance; titled with the run. Pairs
+/// take colours after the robots' (δ 1,2 is not robot 1's blue).
 pub fn plot_errors(
     path: &Path,
     rows: &[StepRow],
     disturbances: &[AppliedDisturbance],
+) -> Result<(), RecordError> {
+    draw_errors(path, rows, disturbances, &Labels::default())
+}
+
+/// Tick labels of the errors figure's axes, at most.
+const ERROR_T_LABELS: usize = 12;
+const ERROR_Y_LABELS: usize = 6;
+
+/// The colour of pair `p` of `n` robots: after the robots' colours.
+fn pair_color(n: usize, p: usize) -> RGBColor {
+    color(n + p)
+}
+
+fn draw_errors(
+    path: &Path,
+    rows: &[StepRow],
+    disturbances: &[AppliedDisturbance],
+    labels: &Labels,
 ) -> Result<(), RecordError> {
     let n = check_rows(path, rows)?;
     ensure_font().at(path)?;
@@ -433,6 +546,9 @@ pub fn plot_errors(
     let t1 = rows[rows.len() - 1].t.max(t0 + 1e-6);
     let root = BitMapBackend::new(path, ERRORS_SIZE).into_drawing_area();
     root.fill(&WHITE).at(path)?;
+    let root = root
+        .titled(&title("errors", path), (FONT, TITLE_SIZE))
+        .at(path)?;
     let (w, _) = root.dim_in_pixel();
     let (left, right) = root.split_horizontally(w - LEGEND_WIDTH);
     let areas = left.split_evenly((panels.len(), 1));
@@ -457,17 +573,20 @@ pub fn plot_errors(
             .y_label_area_size(95)
             .build_cartesian_2d(t0..t1, lo..hi)
             .at(path)?;
-        let (t_step, y_step) = ((t1 - t0) / 12.0, (hi - lo) / 6.0);
-        let fmt_t = |v: &f64| tick(*v, t_step);
-        let fmt_y = |v: &f64| tick(*v, y_step);
+        let (t_dec, y_dec) = (
+            tick_decimals(&(t0..t1), ERROR_T_LABELS),
+            tick_decimals(&(lo..hi), ERROR_Y_LABELS),
+        );
+        let fmt_t = |v: &f64| labels.x(*v, t_dec);
+        let fmt_y = |v: &f64| labels.y(*v, y_dec);
         let mut mesh = chart.configure_mesh();
         mesh.y_desc(panel.label)
             .label_style((FONT, 17))
             .axis_desc_style((FONT, 21))
             .bold_line_style(BLACK.mix(0.12))
             .light_line_style(TRANSPARENT)
-            .y_labels(6)
-            .x_labels(12)
+            .y_labels(ERROR_Y_LABELS)
+            .x_labels(ERROR_T_LABELS)
             .x_label_formatter(&fmt_t)
             .y_label_formatter(&fmt_y);
         if last {
@@ -477,11 +596,9 @@ pub fn plot_errors(
 
         let stroke = if panel.series.len() <= 16 { 2 } else { 1 };
         for (s, pts) in panel.series.iter().enumerate() {
+            let c = if last { pair_color(n, s) } else { color(s) };
             chart
-                .draw_series(LineSeries::new(
-                    pts.iter().copied(),
-                    color(s).stroke_width(stroke),
-                ))
+                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(stroke)))
                 .at(path)?;
         }
         for d in disturbances {
@@ -510,7 +627,7 @@ pub fn plot_errors(
     }
 
     let mut agents: Vec<(Key, String)> = (0..n)
-        .map(|i| (Key::Line(color(i)), format!("robot {}", i + 1)))
+        .map(|i| (Key::Line(color(i).to_rgba()), format!("robot {}", i + 1)))
         .collect();
     if !disturbances.is_empty() {
         agents.push((Key::Dashed(BLACK), "disturbance".into()));
@@ -518,7 +635,12 @@ pub fn plot_errors(
     draw_legend(&legend_areas[0], "robots", &agents).at(path)?;
     let pair_entries: Vec<(Key, String)> = pairs(n)
         .enumerate()
-        .map(|(p, (i, j))| (Key::Line(color(p)), format!("δ {},{}", i + 1, j + 1)))
+        .map(|(p, (i, j))| {
+            (
+                Key::Line(pair_color(n, p).to_rgba()),
+                format!("δ {},{}", i + 1, j + 1),
+            )
+        })
         .collect();
     draw_legend(&legend_areas[panels.len() - 1], "δ_ij", &pair_entries).at(path)?;
     root.present().at(path)?;
@@ -529,16 +651,125 @@ pub fn plot_errors(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kinematics::{Command, Pose};
+    use crate::reference::RefSample;
 
     #[test]
     fn ticks_have_the_decimals_their_step_needs_and_no_negative_zero() {
-        assert_eq!(tick(20.0, 5.0), "20");
-        assert_eq!(tick(0.05, 0.05), "0.05");
-        assert_eq!(tick(0.1, 0.05), "0.10");
-        assert_eq!(tick(0.03, 0.007), "0.03");
-        assert_eq!(tick(-1e-17, 0.05), "0");
-        assert_eq!(tick(-0.0, 0.2), "0");
-        assert_eq!(tick(-0.4, 0.2), "-0.4");
+        assert_eq!(tick_decimals(&(0.0..100.0), 11), 0);
+        assert_eq!(tick_decimals(&(-2.6..2.6), 11), 1);
+        assert_eq!(tick_decimals(&(-0.26..0.26), 11), 2);
+        assert_eq!(tick_decimals(&(0.0..0.4), 6), 1);
+        assert_eq!(tick_decimals(&(-0.013..0.02), 6), 2);
+        assert_eq!(tick(20.0, 0), "20");
+        assert_eq!(tick(0.5, 1), "0.5");
+        assert_eq!(tick(-1e-17, 2), "0");
+        assert_eq!(tick(-0.0, 1), "0");
+        assert_eq!(tick(-0.4, 1), "-0.4");
+    }
+
+    /// Robots starting 1.5–2.5 m off a circle of radius 0.6, closing in over 20 s: axes from
+    /// about −3 to 2.5 m, where plotters steps its ticks by 0.5.
+    fn far_start_run() -> Vec<StepRow> {
+        let starts = [(2.5, 0.0), (0.0, -2.5), (-1.5, 1.5), (1.8, 2.0)];
+        (0..=2000u64)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let decay = (-t / 4.0).exp();
+                let refs: Vec<RefSample> = (0..4)
+                    .map(|i| {
+                        let a = 0.3 * t + i as f64;
+                        RefSample {
+                            x: 0.6 * a.cos(),
+                            y: 0.6 * a.sin(),
+                            theta: a + std::f64::consts::FRAC_PI_2,
+                            v: 0.18,
+                            w: 0.3,
+                        }
+                    })
+                    .collect();
+                let poses = refs
+                    .iter()
+                    .zip(starts)
+                    .map(|(r, (dx, dy))| Pose::new(r.x + dx * decay, r.y + dy * decay, r.theta))
+                    .collect();
+                StepRow {
+                    k,
+                    t,
+                    poses,
+                    commands: vec![Command { v: 0.1, w: 0.0 }; 4],
+                    refs,
+                }
+            })
+            .collect()
+    }
+
+    /// Every label states its tick's value (to the tick step's precision), and no two ticks of
+    /// one axis share a label.
+    fn assert_labels_exact(axis: &str, labels: &[(f64, String)]) {
+        assert!(labels.len() >= 3, "{axis}: too few labels {labels:?}");
+        let mut seen = std::collections::BTreeMap::new();
+        for (v, s) in labels {
+            let parsed: f64 = s
+                .parse()
+                .unwrap_or_else(|_| panic!("{axis}: label {s:?} is not a number"));
+            assert!(
+                (parsed - v).abs() < 1e-9 * v.abs().max(1.0),
+                "{axis}: tick {v} labelled {s:?}; all: {labels:?}"
+            );
+            if let Some(other) = seen.insert(s.clone(), *v) {
+                assert!(
+                    (other - v).abs() < 1e-12,
+                    "{axis}: ticks {other} and {v} both labelled {s:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_plot_with_half_metre_ticks_labels_them_with_their_decimal() {
+        let dir = std::env::temp_dir().join(format!("formation-plot-ticks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let rows = far_start_run();
+        let paths = Labels::default();
+        let d = [AppliedDisturbance { t: 10.0, agent: 2 }];
+        let out = draw_paths(&dir.join("paths.png"), &rows, &d, &paths);
+        let errors = Labels::default();
+        let out2 = draw_errors(&dir.join("errors.png"), &rows, &d, &errors);
+        let _ = std::fs::remove_dir_all(&dir);
+        out.expect("paths plotted");
+        out2.expect("errors plotted");
+        let (x, y) = (paths.x.into_inner(), paths.y.into_inner());
+        assert_labels_exact("paths x", &x);
+        assert_labels_exact("paths y", &y);
+        // The case of the report: ticks 0.5 apart, labelled "1.5", "-2.5", ….
+        assert!(
+            y.iter().any(|(_, s)| s.ends_with(".5")),
+            "no half-metre tick on y: {y:?}"
+        );
+        assert_labels_exact("errors t", &errors.x.into_inner());
+        assert_labels_exact("errors y", &errors.y.into_inner());
+    }
+
+    #[test]
+    fn titles_name_the_run_directory() {
+        assert_eq!(
+            title("paths", Path::new("runs/paper-1/paths.png")),
+            "paths — paper-1"
+        );
+        assert_eq!(title("errors", Path::new("errors.png")), "errors");
+    }
+
+    #[test]
+    fn pair_colours_differ_from_every_robot_colour() {
+        for n in [2, 4, 5, 16] {
+            for p in 0..n * (n - 1) / 2 {
+                assert!(
+                    (0..n).all(|i| color(i) != pair_color(n, p)),
+                    "n = {n}, pair {p}"
+                );
+            }
+        }
     }
 
     #[test]

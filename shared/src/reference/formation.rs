@@ -14,11 +14,22 @@ use std::f64::consts::TAU;
 /// jets give it exactly. For a piecewise leader ω̇_L is a Dirac pulse at the joints: the
 /// piecewise-smooth value (0 inside pieces) is used, so ω_r of the agent jumps there.
 ///
-/// θ_r,i is atan2(ẏ_r,i, ẋ_r,i) lifted onto θ_L, and starts in the same 2π window as
-/// θ_L(0) (so in (−π, π] for a closed-curve leader). Precondition: the agent moves forward
-/// in the leader's frame, v_L − ω_L·d_y + ḋ_x > 0; then |θ_r,i − θ_L| < π/2 and θ_r,i is
-/// continuous. Where the agent's reference is at rest (v_r = 0) the heading of (10) is
-/// undefined; θ_r,i then holds θ_L and ω_r = ω_L.
+/// θ_r,i is atan2(ẏ_r,i, ẋ_r,i) lifted onto θ_L (the copy nearest θ_L + 2πm, m fixed at t = 0
+/// so that θ_r,i starts in the same 2π window as θ_L(0), i.e. in (−π, π] for a closed-curve
+/// leader). The lift is defined only while |θ_r,i − θ_L − 2πm| < π; validation refuses a
+/// scenario where it reaches π (e.g. an offset d_y beyond the turning radius of a circle: the
+/// agent then runs backwards along the leader and its heading could flip by 2π between
+/// samples). Precondition for a continuous θ_r,i: the agent moves forward in the leader's
+/// frame, v_L − ω_L·d_y + ḋ_x > 0; then |θ_r,i − θ_L| < π/2. Where the agent's reference is at
+/// rest (v_r = 0) the heading of (10) is undefined; θ_r,i then holds θ_L + 2πm and ω_r = ω_L.
+///
+/// On a piecewise leader (straights and arcs, ω_L jumping at every joint) the agent's
+/// reference is continuous in position but not in its velocity unless d = 0: a sideways offset
+/// d_y makes v_r = |v_L − ω_L·d_y| jump at each joint (0.1 → 0.06 m/s for d_y = 0.2 entering
+/// an arc of ω_L = 0.2), and an offset along the track d_x ≠ 0 adds ω_L·d_x sideways, so
+/// θ_r,i jumps by atan(ω_L·d_x / (v_L − ω_L·d_y)) (45° for d = (−0.3, 0) entering an arc of
+/// radius 0.3). Theorem 1 needs v_r uniformly continuous and θ_r continuous: validation finds
+/// these jumps and refuses the scenario (`--allow-violations` runs it, with no guarantee).
 #[derive(Debug)]
 pub struct Formation {
     leader: Box<dyn JetTrajectory>,
@@ -109,6 +120,10 @@ impl Formation {
 }
 
 impl Trajectory for Formation {
+    fn leader_heading(&self, t: f64) -> Option<f64> {
+        Some(self.leader.jets(t).theta.value() + TAU * self.shift_turns)
+    }
+
     fn sample(&self, t: f64) -> RefSample {
         let (lead, Agent { x, y, heading }) = self.jets(t);
         let (vx, vy) = (x.derivative(), y.derivative());
@@ -118,7 +133,7 @@ impl Trajectory for Formation {
                 p + TAU * (turns + self.shift_turns),
                 Jet::atan2(vy, vx).d(1),
             ),
-            None => (lead.theta.value(), lead.theta.d(1)),
+            None => (lead.theta.value() + TAU * self.shift_turns, lead.theta.d(1)),
         };
         RefSample {
             x: x.value(),

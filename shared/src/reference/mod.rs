@@ -45,6 +45,13 @@ pub trait Trajectory: Send + Sync + std::fmt::Debug {
         let s = self.sample(t);
         [s.x, s.y]
     }
+
+    /// For an agent of a [`Formation`]: the heading θ_r is lifted onto (the virtual leader's
+    /// θ_L, moved by whole turns to θ_r's window at t = 0). The lift is defined while
+    /// |θ_r − guide| < π, which validation checks. `None` for every other reference.
+    fn leader_heading(&self, _t: f64) -> Option<f64> {
+        None
+    }
 }
 
 /// The pose (9) of a reference as jets in t.
