@@ -476,7 +476,7 @@ fn ctrl_c_through_a_terminal(tag: &str, pipe: bool) {
     let prefix = unique_prefix(tag);
     let dir = temp_dir(tag);
     let out = dir.join("run");
-    let run = format!("ctrlc{}", std::process::id());
+    let run = format!("{tag}{}", std::process::id());
     let bin_dir = bin("formation-plant")
         .parent()
         .expect("binaries sit in a directory")
@@ -583,7 +583,14 @@ fn bad_flags_exit_2_naming_the_flag_before_any_fleet_is_asked() {
     let dir = temp_dir("bad_flags");
     // A scenario whose file name is no run name: "my scenario.toml".
     let odd = dir.join("my scenario.toml");
-    std::fs::copy(scenario("ellipse-10s.toml"), &odd).expect("copy scenario");
+    let named = std::fs::read_to_string(scenario("ellipse-10s.toml")).expect("scenario");
+    let unnamed: String = named
+        .lines()
+        .filter(|l| !l.starts_with("name ="))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(unnamed, named, "the scenario had a name key to remove");
+    std::fs::write(&odd, unnamed).expect("write scenario");
     let odd = odd.to_str().expect("utf-8").to_owned();
     let s = scenario("ellipse-10s.toml");
     let s = s.to_str().expect("utf-8");
