@@ -265,10 +265,12 @@ mod tests {
             bad(r.message(4)),
             "--agent 7: no such robot; the fleet has robots 1..=4"
         );
-        let r = Request::parse("0", None, Some("0,0,0")).expect("syntax is fine");
-        assert!(bad(r.message(4)).contains("--agent 0: no such robot"));
-        let r = Request::parse("-3", None, Some("0,0,0")).expect("syntax is fine");
-        assert!(bad(r.message(4)).contains("--agent -3"));
+        // Below 1 is no robot of any fleet: refused before a fleet is looked for.
+        assert_eq!(
+            bad(Request::parse("0", None, Some("0,0,0"))),
+            "--agent 0: robot ids start at 1 (1-based, as in the scenario)"
+        );
+        assert!(bad(Request::parse("-3", None, Some("0,0,0"))).contains("--agent -3"));
     }
 
     #[test]
