@@ -4,6 +4,7 @@ use crate::error::MonitorError;
 use crate::perturb::{self, Request, Target};
 use crate::record::{self, RecordOptions};
 use crate::replay::{self, ReplayOptions, Speed};
+use crate::serve::{self, ServeOptions};
 use crate::watch::{self, WatchEnd, WatchOptions};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -43,6 +44,14 @@ pub enum Command {
     /// refresh. Ends when the fleet ends (its last step, or --idle-timeout of silence) or on
     /// Ctrl-C.
     Watch(WatchArgs),
+    /// Stream a running fleet live to Foxglove: a Foxglove WebSocket server (protocol
+    /// foxglove.websocket.v1) with run.mcap's channels (poses, references, scene, errors,
+    /// commands, telemetry, plot, per-robot ROS 2 odometry).
+    ///
+    /// In Foxglove: "Open connection" → "Foxglove WebSocket" → ws://HOST:PORT, then import
+    /// foxglove/formation-layout.json. A client that does not keep up loses its oldest messages
+    /// (--backlog per client); the fleet and the other clients do not notice. Ends like watch.
+    Serve(ServeArgs),
     /// Reposition one robot of a running fleet at its next step, and wait until the plant
     /// reports it done.
     ///
@@ -121,6 +130,33 @@ pub struct WatchArgs {
     pub idle_timeout: Duration,
 }
 
+/// Flags of `serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Scenario file the fleet runs: the references come from it (its hash must match).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Fleet run name [default: the only fleet running under the prefix].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Address to listen on (0.0.0.0 for other machines).
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1")]
+    pub host: String,
+    /// Port to listen on (0: any free port; the one taken is printed).
+    #[arg(long, value_name = "PORT", default_value_t = 8765)]
+    pub port: u16,
+    /// Publish at most this many steps per second (decimation for slow viewers) [default:
+    /// every step].
+    #[arg(long, value_name = "R")]
+    pub hz: Option<f64>,
+    /// Messages queued per client before that client's oldest are dropped.
+    #[arg(long, value_name = "N", default_value_t = 1024)]
+    pub backlog: usize,
+    /// Seconds without telemetry, after the first frame, that mean the fleet has ended.
+    #[arg(long, value_name = "S", default_value = "5", value_parser = seconds)]
+    pub idle_timeout: Duration,
+}
+
 /// Flags of `perturb`.
 #[derive(Debug, Args)]
 pub struct PerturbArgs {
@@ -185,6 +221,20 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
                 WatchEnd::Silent => println!("the fleet went silent: no telemetry any more"),
                 WatchEnd::Interrupted => println!("interrupted"),
             }
+            Ok(0)
+        }
+        Command::Serve(a) => {
+            let report = serve::serve(&ServeOptions {
+                scenario: a.scenario,
+                run: a.run,
+                host: a.host,
+                port: a.port,
+                hz: a.hz,
+                backlog: a.backlog,
+                idle_timeout: a.idle_timeout,
+                prefix,
+            })?;
+            print!("{report}");
             Ok(0)
         }
         Command::Perturb(a) => {

@@ -7,6 +7,8 @@
 //!   ([`mcap_log`]).
 //! - [`watch`]: a live terminal view of tracking and formation errors, commands, clamps,
 //!   deadline misses and loop latency.
+//! - [`serve`]: the live fleet in Foxglove, a Foxglove WebSocket server on run.mcap's channels
+//!   ([`topics`]).
 //! - [`perturb`]: repositions one robot at the plant's next step.
 //! - [`replay`]: plays a recorded run back into the live services, in place of a plant.
 //!
@@ -17,10 +19,15 @@ pub mod cli;
 pub mod convert;
 pub mod error;
 pub mod fleet;
+pub mod json_msgs;
 pub mod mcap_log;
 pub mod perturb;
 pub mod record;
 pub mod replay;
+pub mod ros2_msgs;
+pub mod scene;
+pub mod serve;
+pub mod topics;
 pub mod watch;
 
 pub use error::MonitorError;

@@ -10,6 +10,7 @@
 use crate::convert::{self, Counters, Gaps};
 use crate::error::{MonitorError, EXIT_FAILED};
 use crate::mcap_log::McapLog;
+use crate::topics::StepEncoder;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
 use formation::record::{plot, CsvWriter, StepRow, Summary};
@@ -292,8 +293,9 @@ impl Writer {
             .map_err(io_err(&csv_partial))?;
         let mcap_path = self.out.join("run.mcap");
         let file = File::create(&mcap_path).map_err(io_err(&mcap_path))?;
-        let mcap =
-            McapLog::new(BufWriter::new(file), self.meta.clone()).map_err(mcap_err(&mcap_path))?;
+        let encoder = StepEncoder::new(&self.model, self.steps);
+        let mcap = McapLog::new(BufWriter::new(file), self.meta.clone(), encoder)
+            .map_err(mcap_err(&mcap_path))?;
         Ok(Streams {
             csv,
             csv_partial,

@@ -346,7 +346,9 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
         .expect("mcap summary")
         .and_then(|s| s.stats)
         .expect("statistics");
-    let topics = formation_monitor::mcap_log::TOPICS.len() as u64;
+    // The JSON topics, /scene, and one odometry channel per robot.
+    let n = fx.rows[0].poses.len();
+    let topics = (formation_monitor::mcap_log::TOPICS.len() + 1 + n) as u64;
     assert_eq!(stats.message_count, topics * fx.rows.len() as u64);
     assert_clean(&prefix);
 }

@@ -1,47 +1,15 @@
 //! The fleet from foreign code: the Python client (clients/python, official iceoryx2 0.10.0
 //! bindings) on a live fleet and on a replay, and run.mcap read by the Python `mcap` reader.
 //!
-//! The venv comes from clients/python/setup-venv.sh. These tests skip (with a printed reason)
+//! The venv comes from clients/python/setup-venv.sh ([`python`]). These tests skip (with a printed reason)
 //! only when pip cannot reach the package index and FORMATION_REQUIRE_PYTHON is not 1; CI sets
 //! it, so there a missing venv fails.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::Duration;
 
 use formation_tests::*;
-
-/// Exit code of setup-venv.sh when pip cannot reach the index.
-const EX_TEMPFAIL: i32 = 75;
-
-/// The venv's python, set up once per test process; `None`: skip (the reason is printed).
-fn python() -> Option<PathBuf> {
-    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
-    PY.get_or_init(|| {
-        let script = repo_root().join("clients/python/setup-venv.sh");
-        let out = Command::new(&script)
-            .output()
-            .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
-        let required = std::env::var("FORMATION_REQUIRE_PYTHON").is_ok_and(|v| v == "1");
-        match out.status.code() {
-            Some(0) => Some(repo_root().join("target/py-venv/bin/python")),
-            Some(EX_TEMPFAIL) if !required => {
-                eprintln!(
-                    "SKIP: pip cannot reach the package index, no Python venv:\n{}",
-                    text(&out)
-                );
-                None
-            }
-            _ => panic!("setup-venv.sh failed:\n{}", text(&out)),
-        }
-    })
-    .clone()
-}
-
-fn helper(name: &str) -> PathBuf {
-    repo_root().join("clients/python/tests").join(name)
-}
 
 fn assert_clean(prefix: &str, run: &str) {
     let procs = processes_mentioning(run);
@@ -175,24 +143,26 @@ fn python_client_receives_the_recorded_poses_its_disturbance_is_applied_and_mcap
     );
 
     let (channels, meta) = mcap_channels(&py, &out.join("run.mcap"));
-    let want = [
-        ("/poses", "foxglove.PosesInFrame"),
-        ("/references", "foxglove.PosesInFrame"),
-        ("/commands", "formation.Commands"),
-        ("/telemetry", "formation.Telemetry"),
-        ("/errors", "formation.Errors"),
-        ("/plot", "formation.Plot"),
+    let json = ("jsonschema", "json");
+    let mut want = vec![
+        ("/poses", "foxglove.PosesInFrame", json),
+        ("/references", "foxglove.PosesInFrame", json),
+        ("/commands", "formation.Commands", json),
+        ("/telemetry", "formation.Telemetry", json),
+        ("/errors", "formation.Errors", json),
+        ("/plot", "formation.Plot", json),
+        ("/scene", "foxglove.SceneUpdate", ("protobuf", "protobuf")),
     ];
-    let got: Vec<(&str, &str)> = channels
+    let odom: Vec<String> = (1..=4).map(|i| format!("/robot_{i}/odom")).collect();
+    for topic in &odom {
+        want.push((topic, "nav_msgs/msg/Odometry", ("ros2msg", "cdr")));
+    }
+    let got: Vec<(&str, &str, (&str, &str))> = channels
         .iter()
-        .map(|c| (c.0.as_str(), c.1.as_str()))
+        .map(|c| (c.0.as_str(), c.1.as_str(), (c.2.as_str(), c.3.as_str())))
         .collect();
-    assert_eq!(got, want, "channels and schemas of run.mcap");
-    for (topic, _, schema_enc, msg_enc, count) in &channels {
-        assert_eq!(
-            (schema_enc.as_str(), msg_enc.as_str()),
-            ("jsonschema", "json")
-        );
+    assert_eq!(got, want, "channels, schemas and encodings of run.mcap");
+    for (topic, _, _, _, count) in &channels {
         assert_eq!(*count, rows.len() as u64, "{topic}: one message per step");
     }
     assert!(meta.contains(&format!("run={run}")), "{meta}");

@@ -2,8 +2,9 @@
 """Test helper: read run.mcap with the independent ``mcap`` reader and describe every channel.
 
 Prints one line per channel, ``topic schema_name schema_encoding message_encoding count``,
-then ``metadata KEY=VALUE...``. Decodes every message as JSON and every schema as JSON, and
-fails (exit 1) if one does not parse or if the summary's counts disagree with the messages.
+then ``metadata KEY=VALUE...``. Decodes every JSON message and JSON schema (the protobuf and
+ROS 2 channels are decoded by ros2_check.py and the Rust tests), and fails (exit 1) if one does
+not parse or if the summary's counts disagree with the messages.
 """
 
 import json
@@ -20,11 +21,13 @@ def main() -> int:
         summary = reader.get_summary()
         counts: Counter[int] = Counter()
         for schema, channel, message in reader.iter_messages():
-            json.loads(message.data)
+            if channel.message_encoding == "json":
+                json.loads(message.data)
             counts[channel.id] += 1
         for ch in sorted(summary.channels.values(), key=lambda c: c.id):
             schema = summary.schemas[ch.schema_id]
-            json.loads(schema.data)
+            if schema.encoding == "jsonschema":
+                json.loads(schema.data)
             stats = summary.statistics.channel_message_counts.get(ch.id)
             if stats != counts[ch.id]:
                 print(f"{ch.topic}: summary says {stats}, read {counts[ch.id]}", file=sys.stderr)
