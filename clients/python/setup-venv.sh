@@ -11,7 +11,7 @@ root="$(cd "$(dirname "$0")/../.." && pwd)"
 venv="${FORMATION_PY_VENV:-$root/target/py-venv}"
 py="$venv/bin/python"
 want_iox=0.10.0 want_mcap=1.6.0
-# tests/tests/foxglove.rs: a foxglove.websocket.v1 client, and run.mcap's ROS 2 channels decoded.
+# tests/tests/foxglove.rs: a Foxglove WebSocket (foxglove.sdk.v1) client, and run.mcap's ROS 2 channels decoded.
 want_websockets=17.4
 want_mcap_ros2=0.6.0
 

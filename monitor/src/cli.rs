@@ -44,9 +44,9 @@ pub enum Command {
     /// refresh. Ends when the fleet ends (its last step, or --idle-timeout of silence) or on
     /// Ctrl-C.
     Watch(WatchArgs),
-    /// Stream a running fleet live to Foxglove: a Foxglove WebSocket server (protocol
-    /// foxglove.websocket.v1) with run.mcap's channels (poses, references, scene, errors,
-    /// commands, telemetry, plot, per-robot ROS 2 odometry).
+    /// Stream a running fleet live to Foxglove: a Foxglove WebSocket server (subprotocol
+    /// foxglove.sdk.v1, foxglove.websocket.v1 renamed) with run.mcap's channels (poses,
+    /// references, scene, errors, commands, telemetry, plot, per-robot ROS 2 odometry).
     ///
     /// In Foxglove: "Open connection" → "Foxglove WebSocket" → ws://HOST:PORT, then import
     /// foxglove/formation-layout.json. A client that does not keep up loses its oldest messages

@@ -1,6 +1,6 @@
 //! `serve`: the live fleet in Foxglove, through a WebSocket server of the Foxglove SDK
-//! (`foxglove` crate, protocol `foxglove.websocket.v1`), on the channels of run.mcap
-//! ([`crate::topics`]).
+//! (`foxglove` crate; subprotocol `foxglove.sdk.v1`, the SDK's name for foxglove.websocket.v1),
+//! on the channels of run.mcap ([`crate::topics`]).
 //!
 //! Three stages, each behind a bounded buffer that drops rather than waits, so that nothing here
 //! can slow the fleet (the plant never waits for a monitor anyway: its telemetry port overwrites

@@ -1,6 +1,7 @@
-//! `formation-monitor serve` from outside: a Python client speaking foxglove.websocket.v1
-//! (clients/python/tests/foxglove_client.py, PyPI `websockets`) on a live real-time fleet, and
-//! run.mcap's ROS 2 channels read back with mcap-ros2-support (ros2_check.py).
+//! `formation-monitor serve` from outside: a Python client speaking foxglove.sdk.v1 (the SDK's
+//! name for foxglove.websocket.v1; clients/python/tests/foxglove_client.py, PyPI `websockets`) on
+//! a live real-time fleet, and run.mcap's ROS 2 channels read back with mcap-ros2-support
+//! (ros2_check.py).
 //!
 //! Skips like tests/tests/python_client.rs when there is no venv and FORMATION_REQUIRE_PYTHON is
 //! not 1 (CI sets it).
@@ -73,8 +74,11 @@ fn ns_of(t: f64) -> u64 {
     (t.max(0.0) * 1e9).round() as u64
 }
 
+/// A float the client wrote as its repr (see `exact` in foxglove_client.py).
 fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+    v.as_str()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("not a number: {v}"))
 }
 
 #[test]
@@ -248,6 +252,12 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     assert_eq!(reported(&reports[0], "dropped"), 0, "{}", reports[0]);
 
     let (m_stall, m_base) = (misses(&out_stall, 4), misses(&out_base, 4));
+    for (what, out) in [("stalled", &out_stall), ("baseline", &out_base)] {
+        let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap_or_default();
+        for line in summary.lines().filter(|l| l.starts_with("outage")) {
+            eprintln!("{what}: {line}");
+        }
+    }
     eprintln!(
         "deadline misses in 10 s at 100 Hz (4 robots, 4004 commands): {m_stall} with the \
          stalled client, {m_base} without"

@@ -1,5 +1,7 @@
-"""A Foxglove WebSocket client (subprotocol foxglove.websocket.v1) for the tests of
-`formation-monitor serve` (tests/tests/foxglove.rs).
+"""A Foxglove WebSocket client for the tests of `formation-monitor serve` (tests/tests/foxglove.rs).
+
+Subprotocol `foxglove.sdk.v1`: the Foxglove SDK's name for the foxglove.websocket.v1 protocol
+(same messages; the SDK 0.30 server answers HTTP 400 to a client offering only the old name).
 
 It connects (retrying until --connect-timeout), reads the server's `serverInfo` and `advertise`
 messages, subscribes to the channels of --topics, and writes every message it receives on a
@@ -25,8 +27,21 @@ from urllib.parse import urlparse
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-SUBPROTOCOL = "foxglove.websocket.v1"
+SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
+
+
+def exact(value):
+    """The message with every float as its repr (shortest round trip, as Python parsed it), so
+    the Rust test parses the very double the server sent (serde_json's own float parsing may be
+    one ulp off)."""
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, dict):
+        return {k: exact(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [exact(v) for v in value]
+    return value
 
 
 def open_connection(url, timeout, small_buffers):
@@ -57,6 +72,7 @@ def open_connection(url, timeout, small_buffers):
 
 
 def main():
+    """Parses the arguments, connects, and streams."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--url", required=True)
     ap.add_argument("--topics", required=True, help="comma-separated, or 'all'")
@@ -66,7 +82,12 @@ def main():
     ap.add_argument("--stall", type=float, default=None)
     args = ap.parse_args()
 
-    ws = open_connection(args.url, args.connect_timeout, args.stall is not None)
+    with open_connection(args.url, args.connect_timeout, args.stall is not None) as ws:
+        stream(ws, args)
+
+
+def stream(ws, args):
+    """Subscribes and reads until the server closes the connection."""
     if ws.subprotocol != SUBPROTOCOL:
         sys.exit(f"server chose subprotocol {ws.subprotocol!r}, not {SUBPROTOCOL}")
     info = json.loads(ws.recv(timeout=10))
@@ -119,12 +140,11 @@ def main():
             received += 1
             per_topic[c["topic"]] = per_topic.get(c["topic"], 0) + 1
             if args.stall is None and c["encoding"] == "json":
-                msg = json.loads(bytes(m[13:]))
+                msg = exact(json.loads(bytes(m[13:])))
                 out.write(json.dumps({"topic": c["topic"], "log_time": log_time, "msg": msg}))
                 out.write("\n")
         if args.stall is not None:
             out.write(json.dumps({"received": received, "per_topic": per_topic}) + "\n")
-    ws.close()
     print(f"received {received} messages: {per_topic}")
 
 

@@ -18,7 +18,15 @@ def main():
     path = sys.argv[1]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, odom in reader.iter_decoded_messages():
+        summary = reader.get_summary()
+        odom_topics = [
+            c.topic
+            for c in summary.channels.values()
+            if summary.schemas[c.schema_id].name == "nav_msgs/msg/Odometry"
+        ]
+        if not odom_topics:
+            sys.exit("no nav_msgs/msg/Odometry channel")
+        for schema, channel, message, odom in reader.iter_decoded_messages(topics=odom_topics):
             if schema.name != "nav_msgs/msg/Odometry":
                 continue
             if schema.encoding != "ros2msg" or channel.message_encoding != "cdr":
