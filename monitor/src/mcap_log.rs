@@ -184,7 +184,12 @@ mod tests {
             .iter()
             .map(|(t, s)| (t.to_string(), s.to_string()))
             .chain([("/scene".to_owned(), "foxglove.SceneUpdate".to_owned())])
-            .chain((1..=3).map(|i| (format!("/robot_{i}/odom"), "nav_msgs/msg/Odometry".to_owned())))
+            .chain((1..=3).map(|i| {
+                (
+                    format!("/robot_{i}/odom"),
+                    "nav_msgs/msg/Odometry".to_owned(),
+                )
+            }))
             .collect();
         want.sort();
         assert_eq!(topics, want);
@@ -198,9 +203,18 @@ mod tests {
                     (s.to_owned(), c.message_encoding.clone())
                 })
         };
-        assert_eq!(encodings("/errors"), Some(("jsonschema".into(), "json".into())));
-        assert_eq!(encodings("/scene"), Some(("protobuf".into(), "protobuf".into())));
-        assert_eq!(encodings("/robot_2/odom"), Some(("ros2msg".into(), "cdr".into())));
+        assert_eq!(
+            encodings("/errors"),
+            Some(("jsonschema".into(), "json".into()))
+        );
+        assert_eq!(
+            encodings("/scene"),
+            Some(("protobuf".into(), "protobuf".into()))
+        );
+        assert_eq!(
+            encodings("/robot_2/odom"),
+            Some(("ros2msg".into(), "cdr".into()))
+        );
 
         let mut counts: HashMap<String, u64> = HashMap::new();
         let mut last_time = HashMap::new();

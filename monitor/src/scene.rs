@@ -90,7 +90,11 @@ impl Scene {
         Self {
             paths: paths
                 .into_iter()
-                .map(|p| p.into_iter().map(|(x, y)| Point3 { x, y, z: 0.0 }).collect())
+                .map(|p| {
+                    p.into_iter()
+                        .map(|(x, y)| Point3 { x, y, z: 0.0 })
+                        .collect()
+                })
                 .collect(),
             path_every: path_every.max(1),
         }
@@ -125,7 +129,7 @@ impl Scene {
             });
             entities.push(reference);
         }
-        if row.k % self.path_every == 0 {
+        if row.k.is_multiple_of(self.path_every) {
             for (i, points) in self.paths.iter().enumerate() {
                 let mut path = entity(format!("path_{}", i + 1), ts, frame_id);
                 path.lines.push(LinePrimitive {
@@ -179,7 +183,14 @@ mod tests {
         let ids: Vec<&str> = u.entities.iter().map(|e| e.id.as_str()).collect();
         assert_eq!(
             ids,
-            ["robot_1", "reference_1", "robot_2", "reference_2", "path_1", "path_2"]
+            [
+                "robot_1",
+                "reference_1",
+                "robot_2",
+                "reference_2",
+                "path_1",
+                "path_2"
+            ]
         );
         // θ = π → q = (0, 0, 1, cos π/2 ≈ 0).
         let q = u.entities[0].arrows[0]

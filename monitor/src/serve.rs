@@ -27,9 +27,9 @@ use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
 use formation::sim::FleetModel;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{PartialMetadata, RawChannel};
+use std::collections::BTreeSet;
 use std::fmt;
 use std::path::PathBuf;
-use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -232,10 +232,7 @@ pub fn serve(opts: &ServeOptions) -> Result<ServeReport, MonitorError> {
         .listener(listener.clone())
         .start_blocking()
         .map_err(|e| {
-            MonitorError::BadInput(format!(
-                "cannot listen on {}:{}: {e}",
-                opts.host, opts.port
-            ))
+            MonitorError::BadInput(format!("cannot listen on {}:{}: {e}", opts.host, opts.port))
         })?;
     let port = server.port();
     println!(

@@ -121,7 +121,11 @@ impl StepEncoder {
     }
 
     /// The messages of one step, one per channel: `row` as run.csv has it, `frame` as it came.
-    pub fn encode(&self, row: &StepRow, frame: &StepRecordFrame) -> Result<Vec<Message>, EncodeError> {
+    pub fn encode(
+        &self,
+        row: &StepRow,
+        frame: &StepRecordFrame,
+    ) -> Result<Vec<Message>, EncodeError> {
         let ns = sim_time_ns(row.t);
         let mut data = json_msgs::encode(row, frame)?;
         let update = self.scene.update(row, ns, FRAME_ID);

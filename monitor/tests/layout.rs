@@ -4,7 +4,10 @@ use formation_monitor::topics::StepEncoder;
 use serde_json::Value;
 
 fn layout() -> Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../foxglove/formation-layout.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../foxglove/formation-layout.json"
+    );
     let text = std::fs::read_to_string(path).expect("the layout file");
     serde_json::from_str(&text).expect("the layout is JSON")
 }
@@ -19,7 +22,10 @@ fn channels() -> Vec<formation_monitor::topics::Topic> {
 /// The JSON schema of `topic`.
 fn schema(topic: &str) -> Option<Value> {
     let t = channels().into_iter().find(|t| t.name == topic)?;
-    assert_eq!(t.schema_encoding, "jsonschema", "{topic}: the layout reads JSON fields");
+    assert_eq!(
+        t.schema_encoding, "jsonschema",
+        "{topic}: the layout reads JSON fields"
+    );
     serde_json::from_slice(&t.schema).ok()
 }
 
@@ -62,12 +68,19 @@ fn every_plot_and_table_path_of_the_layout_is_a_field_of_a_channel() {
         } else if id.starts_with("3D!") {
             let topics = cfg["topics"].as_object().expect("3D topics");
             for t in topics.keys() {
-                assert!(channels().iter().any(|c| &c.name == t), "3D panel: no channel {t}");
+                assert!(
+                    channels().iter().any(|c| &c.name == t),
+                    "3D panel: no channel {t}"
+                );
             }
             assert_eq!(cfg["topics"]["/scene"]["visible"], true);
         }
     }
-    assert_eq!(plotted, 4 + 6 + 1, "|e_i| of 4 robots, δ_ij of 6 pairs, max");
+    assert_eq!(
+        plotted,
+        4 + 6 + 1,
+        "|e_i| of 4 robots, δ_ij of 6 pairs, max"
+    );
     // Every panel in the tree is configured, and every configured panel is in the tree.
     fn leaves(node: &Value, out: &mut Vec<String>) {
         match node {

@@ -43,7 +43,12 @@ fn client(py: &Path, port: u16, topics: &str, out: &Path, extra: &[&str]) -> Pro
         "foxglove_client.py",
         Command::new(py)
             .arg(helper("foxglove_client.py"))
-            .args(["--url", &format!("ws://127.0.0.1:{port}"), "--topics", topics])
+            .args([
+                "--url",
+                &format!("ws://127.0.0.1:{port}"),
+                "--topics",
+                topics,
+            ])
             .arg("--out")
             .arg(out)
             .args(extra),
@@ -107,7 +112,11 @@ fn a_foxglove_client_receives_the_poses_and_errors_run_csv_records() {
     assert!(sv.status.success(), "serve failed:\n{report}");
     assert!(report.contains("the fleet finished its run"), "{report}");
     let c = viewer.wait_output(Duration::from_secs(30));
-    assert!(c.status.success(), "foxglove_client.py failed:\n{}", text(&c));
+    assert!(
+        c.status.success(),
+        "foxglove_client.py failed:\n{}",
+        text(&c)
+    );
 
     let rec = record(&out);
     let k_of: HashMap<u64, usize> = rec
@@ -135,8 +144,16 @@ fn a_foxglove_client_receives_the_poses_and_errors_run_csv_records() {
                 for i in 0..n {
                     let p = &msg["poses"][i];
                     let id = i + 1;
-                    assert_eq!(f(&p["position"]["x"]), col(format!("x_{id}")), "x_{id} at {k}");
-                    assert_eq!(f(&p["position"]["y"]), col(format!("y_{id}")), "y_{id} at {k}");
+                    assert_eq!(
+                        f(&p["position"]["x"]),
+                        col(format!("x_{id}")),
+                        "x_{id} at {k}"
+                    );
+                    assert_eq!(
+                        f(&p["position"]["y"]),
+                        col(format!("y_{id}")),
+                        "y_{id} at {k}"
+                    );
                     let (sin, cos) = (col(format!("theta_{id}")) / 2.0).sin_cos();
                     assert_eq!(f(&p["orientation"]["z"]), sin, "q.z of {id} at {k}");
                     assert_eq!(f(&p["orientation"]["w"]), cos, "q.w of {id} at {k}");
@@ -149,7 +166,11 @@ fn a_foxglove_client_receives_the_poses_and_errors_run_csv_records() {
                     let e = &msg["tracking"][i];
                     let id = i + 1;
                     for (field, name) in [("e_x", "e_x"), ("e_y", "e_y"), ("theta_e", "theta_e")] {
-                        assert_eq!(f(&e[field]), col(format!("{name}_{id}")), "{name}_{id} at {k}");
+                        assert_eq!(
+                            f(&e[field]),
+                            col(format!("{name}_{id}")),
+                            "{name}_{id} at {k}"
+                        );
                     }
                 }
                 let pairs = msg["formation"].as_array().expect("formation pairs");
@@ -168,8 +189,15 @@ fn a_foxglove_client_receives_the_poses_and_errors_run_csv_records() {
         let ks = seen.get(topic).cloned().unwrap_or_default();
         eprintln!("{topic}: {} of {steps} steps received", ks.len());
         // Real time at 100 Hz: the client is connected within a fraction of the 10 s run.
-        assert!(ks.len() > 800, "{topic}: only {} of {steps} steps", ks.len());
-        assert!(ks.windows(2).all(|w| w[0] < w[1]), "{topic}: steps in order");
+        assert!(
+            ks.len() > 800,
+            "{topic}: only {} of {steps} steps",
+            ks.len()
+        );
+        assert!(
+            ks.windows(2).all(|w| w[0] < w[1]),
+            "{topic}: steps in order"
+        );
     }
     assert_eq!(reported(&report, "clients;"), 1, "{report}");
     assert_clean(&prefix, &run);
@@ -229,7 +257,11 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
         reports.push(report);
     }
     let c = stalled.wait_output(Duration::from_secs(60));
-    assert!(c.status.success(), "foxglove_client.py failed:\n{}", text(&c));
+    assert!(
+        c.status.success(),
+        "foxglove_client.py failed:\n{}",
+        text(&c)
+    );
 
     let v: Value = serde_json::from_str(
         std::fs::read_to_string(&counts)
@@ -320,7 +352,10 @@ fn run_mcap_odometry_reads_back_with_the_ros2_decoder() {
         let ns = ns_of(col("t".to_owned()));
         assert_eq!(w[2].parse::<u64>().ok(), Some(ns / 1_000_000_000), "{line}");
         assert_eq!(w[3].parse::<u64>().ok(), Some(ns % 1_000_000_000), "{line}");
-        assert_eq!((w[4], w[5]), ("world", format!("robot_{id}/base_link").as_str()));
+        assert_eq!(
+            (w[4], w[5]),
+            ("world", format!("robot_{id}/base_link").as_str())
+        );
         assert_eq!(num(6), col(format!("x_{id}")), "x_{id} at {k}");
         assert_eq!(num(7), col(format!("y_{id}")), "y_{id} at {k}");
         let (sin, cos) = (col(format!("theta_{id}")) / 2.0).sin_cos();
@@ -328,6 +363,9 @@ fn run_mcap_odometry_reads_back_with_the_ros2_decoder() {
         assert_eq!(num(10), col(format!("v_{id}")), "v_{id} at {k}");
         assert_eq!(num(11), col(format!("w_{id}")), "w_{id} at {k}");
     }
-    assert_eq!(per_robot, [steps; 4], "one odometry message per robot and step");
+    assert_eq!(
+        per_robot, [steps; 4],
+        "one odometry message per robot and step"
+    );
     assert_clean(&prefix, &run);
 }

@@ -5,7 +5,7 @@
 //! only when pip cannot reach the package index and FORMATION_REQUIRE_PYTHON is not 1; CI sets
 //! it, so there a missing venv fails.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
