@@ -2,7 +2,8 @@
 //! fleet runs.
 
 use crate::error::MonitorError;
-use formation::ipc::{self, FleetInfo};
+use formation::ipc::{self, FleetInfo, FleetSpec};
+use formation::scenario::Scenario;
 use std::time::Duration;
 
 /// The run to use: the one named, else the only one running under `prefix`.
@@ -25,6 +26,23 @@ pub fn pick_run(prefix: &str, run: Option<&str>) -> Result<String, MonitorError>
             many.join(", ")
         ))),
     }
+}
+
+/// The fleet to attach to: `run` (else the only one running under `prefix`) running `scenario`.
+pub fn spec_for(
+    prefix: &str,
+    run: Option<&str>,
+    scenario: &Scenario,
+) -> Result<FleetSpec, MonitorError> {
+    // launch.sh names every run uniquely, so the scenario's name rarely is the run's.
+    let run = pick_run(prefix, run)?;
+    let n = scenario.n();
+    Ok(FleetSpec {
+        prefix: prefix.to_owned(),
+        run,
+        n: u32::try_from(n).map_err(|_| MonitorError::BadInput(format!("{n} robots")))?,
+        scenario_hash: scenario.hash(),
+    })
 }
 
 /// Learns n and the scenario hash of `run` from one of its poses samples.

@@ -23,7 +23,7 @@ use crate::convert;
 use crate::error::MonitorError;
 use crate::topics::StepEncoder;
 use formation::app;
-use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
+use formation::ipc::{IpcError, MonitorPorts, StepRecordFrame};
 use formation::sim::FleetModel;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{PartialMetadata, RawChannel};
@@ -209,15 +209,8 @@ pub fn serve(opts: &ServeOptions) -> Result<ServeReport, MonitorError> {
     let hz = check_hz(opts.hz)?;
     let loaded = app::load(&opts.scenario)?;
     let scenario = &loaded.scenario;
-    let run = crate::fleet::pick_run(&opts.prefix, opts.run.as_deref())?;
-    let n = scenario.n();
-    let steps = scenario.steps();
-    let spec = FleetSpec {
-        prefix: opts.prefix.clone(),
-        run: run.clone(),
-        n: u32::try_from(n).map_err(|_| MonitorError::BadInput(format!("{n} robots")))?,
-        scenario_hash: scenario.hash(),
-    };
+    let spec = crate::fleet::spec_for(&opts.prefix, opts.run.as_deref(), scenario)?;
+    let (run, n, steps) = (spec.run.clone(), scenario.n(), scenario.steps());
     let mut ports = MonitorPorts::create(&spec)?;
 
     let encoder = StepEncoder::new(&loaded.model, steps);

@@ -7,7 +7,7 @@
 use crate::convert::{self, Counters};
 use crate::error::MonitorError;
 use formation::app;
-use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
+use formation::ipc::{IpcError, MonitorPorts, StepRecordFrame};
 use formation::msg::{FLAG_REPOSITIONED, FLAG_STOPPED};
 use formation::record::errors::{max_formation_error, tracking_errors};
 use formation::sim::FleetModel;
@@ -186,15 +186,8 @@ pub fn watch(opts: &WatchOptions) -> Result<WatchEnd, MonitorError> {
     let hz = check_hz(opts.hz)?;
     let loaded = app::load(&opts.scenario)?;
     let scenario = &loaded.scenario;
-    // launch.sh names every run uniquely, so the scenario's name rarely is the run's.
-    let run = crate::fleet::pick_run(&opts.prefix, opts.run.as_deref())?;
-    let n = scenario.n();
-    let spec = FleetSpec {
-        prefix: opts.prefix.clone(),
-        run: run.clone(),
-        n: u32::try_from(n).map_err(|_| MonitorError::BadInput(format!("{n} robots")))?,
-        scenario_hash: scenario.hash(),
-    };
+    let spec = crate::fleet::spec_for(&opts.prefix, opts.run.as_deref(), scenario)?;
+    let (run, n) = (spec.run.clone(), scenario.n());
     let mut ports = MonitorPorts::create(&spec)?;
     let mut view = View::new(&run, &opts.prefix, n, scenario.steps());
     let tty = std::io::stdout().is_terminal();
