@@ -220,49 +220,44 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     let s = scenario("ellipse-10s.toml");
     let s_arg = s.to_str().expect("utf-8 path");
     let pid = std::process::id();
-    // Two fleets at once, so both see the same machine load: one served to a client that stops
-    // reading, one served to nobody.
+    // One after the other (two fleets starting at once on 2 loaded cores can lose a recorder's
+    // first frames): a fleet served to nobody, then the same fleet served to a client that stops
+    // reading. A small per-client queue, so the stalled client's share overflows quickly.
     let (run_stall, run_base) = (format!("fgstall-{pid}"), format!("fgbase-{pid}"));
     let (out_stall, out_base) = (dir.join("stalled"), dir.join("baseline"));
-    let (port_stall, port_base) = (free_port(), free_port());
-    let fleet_stall = Proc::spawn(
-        "launch.sh (stalled client)",
-        launch(&prefix, &[s_arg, "--run", &run_stall])
-            .arg("--out")
-            .arg(&out_stall),
-    );
-    let fleet_base = Proc::spawn(
-        "launch.sh (baseline)",
-        launch(&prefix, &[s_arg, "--run", &run_base])
-            .arg("--out")
-            .arg(&out_base),
-    );
-    // A small per-client queue, so the stalled client's share overflows quickly.
     let small = ["--backlog", "64"];
-    let server_stall = serve(&prefix, &run_stall, &s, port_stall, &small);
-    let server_base = serve(&prefix, &run_base, &s, port_base, &small);
+    let mut reports = Vec::new();
     let counts = dir.join("stalled.json");
-    // It stops reading for longer than the run; then reads what is left until the close.
-    let stalled = client(&py, port_stall, "all", &counts, &["--stall", "20"]);
-
-    for fleet in [fleet_stall, fleet_base] {
+    for (run, out, stall) in [
+        (&run_base, &out_base, false),
+        (&run_stall, &out_stall, true),
+    ] {
+        let port = free_port();
+        let fleet = Proc::spawn(
+            "launch.sh (real time)",
+            launch(&prefix, &[s_arg, "--run", run])
+                .arg("--out")
+                .arg(out),
+        );
+        let server = serve(&prefix, run, &s, port, &small);
+        // It stops reading for longer than the run; then reads what is left until the close.
+        let stalled = stall.then(|| client(&py, port, "all", &counts, &["--stall", "20"]));
         let res = fleet.wait_output(Duration::from_secs(120));
         assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
-    }
-    let mut reports = Vec::new();
-    for server in [server_stall, server_base] {
         let sv = server.wait_output(Duration::from_secs(30));
         let report = text(&sv);
         assert!(sv.status.success(), "serve failed:\n{report}");
         reports.push(report);
+        if let Some(c) = stalled {
+            let c = c.wait_output(Duration::from_secs(60));
+            assert!(
+                c.status.success(),
+                "foxglove_client.py failed:\n{}",
+                text(&c)
+            );
+        }
     }
-    let c = stalled.wait_output(Duration::from_secs(60));
-    assert!(
-        c.status.success(),
-        "foxglove_client.py failed:\n{}",
-        text(&c)
-    );
-
+    let report_stall = &reports[1];
     let v: Value = serde_json::from_str(
         std::fs::read_to_string(&counts)
             .expect("client counts")
@@ -270,18 +265,18 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     )
     .expect("counts JSON");
     let received = v["received"].as_u64().expect("received");
-    let published = reported(&reports[0], "published;");
+    let published = reported(report_stall, "published;");
     eprintln!(
         "stalled client: {received} messages of the {} published ({published} steps × \
          {CHANNELS_4} channels)",
         published * CHANNELS_4
     );
-    assert!(published > 800, "{}", reports[0]);
+    assert!(published > 800, "{}", report_stall);
     assert!(
         received < published * CHANNELS_4,
         "the client stopped reading, yet it got every message: it was never slow"
     );
-    assert_eq!(reported(&reports[0], "dropped"), 0, "{}", reports[0]);
+    assert_eq!(reported(report_stall, "dropped"), 0, "{}", report_stall);
 
     let (m_stall, m_base) = (misses(&out_stall, 4), misses(&out_base, 4));
     for (what, out) in [("stalled", &out_stall), ("baseline", &out_base)] {
@@ -294,8 +289,8 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
         "deadline misses in 10 s at 100 Hz (4 robots, 4004 commands): {m_stall} with the \
          stalled client, {m_base} without"
     );
-    // The two fleets run side by side on the same cores: what differs between them is load
-    // noise, a few misses at most; a server that held up the loop would miss every step.
+    // Same fleet, same machine, seconds apart: what differs between the runs is load noise, a
+    // few misses at most; a server that held up the loop would miss every step.
     assert!(
         m_stall <= m_base + 20,
         "{m_stall} misses with a stalled client against {m_base} without"
