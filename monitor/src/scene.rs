@@ -74,6 +74,18 @@ fn planar(x: f64, y: f64, theta: f64) -> Pose {
     }
 }
 
+/// An arrow about the size of an E-puck (7 cm across), times `scale`.
+fn arrow(pose: Pose, scale: f64, color: Color) -> ArrowPrimitive {
+    ArrowPrimitive {
+        pose: Some(pose),
+        shaft_length: 0.05 * scale,
+        shaft_diameter: 0.012 * scale,
+        head_length: 0.025 * scale,
+        head_diameter: 0.03 * scale,
+        color: Some(color),
+    }
+}
+
 fn entity(id: String, ts: Timestamp, frame_id: &str) -> SceneEntity {
     SceneEntity {
         timestamp: Some(ts),
@@ -109,24 +121,15 @@ impl Scene {
         let mut entities = Vec::with_capacity(3 * row.poses.len());
         for (i, (p, r)) in row.poses.iter().zip(&row.refs).enumerate() {
             let mut robot = entity(format!("robot_{}", i + 1), ts, frame_id);
-            robot.arrows.push(ArrowPrimitive {
-                pose: Some(planar(p.x, p.y, p.theta)),
-                shaft_length: 0.05,
-                shaft_diameter: 0.012,
-                head_length: 0.025,
-                head_diameter: 0.03,
-                color: Some(color(i, 1.0)),
-            });
+            robot
+                .arrows
+                .push(arrow(planar(p.x, p.y, p.theta), 1.0, color(i, 1.0)));
             entities.push(robot);
+            // The reference: a thinner, paler arrow, so the robot on top of it stays visible.
             let mut reference = entity(format!("reference_{}", i + 1), ts, frame_id);
-            reference.arrows.push(ArrowPrimitive {
-                pose: Some(planar(r.x, r.y, r.theta)),
-                shaft_length: 0.04,
-                shaft_diameter: 0.006,
-                head_length: 0.02,
-                head_diameter: 0.015,
-                color: Some(color(i, 0.4)),
-            });
+            reference
+                .arrows
+                .push(arrow(planar(r.x, r.y, r.theta), 0.6, color(i, 0.4)));
             entities.push(reference);
         }
         if row.k.is_multiple_of(self.path_every) {
