@@ -221,8 +221,9 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     let s_arg = s.to_str().expect("utf-8 path");
     let pid = std::process::id();
     // One after the other (two fleets starting at once on 2 loaded cores can lose a recorder's
-    // first frames): a fleet served to nobody, then the same fleet served to a client that stops
-    // reading. A small per-client queue, so the stalled client's share overflows quickly.
+    // first frames): a fleet served to a client that reads, then the same fleet served to a
+    // client that stops reading. A small per-client queue, so the stalled client's share
+    // overflows quickly.
     let (run_stall, run_base) = (format!("fgstall-{pid}"), format!("fgbase-{pid}"));
     let (out_stall, out_base) = (dir.join("stalled"), dir.join("baseline"));
     let small = ["--backlog", "64"];
@@ -240,22 +241,26 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
                 .arg(out),
         );
         let server = serve(&prefix, run, &s, port, &small);
-        // It stops reading for longer than the run; then reads what is left until the close.
-        let stalled = stall.then(|| client(&py, port, "all", &counts, &["--stall", "20"]));
+        // The same subscriptions both times, so the server does the same work: one client reads
+        // everything; the other stops reading for longer than the run, then reads what is left
+        // until the close.
+        let viewer = if stall {
+            client(&py, port, "all", &counts, &["--stall", "20"])
+        } else {
+            client(&py, port, "all", &dir.join("reader.jsonl"), &[])
+        };
         let res = fleet.wait_output(Duration::from_secs(120));
         assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
         let sv = server.wait_output(Duration::from_secs(30));
         let report = text(&sv);
         assert!(sv.status.success(), "serve failed:\n{report}");
         reports.push(report);
-        if let Some(c) = stalled {
-            let c = c.wait_output(Duration::from_secs(60));
-            assert!(
-                c.status.success(),
-                "foxglove_client.py failed:\n{}",
-                text(&c)
-            );
-        }
+        let c = viewer.wait_output(Duration::from_secs(60));
+        assert!(
+            c.status.success(),
+            "foxglove_client.py failed:\n{}",
+            text(&c)
+        );
     }
     let report_stall = &reports[1];
     let v: Value = serde_json::from_str(
@@ -279,7 +284,7 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     assert_eq!(reported(report_stall, "dropped"), 0, "{}", report_stall);
 
     let (m_stall, m_base) = (misses(&out_stall, 4), misses(&out_base, 4));
-    for (what, out) in [("stalled", &out_stall), ("baseline", &out_base)] {
+    for (what, out) in [("stalled", &out_stall), ("reading", &out_base)] {
         let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap_or_default();
         for line in summary.lines().filter(|l| l.starts_with("outage")) {
             eprintln!("{what}: {line}");
@@ -287,13 +292,13 @@ fn a_client_that_stops_reading_loses_messages_and_changes_no_deadline_miss() {
     }
     eprintln!(
         "deadline misses in 10 s at 100 Hz (4 robots, 4004 commands): {m_stall} with the \
-         stalled client, {m_base} without"
+         stalled client, {m_base} with a reading one"
     );
     // Same fleet, same machine, seconds apart: what differs between the runs is load noise, a
     // few misses at most; a server that held up the loop would miss every step.
     assert!(
         m_stall <= m_base + 20,
-        "{m_stall} misses with a stalled client against {m_base} without"
+        "{m_stall} misses with a stalled client against {m_base} with a reading one"
     );
     assert_clean(&prefix, &run_stall);
     assert_clean(&prefix, &run_base);
