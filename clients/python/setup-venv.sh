@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Creates target/py-venv with the official iceoryx2 Python bindings (same version as the Rust
-# crate), the mcap reader and this client in editable mode. CI calls it; the Python tests in
+# crate), the mcap reader, this client in editable mode, and for the ROS 2 tests
+# (tests/tests/ros2.rs) eclipse-zenoh (the Rust zenoh crate's version: same wire protocol)
+# and rosbags (ROS 2 message definitions, CDR and type hashes). CI calls it; the Python tests in
 # tests/tests/python_client.rs call it too. Idempotent: a venv that already has everything is
 # left alone. Fails loudly (exit != 0, message on stderr) on any error; exit 75 (EX_TEMPFAIL)
 # means pip could not reach the package index, the one case the Rust tests skip for (unless
@@ -10,14 +12,19 @@ root="$(cd "$(dirname "$0")/../.." && pwd)"
 venv="${FORMATION_PY_VENV:-$root/target/py-venv}"
 py="$venv/bin/python"
 want_iox=0.10.0 want_mcap=1.6.0
+# ROS 2 stand-ins (tests/tests/ros2.rs)
+want_zenoh=1.10.2
+want_rosbags=0.11.9
 
 ready() {
   # From /, so that the check cannot import formation_client from the current directory.
-  [[ -x $py ]] && (cd / && "$py" - "$want_iox" "$want_mcap") <<'PY' 2>/dev/null
+  [[ -x $py ]] && (cd / && "$py" - "$want_iox" "$want_mcap" "$want_zenoh" "$want_rosbags") <<'PY' 2>/dev/null
 import sys
 from importlib.metadata import version
 import formation_client  # noqa: F401
 assert version("iceoryx2") == sys.argv[1] and version("mcap") == sys.argv[2]
+assert version("eclipse-zenoh") == sys.argv[3]
+assert version("rosbags") == sys.argv[4]
 PY
 }
 
@@ -25,17 +32,20 @@ if ready; then
   echo "setup-venv: $venv is ready"
   exit 0
 fi
-echo "setup-venv: creating $venv (iceoryx2==$want_iox, mcap==$want_mcap)" >&2
+echo "setup-venv: creating $venv (iceoryx2==$want_iox, mcap==$want_mcap, eclipse-zenoh==$want_zenoh, rosbags==$want_rosbags)" >&2
 python3 -m venv "$venv" || { echo "setup-venv: FAILED: python3 -m venv $venv" >&2; exit 1; }
 log="$venv/pip-install.log"
 if ! "$py" -m pip install --disable-pip-version-check \
-    "iceoryx2==$want_iox" "mcap==$want_mcap" -e "$root/clients/python" >"$log" 2>&1; then
+    "iceoryx2==$want_iox" "mcap==$want_mcap" \
+    "eclipse-zenoh==$want_zenoh" \
+    "rosbags==$want_rosbags" \
+    -e "$root/clients/python" >"$log" 2>&1; then
   cat "$log" >&2
   if grep -qE 'NewConnectionError|ConnectTimeout|Name or service not known|Temporary failure in name resolution|Network is unreachable|ProxyError|ConnectionResetError' "$log"; then
     echo "setup-venv: FAILED: pip cannot reach the package index (see above)" >&2
     exit 75
   fi
-  echo "setup-venv: FAILED: pip could not install iceoryx2==$want_iox mcap==$want_mcap" >&2
+  echo "setup-venv: FAILED: pip could not install iceoryx2==$want_iox mcap==$want_mcap eclipse-zenoh==$want_zenoh rosbags==$want_rosbags" >&2
   exit 1
 fi
 ready || { echo "setup-venv: FAILED: the venv does not import formation_client" >&2; exit 1; }

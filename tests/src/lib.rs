@@ -403,3 +403,32 @@ impl Record {
         (first, last)
     }
 }
+
+/// Exit code of setup-venv.sh when pip cannot reach the index.
+const EX_TEMPFAIL: i32 = 75;
+
+/// The Python venv of clients/python/setup-venv.sh (iceoryx2, mcap, eclipse-zenoh, rosbags),
+/// set up once per test process; `None`: skip, because pip cannot reach the package index and
+/// FORMATION_REQUIRE_PYTHON is not 1 (the reason is printed). Any other failure panics.
+pub fn python_venv() -> Option<PathBuf> {
+    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
+    PY.get_or_init(|| {
+        let script = repo_root().join("clients/python/setup-venv.sh");
+        let out = Command::new(&script)
+            .output()
+            .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
+        let required = std::env::var("FORMATION_REQUIRE_PYTHON").is_ok_and(|v| v == "1");
+        match out.status.code() {
+            Some(0) => Some(repo_root().join("target/py-venv/bin/python")),
+            Some(EX_TEMPFAIL) if !required => {
+                eprintln!(
+                    "SKIP: pip cannot reach the package index, no Python venv:\n{}",
+                    text(&out)
+                );
+                None
+            }
+            _ => panic!("setup-venv.sh failed:\n{}", text(&out)),
+        }
+    })
+    .clone()
+}

@@ -7,37 +7,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::Duration;
 
 use formation_tests::*;
-
-/// Exit code of setup-venv.sh when pip cannot reach the index.
-const EX_TEMPFAIL: i32 = 75;
-
-/// The venv's python, set up once per test process; `None`: skip (the reason is printed).
-fn python() -> Option<PathBuf> {
-    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
-    PY.get_or_init(|| {
-        let script = repo_root().join("clients/python/setup-venv.sh");
-        let out = Command::new(&script)
-            .output()
-            .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
-        let required = std::env::var("FORMATION_REQUIRE_PYTHON").is_ok_and(|v| v == "1");
-        match out.status.code() {
-            Some(0) => Some(repo_root().join("target/py-venv/bin/python")),
-            Some(EX_TEMPFAIL) if !required => {
-                eprintln!(
-                    "SKIP: pip cannot reach the package index, no Python venv:\n{}",
-                    text(&out)
-                );
-                None
-            }
-            _ => panic!("setup-venv.sh failed:\n{}", text(&out)),
-        }
-    })
-    .clone()
-}
 
 fn helper(name: &str) -> PathBuf {
     repo_root().join("clients/python/tests").join(name)
@@ -118,7 +90,7 @@ fn mcap_channels(py: &Path, mcap: &Path) -> (Vec<McapChannel>, String) {
 #[test]
 fn python_client_receives_the_recorded_poses_its_disturbance_is_applied_and_mcap_reads_back() {
     watchdog(Duration::from_secs(240));
-    let Some(py) = python() else { return };
+    let Some(py) = python_venv() else { return };
     let prefix = unique_prefix("pyclient");
     let dir = temp_dir("pyclient");
     let s = scenario("ellipse-10s.toml");
@@ -203,7 +175,7 @@ fn python_client_receives_the_recorded_poses_its_disturbance_is_applied_and_mcap
 #[test]
 fn a_replayed_recording_reaches_python_record_and_watch_as_a_live_fleet_does() {
     watchdog(Duration::from_secs(240));
-    let Some(py) = python() else { return };
+    let Some(py) = python_venv() else { return };
     let prefix = unique_prefix("replay");
     let dir = temp_dir("replay");
     let s = scenario("ellipse-10s.toml");
