@@ -207,9 +207,15 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
     let steps = loaded.scenario.steps() as usize + 1;
     assert_eq!(rec.raw.len(), steps, "one row per step");
     let last = rec.raw.len() - 1;
-    let tracking: Vec<f64> = (1..=4)
-        .map(|i| rec.col(&format!("e_x_{i}"))[last].hypot(rec.col(&format!("e_y_{i}"))[last]))
-        .collect();
+    let tracking_at = |k: usize| -> Vec<f64> {
+        (1..=4)
+            .map(|i| rec.col(&format!("e_x_{i}"))[k].hypot(rec.col(&format!("e_y_{i}"))[k]))
+            .collect()
+    };
+    let (start, tracking) = (tracking_at(0), tracking_at(last));
+    for (i, e) in start.iter().enumerate() {
+        assert!(*e > 0.05, "robot {} starts only {:.1} mm off: nothing to converge from", i + 1, e * 1e3);
+    }
     let mut formation_err: f64 = 0.0;
     for i in 1..=4 {
         for j in i + 1..=4 {
@@ -217,22 +223,25 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
         }
     }
     let misses: f64 = (1..=4).map(|i| rec.col(&format!("missed_{i}")).iter().sum::<f64>()).sum();
+    let um = |v: &[f64]| v.iter().map(|e| (e * 1e6).round()).collect::<Vec<_>>();
     eprintln!(
-        "final tracking error per robot [mm]: {:?}; final max|delta_ij| {:.2} mm; deadline misses {misses}",
-        tracking.iter().map(|e| (e * 1e4).round() / 10.0).collect::<Vec<_>>(),
-        formation_err * 1e3
+        "tracking error per robot [µm]: start {:?}, end {:?}; final max|delta_ij| {:.1} µm; deadline misses {misses}",
+        um(&start),
+        um(&tracking),
+        formation_err * 1e6
     );
-    // Tolerance: no scheduled disturbance is applied (software cannot move a real robot); the
-    // law converges from the 9 cm start offset within ~15 s (the paper's 15 cm push settles in
-    // 11 s in process), so what is left at t = 60 s is the lag of
-    // the loop: a robot runs on a pose up to one odometry period (10 ms) plus transit old and
-    // applies a command one control period late, an error of about v_r·τ. v_r ≤ 0.063 m/s on
-    // this ellipse; 10 mm allows τ = 150 ms, fifteen periods of scheduling delay on a loaded
-    // 2-core machine, and is still a tenth of the ellipse's 0.3 m semi-axis.
+    // Tolerance. No scheduled disturbance is applied (software cannot move a real robot); the
+    // law converges from the ~9 cm start offset within ~15 s (the paper's 15 cm push settles
+    // in 11 s in process), so what is left at t = 60 s comes from timing: the agents see a pose
+    // up to one odometry period (10 ms) plus transit old, and a command reaches the robot a few
+    // ms after its tick and is held on the robot's own clock, not for exactly h. With the
+    // feedforward of (24) such an offset τ shows as at most about v_r·τ in the recorded error;
+    // v_r ≤ 0.063 m/s on this ellipse, and 2 mm allows τ = 30 ms (three periods of scheduling
+    // delay on the loaded 2-core machine) while a robot that had not converged is 50-90 mm off.
     for (i, e) in tracking.iter().enumerate() {
-        assert!(*e < 0.010, "robot {} ends {:.1} mm off its reference", i + 1, e * 1e3);
+        assert!(*e < 0.002, "robot {} ends {:.2} mm off its reference", i + 1, e * 1e3);
     }
-    assert!(formation_err < 0.010, "formation error {:.1} mm at the end", formation_err * 1e3);
+    assert!(formation_err < 0.002, "formation error {:.2} mm at the end", formation_err * 1e3);
 
     // Every cmd_vel decoded by rosbags and re-encoded to the same bytes, with the attachment.
     let report = json(&stats);

@@ -191,6 +191,15 @@ def main() -> None:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    seen = []
+
+    def query_graph():
+        """The other side's tokens, as `ros2 topic list` would find them, while it runs."""
+        seen.extend(str(r.ok.key_expr)
+                    for r in session.liveliness().get(f"@ros2_lv/{args.domain}/**")
+                    if r.ok is not None)
+
+    querier = None
     period = 1.0 / args.rate
     last = time.monotonic()
     nxt = last
@@ -216,12 +225,14 @@ def main() -> None:
         seq += 1
         pub.put(bytes(TS.serialize_cdr(msg, pose_type)), attachment=attachment(seq, gid))
         robot.stats["odom_published"] += 1
+        if querier is None and first is not None and now - first > 1.0:
+            querier = threading.Thread(target=query_graph)
+            querier.start()
         if first is not None and (now - first > args.until or now - cmd_at > args.idle):
             break
 
-    # The other side's tokens, as `ros2 topic list` would find them.
-    seen = [str(r.ok.key_expr) for r in session.liveliness().get(f"@ros2_lv/{args.domain}/**")
-            if r.ok is not None]
+    if querier is not None:
+        querier.join()
     with robot.lock:
         out = dict(robot.stats)
         out["transit_ns"] = percentiles(robot.transit_ns)
