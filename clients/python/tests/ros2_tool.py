@@ -5,7 +5,7 @@
 Subscribes to nav_msgs/msg/Odometry on /<ns_i>/odom of every robot (each message must
 deserialize with rosbags, serialize back to the same bytes and carry the 33-byte attachment)
 and publishes a constant geometry_msgs/msg/Twist on /<ns>/cmd_vel of the --control robot at
---rate Hz until it has seen --until-odom messages of every robot or --timeout passes. Writes
+--rate Hz until it has seen --until-odom messages of every robot, --idle seconds without odometry, or --timeout. Writes
 what it saw to --out (JSON).
 """
 
@@ -31,6 +31,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--until-odom", type=int, required=True)
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--idle", type=float, default=2.0, help="end this long after the last odom")
+    ap.add_argument("--ready", help="file to create once subscribed")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
@@ -45,6 +47,7 @@ def main() -> None:
     lock = threading.Lock()
     seen = {}
     keep = []
+    last_odom = [None]
 
     def watcher(ns):
         st = seen[ns] = {"odom": 0, "decode_errors": 0, "reserialize_mismatches": 0,
@@ -64,6 +67,7 @@ def main() -> None:
                 if att is None or len(att) != 33 or att[16] != 16:
                     st["bad_attachments"] += 1
                 st["odom"] += 1
+                last_odom[0] = time.monotonic()
                 p, t = msg.pose.pose, msg.twist.twist
                 st["last"] = [p.position.x, p.position.y, t.linear.x, t.angular.z]
                 st["frame_id"] = [msg.header.frame_id, msg.child_frame_id]
@@ -83,20 +87,28 @@ def main() -> None:
     V = T["geometry_msgs/msg/Vector3"]
     twist = T[TWIST](linear=V(x=args.v, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=args.w))
     payload = bytes(TS.serialize_cdr(twist, TWIST))
+    if args.ready:
+        open(args.ready, "w", encoding="utf-8").close()
     end = time.monotonic() + args.timeout
     seq = 0
+    tokens_seen = None
     while time.monotonic() < end:
         seq += 1
         pub.put(payload, attachment=attachment(seq, gid))
+        if tokens_seen is None and last_odom[0] is not None:
+            # The fleet's tokens, as `ros2 topic list` would find them, while it runs.
+            tokens_seen = [str(r.ok.key_expr)
+                           for r in session.liveliness().get(f"@ros2_lv/{args.domain}/**")
+                           if r.ok is not None]
         with lock:
             if all(seen[ns]["odom"] >= args.until_odom for ns in names):
+                break
+            if last_odom[0] is not None and time.monotonic() - last_odom[0] > args.idle:
                 break
         time.sleep(1.0 / args.rate)
     with lock:
         out = {"robots": seen, "cmd_vel_sent": seq}
-    out["tokens_seen"] = [str(r.ok.key_expr)
-                          for r in session.liveliness().get(f"@ros2_lv/{args.domain}/**")
-                          if r.ok is not None]
+    out["tokens_seen"] = tokens_seen or []
     with open(args.out, "w", encoding="utf-8") as f:
         json.dump(out, f, indent=1)
     del keep, pub
