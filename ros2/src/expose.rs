@@ -94,7 +94,10 @@ pub fn run(loaded: Loaded, opts: ExposeOptions) -> anyhow::Result<()> {
         let node = graph.node(ns, "formation_sim")?;
         let publisher = graph.publisher(&node, &opts.odom_topic, rmw::ODOMETRY)?;
         tracing::info!("robot {}: odometry on {}", i + 1, publisher.fqn);
-        odom.push((node.info.namespace.trim_start_matches('/').to_owned(), publisher));
+        odom.push((
+            node.info.namespace.trim_start_matches('/').to_owned(),
+            publisher,
+        ));
         if opts.control.contains(&i) {
             let cell = Arc::new(Mutex::new(Latest::default()));
             let sink = Arc::clone(&cell);
@@ -242,8 +245,13 @@ fn serve_robot(
     start_timeout: Duration,
 ) -> anyhow::Result<ControlReport> {
     let id = u32::try_from(i).context("robot id")?;
-    let mut ports = AgentPorts::create(spec, id)
-        .with_context(|| format!("robot {} joining fleet '{}' as its controller", i + 1, spec.run))?;
+    let mut ports = AgentPorts::create(spec, id).with_context(|| {
+        format!(
+            "robot {} joining fleet '{}' as its controller",
+            i + 1,
+            spec.run
+        )
+    })?;
     ports.set_last_step(last_step);
     let mut report = ControlReport {
         robot: i + 1,

@@ -21,7 +21,9 @@ fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
     Duration::try_from_secs_f64(s)
         .ok()
         .filter(|d| !d.is_zero())
-        .ok_or_else(|| AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds")))
+        .ok_or_else(|| {
+            AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds"))
+        })
 }
 
 fn domain(flag: Option<u32>) -> Result<u32, AppError> {
@@ -30,7 +32,9 @@ fn domain(flag: Option<u32>) -> Result<u32, AppError> {
     }
     match std::env::var("ROS_DOMAIN_ID") {
         Ok(v) if !v.trim().is_empty() => v.trim().parse().map_err(|_| {
-            AppError::BadInput(format!("ROS_DOMAIN_ID={v:?}: expected a non-negative integer"))
+            AppError::BadInput(format!(
+                "ROS_DOMAIN_ID={v:?}: expected a non-negative integer"
+            ))
         }),
         _ => Ok(0),
     }
@@ -86,7 +90,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     return Err(AppError::BadInput(format!("--rate-hz {r}: must be > 0")).into())
                 }
             };
-            let spec = app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
+            let spec =
+                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
             let opts = formation_ros2::robots::RobotsOptions {
                 namespaces: namespaces(&a.common, loaded.model.n())?,
                 spec,
@@ -126,7 +131,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 control.push(id - 1);
             }
-            let spec = app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
+            let spec =
+                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
             let opts = formation_ros2::expose::ExposeOptions {
                 namespaces: namespaces(&a.common, n)?,
                 spec,

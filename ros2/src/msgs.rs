@@ -65,8 +65,16 @@ impl Twist {
     /// The twist of a unicycle command (v, ω).
     pub fn unicycle(v: f64, w: f64) -> Self {
         Self {
-            linear: Vector3 { x: v, y: 0.0, z: 0.0 },
-            angular: Vector3 { x: 0.0, y: 0.0, z: w },
+            linear: Vector3 {
+                x: v,
+                y: 0.0,
+                z: 0.0,
+            },
+            angular: Vector3 {
+                x: 0.0,
+                y: 0.0,
+                z: w,
+            },
         }
     }
 }
@@ -163,7 +171,16 @@ pub struct Odometry {
 
 impl Odometry {
     /// A planar odometry message: pose (x, y, θ) and the unicycle's (v, ω), no covariance.
-    pub fn planar(stamp: Time, frame: &str, child: &str, x: f64, y: f64, theta: f64, v: f64, w: f64) -> Self {
+    pub fn planar(
+        stamp: Time,
+        frame: &str,
+        child: &str,
+        x: f64,
+        y: f64,
+        theta: f64,
+        v: f64,
+        w: f64,
+    ) -> Self {
         Self {
             header: Header {
                 stamp,
@@ -226,7 +243,9 @@ pub fn encode<T: Serialize>(msg: &T) -> Result<Vec<u8>, cdr_encoding::Error> {
 /// Decodes a payload with either byte order's encapsulation header (a big-endian robot is
 /// legal CDR).
 pub fn decode<T: for<'de> Deserialize<'de>>(payload: &[u8]) -> Result<T, CdrError> {
-    let header = payload.get(..4).ok_or(CdrError::Header { len: payload.len() })?;
+    let header = payload
+        .get(..4)
+        .ok_or(CdrError::Header { len: payload.len() })?;
     let body = &payload[4..];
     let (msg, _) = match header[..2] {
         [0x00, 0x01] => cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(body)?,
@@ -272,7 +291,16 @@ mod tests {
 
     #[test]
     fn odometry_round_trips_and_aligns_doubles_after_the_strings() {
-        let o = Odometry::planar(Time { sec: 5, nanosec: 7 }, "odom", "base_link", 1.0, 2.0, 0.5, 0.1, 0.2);
+        let o = Odometry::planar(
+            Time { sec: 5, nanosec: 7 },
+            "odom",
+            "base_link",
+            1.0,
+            2.0,
+            0.5,
+            0.1,
+            0.2,
+        );
         let b = encode(&o).expect("encodes");
         assert_eq!(decode::<Odometry>(&b).expect("decodes"), o);
         // stamp 8, "odom" 4+5, pad to 4, "base_link" 4+10, pad to 8, pose 56, 288, twist 48, 288.

@@ -3,8 +3,8 @@
 
 use crate::msgs;
 use crate::rmw::{
-    self, check_name, fully_qualified, qos_keep_last, topic_key, Attachment, EntityKind,
-    NodeInfo, RosType,
+    self, check_name, fully_qualified, qos_keep_last, topic_key, Attachment, EntityKind, NodeInfo,
+    RosType,
 };
 use anyhow::Context;
 use serde::Serialize;

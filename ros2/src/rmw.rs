@@ -60,7 +60,9 @@ pub const STRING: RosType = RosType {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum NameError {
     /// Not a valid ROS 2 topic or namespace name.
-    #[error("{what} {name:?}: use [A-Za-z0-9_] tokens separated by '/', not starting with a digit")]
+    #[error(
+        "{what} {name:?}: use [A-Za-z0-9_] tokens separated by '/', not starting with a digit"
+    )]
     Invalid {
         /// What the name is (namespace, topic).
         what: &'static str,

@@ -142,7 +142,11 @@ struct Robot {
 }
 
 /// Waits until every robot has reported a pose, or `timeout`; names the silent ones.
-fn wait_first_poses(robots: &[Robot], ports: &PlantPorts, timeout: Duration) -> anyhow::Result<bool> {
+fn wait_first_poses(
+    robots: &[Robot],
+    ports: &PlantPorts,
+    timeout: Duration,
+) -> anyhow::Result<bool> {
     let end = Instant::now() + timeout;
     loop {
         let silent: Vec<&str> = robots
@@ -214,9 +218,10 @@ pub fn run(loaded: Loaded, opts: RobotsOptions) -> anyhow::Result<()> {
         }));
         let sink = Arc::clone(&tracked);
         let source = opts.pose;
-        let pose_sub = graph.subscribe(&node, &opts.pose_topic, source.ros_type(), move |p, a| {
-            on_pose(&sink, source, p, a);
-        })?;
+        let pose_sub =
+            graph.subscribe(&node, &opts.pose_topic, source.ros_type(), move |p, a| {
+                on_pose(&sink, source, p, a);
+            })?;
         let cmd = graph.publisher(&node, &opts.cmd_topic, rmw::TWIST)?;
         tracing::info!(
             "robot {}: commands on {}, poses from {} ({})",
@@ -352,7 +357,11 @@ fn serve(
     let t0 = Instant::now();
     for k in 0..=steps {
         perturbs.clear();
-        if ports.recv_perturbs(&mut perturbs).context("receiving perturb requests")? > 0 {
+        if ports
+            .recv_perturbs(&mut perturbs)
+            .context("receiving perturb requests")?
+            > 0
+        {
             tracing::warn!(
                 "step {k}: refused {} perturb request(s): software cannot move a real robot",
                 perturbs.len()
@@ -377,7 +386,8 @@ fn serve(
                 y: p.y,
                 theta: p.theta,
             };
-            r.pose_age.record_ns(i64::try_from(age.as_nanos()).unwrap_or(i64::MAX));
+            r.pose_age
+                .record_ns(i64::try_from(age.as_nanos()).unwrap_or(i64::MAX));
             let lost = age > opts.pose_timeout;
             if lost != r.lost {
                 if lost {
@@ -448,7 +458,8 @@ fn serve(
                 .put(&Twist::unicycle(applied.v, applied.w))
                 .with_context(|| format!("commanding robot {}", i + 1))?;
             if let Some(c) = set.commands[i] {
-                r.cmd_out.record_ns(monotonic_ns() as i64 - c.t_publish_ns as i64);
+                r.cmd_out
+                    .record_ns(monotonic_ns() as i64 - c.t_publish_ns as i64);
             }
             let p = plant.poses[i];
             *entry = StepRobotEntry {

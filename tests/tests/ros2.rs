@@ -28,8 +28,8 @@ fn free_port() -> u16 {
 }
 
 fn json(path: &Path) -> Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("parsing {}: {e}", path.display()))
 }
 
@@ -101,8 +101,15 @@ fn messages_are_byte_identical_to_rosbags_cdr_both_ways() {
     assert_eq!(lines.len(), 3);
 
     let twist = Twist::unicycle(0.25, -1.5);
-    assert_eq!(msgs::decode::<Twist>(&lines[0]).expect("Twist decodes"), twist);
-    assert_eq!(msgs::encode(&twist).expect("encodes"), lines[0], "Twist bytes");
+    assert_eq!(
+        msgs::decode::<Twist>(&lines[0]).expect("Twist decodes"),
+        twist
+    );
+    assert_eq!(
+        msgs::encode(&twist).expect("encodes"),
+        lines[0],
+        "Twist bytes"
+    );
 
     let odom: Odometry = msgs::decode(&lines[1]).expect("Odometry decodes");
     assert_eq!(odom.header.stamp, Time { sec: 5, nanosec: 7 });
@@ -113,17 +120,37 @@ fn messages_are_byte_identical_to_rosbags_cdr_both_ways() {
     assert_eq!(odom.pose.pose.position.x, 1.0);
     assert!((odom.pose.pose.orientation.yaw() - 2.4).abs() < 1e-12);
     assert_eq!(odom.twist.twist.angular.z, 0.2);
-    let mut ours = Odometry::planar(Time { sec: 5, nanosec: 7 }, "odom", "base_link", 1.0, 2.0, 0.0, 0.1, 0.2);
+    let mut ours = Odometry::planar(
+        Time { sec: 5, nanosec: 7 },
+        "odom",
+        "base_link",
+        1.0,
+        2.0,
+        0.0,
+        0.1,
+        0.2,
+    );
     ours.pose.pose.orientation = odom.pose.pose.orientation;
-    assert_eq!(msgs::encode(&ours).expect("encodes"), lines[1], "Odometry bytes");
+    assert_eq!(
+        msgs::encode(&ours).expect("encodes"),
+        lines[1],
+        "Odometry bytes"
+    );
 
     let p2 = Pose2D {
         x: -1.0,
         y: 0.5,
         theta: 3.0,
     };
-    assert_eq!(msgs::decode::<Pose2D>(&lines[2]).expect("Pose2D decodes"), p2);
-    assert_eq!(msgs::encode(&p2).expect("encodes"), lines[2], "Pose2D bytes");
+    assert_eq!(
+        msgs::decode::<Pose2D>(&lines[2]).expect("Pose2D decodes"),
+        p2
+    );
+    assert_eq!(
+        msgs::encode(&p2).expect("encodes"),
+        lines[2],
+        "Pose2D bytes"
+    );
 }
 
 /// Robot i's stand-in at its scenario start pose.
@@ -192,9 +219,16 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
 
     let plant_out = plant.wait_output(Duration::from_secs(200));
     let plant_log = text(&plant_out);
-    assert!(plant_out.status.success(), "formation-ros2 failed:\n{plant_log}");
+    assert!(
+        plant_out.status.success(),
+        "formation-ros2 failed:\n{plant_log}"
+    );
     let fleet_out = fleet.wait_output(Duration::from_secs(60));
-    assert!(fleet_out.status.success(), "launch.sh failed:\n{}", text(&fleet_out));
+    assert!(
+        fleet_out.status.success(),
+        "launch.sh failed:\n{}",
+        text(&fleet_out)
+    );
     for r in robots {
         let name = r.name.clone();
         let o = r.wait_output(Duration::from_secs(30));
@@ -214,7 +248,12 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
     };
     let (start, tracking) = (tracking_at(0), tracking_at(last));
     for (i, e) in start.iter().enumerate() {
-        assert!(*e > 0.05, "robot {} starts only {:.1} mm off: nothing to converge from", i + 1, e * 1e3);
+        assert!(
+            *e > 0.05,
+            "robot {} starts only {:.1} mm off: nothing to converge from",
+            i + 1,
+            e * 1e3
+        );
     }
     let mut formation_err: f64 = 0.0;
     for i in 1..=4 {
@@ -222,7 +261,9 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
             formation_err = formation_err.max(rec.col(&format!("delta_{i}_{j}"))[last].abs());
         }
     }
-    let misses: f64 = (1..=4).map(|i| rec.col(&format!("missed_{i}")).iter().sum::<f64>()).sum();
+    let misses: f64 = (1..=4)
+        .map(|i| rec.col(&format!("missed_{i}")).iter().sum::<f64>())
+        .sum();
     let um = |v: &[f64]| v.iter().map(|e| (e * 1e6).round()).collect::<Vec<_>>();
     eprintln!(
         "tracking error per robot [µm]: start {:?}, end {:?}; final max|delta_ij| {:.1} µm; deadline misses {misses}",
@@ -239,20 +280,41 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
     // v_r ≤ 0.063 m/s on this ellipse, and 2 mm allows τ = 30 ms (three periods of scheduling
     // delay on the loaded 2-core machine) while a robot that had not converged is 50-90 mm off.
     for (i, e) in tracking.iter().enumerate() {
-        assert!(*e < 0.002, "robot {} ends {:.2} mm off its reference", i + 1, e * 1e3);
+        assert!(
+            *e < 0.002,
+            "robot {} ends {:.2} mm off its reference",
+            i + 1,
+            e * 1e3
+        );
     }
-    assert!(formation_err < 0.002, "formation error {:.2} mm at the end", formation_err * 1e3);
+    assert!(
+        formation_err < 0.002,
+        "formation error {:.2} mm at the end",
+        formation_err * 1e3
+    );
 
     // Every cmd_vel decoded by rosbags and re-encoded to the same bytes, with the attachment.
     let report = json(&stats);
     for i in 1..=4 {
         let r = json(&dir.join(format!("robot{i}.json")));
-        let got = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("robot{i}.json: no {k}"));
+        let got = |k: &str| {
+            r[k].as_u64()
+                .unwrap_or_else(|| panic!("robot{i}.json: no {k}"))
+        };
         assert!(got("cmd_vel_received") >= steps as u64, "robot {i}: {r}");
-        for k in ["decode_errors", "reserialize_mismatches", "bad_attachments", "sequence_not_increasing"] {
+        for k in [
+            "decode_errors",
+            "reserialize_mismatches",
+            "bad_attachments",
+            "sequence_not_increasing",
+        ] {
             assert_eq!(got(k), 0, "robot {i}: {k}");
         }
-        assert_eq!(r["zero_last"], Value::Bool(true), "robot {i} was stopped at the end");
+        assert_eq!(
+            r["zero_last"],
+            Value::Bool(true),
+            "robot {i} was stopped at the end"
+        );
         // formation-ros2's tokens, as `ros2 topic list` / `ros2 node list` would read them.
         let tokens: Vec<&str> = r["tokens_seen"]
             .as_array()
@@ -271,13 +333,18 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
         );
         for want in [&node, &publisher, &subscription] {
             assert!(
-                tokens.iter().any(|t| t.starts_with("@ros2_lv/0/") && t.ends_with(want.as_str())),
+                tokens
+                    .iter()
+                    .any(|t| t.starts_with("@ros2_lv/0/") && t.ends_with(want.as_str())),
                 "robot {i}: no token ending {want} among {tokens:#?}"
             );
         }
         let robot = &report["robots"][i - 1];
         assert_eq!(robot["namespace"], Value::String(format!("/robot{i}")));
-        assert!(robot["poses_received"].as_u64().unwrap_or(0) > 1000, "{robot}");
+        assert!(
+            robot["poses_received"].as_u64().unwrap_or(0) > 1000,
+            "{robot}"
+        );
         assert_eq!(robot["malformed"].as_u64(), Some(0), "{robot}");
         assert_eq!(robot["untimed"].as_u64(), Some(0), "{robot}");
         eprintln!(
@@ -297,7 +364,11 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
     let prefix = unique_prefix("ros2_expose");
     let dir = temp_dir("ros2_expose");
     let s = scenario("ellipse-10s.toml");
-    let steps = formation::app::load(&s).expect("ellipse-10s loads").scenario.steps() + 1;
+    let steps = formation::app::load(&s)
+        .expect("ellipse-10s loads")
+        .scenario
+        .steps()
+        + 1;
     let run = format!("ros2-expose-{}", std::process::id());
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let out = dir.join("fleet");
@@ -307,7 +378,16 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
         "formation-ros2 expose",
         Command::new(bin("formation-ros2"))
             .args(["expose", "--scenario", s.to_str().expect("utf-8 path")])
-            .args(["--run", &run, "--prefix", &prefix, "--listen", &ep, "--control", "4"])
+            .args([
+                "--run",
+                &run,
+                "--prefix",
+                &prefix,
+                "--listen",
+                &ep,
+                "--control",
+                "4",
+            ])
             .arg("--stats-json")
             .arg(dir.join("expose.json"))
             .env("IOX2_LOG_LEVEL", "Error"),
@@ -316,8 +396,20 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
         "stand-in ROS 2 tool",
         Command::new(&py)
             .arg(helper("ros2_tool.py"))
-            .args(["--connect", &ep, "--namespaces", "robot1,robot2,robot3,robot4"])
-            .args(["--control", "robot4", "--v", &v4.to_string(), "--w", &w4.to_string()])
+            .args([
+                "--connect",
+                &ep,
+                "--namespaces",
+                "robot1,robot2,robot3,robot4",
+            ])
+            .args([
+                "--control",
+                "robot4",
+                "--v",
+                &v4.to_string(),
+                "--w",
+                &w4.to_string(),
+            ])
             .args(["--until-odom", &steps.to_string()])
             .arg("--ready")
             .arg(dir.join("tool.ready"))
@@ -327,7 +419,10 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
     // The fleet starts once the tool listens, so it sees every step's odometry.
     let t0 = std::time::Instant::now();
     while !dir.join("tool.ready").exists() {
-        assert!(t0.elapsed() < Duration::from_secs(30), "the tool never got ready");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the tool never got ready"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     let fleet = Proc::spawn(
@@ -346,26 +441,51 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
         .arg(&out),
     );
     let fleet_out = fleet.wait_output(Duration::from_secs(120));
-    assert!(fleet_out.status.success(), "launch.sh failed:\n{}", text(&fleet_out));
+    assert!(
+        fleet_out.status.success(),
+        "launch.sh failed:\n{}",
+        text(&fleet_out)
+    );
     let expose_out = expose.wait_output(Duration::from_secs(30));
-    assert!(expose_out.status.success(), "formation-ros2 expose failed:\n{}", text(&expose_out));
+    assert!(
+        expose_out.status.success(),
+        "formation-ros2 expose failed:\n{}",
+        text(&expose_out)
+    );
     let tool_out = tool.wait_output(Duration::from_secs(30));
-    assert!(tool_out.status.success(), "the tool failed:\n{}", text(&tool_out));
+    assert!(
+        tool_out.status.success(),
+        "the tool failed:\n{}",
+        text(&tool_out)
+    );
     eprintln!("{}", text(&expose_out));
 
     let seen = json(&dir.join("tool.json"));
     for i in 1..=4 {
         let r = &seen["robots"][format!("robot{i}")];
-        let got = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("robot{i}: no {k} in {r}"));
+        let got = |k: &str| {
+            r[k].as_u64()
+                .unwrap_or_else(|| panic!("robot{i}: no {k} in {r}"))
+        };
         // Not always every step: Zenoh declares the tool's subscriptions asynchronously, so
         // the first steps may go out before they reach formation-ros2, and KEEP_LAST
         // publishers drop rather than block when Zenoh's queue is full, as rmw_zenoh's do.
-        eprintln!("robot {i}: {} odometry messages of {steps} steps", got("odom"));
-        assert!(got("odom") * 100 >= steps * 95, "robot {i}: {} odometry messages of {steps} steps", got("odom"));
+        eprintln!(
+            "robot {i}: {} odometry messages of {steps} steps",
+            got("odom")
+        );
+        assert!(
+            got("odom") * 100 >= steps * 95,
+            "robot {i}: {} odometry messages of {steps} steps",
+            got("odom")
+        );
         for k in ["decode_errors", "reserialize_mismatches", "bad_attachments"] {
             assert_eq!(got(k), 0, "robot {i}: {k}");
         }
-        assert_eq!(r["frame_id"], serde_json::json!(["world", format!("robot{i}/base_link")]));
+        assert_eq!(
+            r["frame_id"],
+            serde_json::json!(["world", format!("robot{i}/base_link")])
+        );
     }
     // The tool's constant cmd_vel is what the plant applied to robot 4, step after step.
     let rec = record(&out);
@@ -374,9 +494,19 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
         .filter(|&k| missed[k] == 0.0 && v[k] == v4 && w[k] == w4)
         .count();
     let answered = missed.iter().filter(|&&m| m == 0.0).count();
-    eprintln!("robot 4: {answered} of {} steps answered from ROS 2, {driven} with the tool's twist", v.len());
-    assert_eq!(driven, answered, "every answered step applies the tool's Twist");
-    assert!(answered * 10 >= v.len() * 9, "robot 4 answered {answered} of {} steps", v.len());
+    eprintln!(
+        "robot 4: {answered} of {} steps answered from ROS 2, {driven} with the tool's twist",
+        v.len()
+    );
+    assert_eq!(
+        driven, answered,
+        "every answered step applies the tool's Twist"
+    );
+    assert!(
+        answered * 10 >= v.len() * 9,
+        "robot 4 answered {answered} of {} steps",
+        v.len()
+    );
     // The last odometry the tool saw of robot 4 carries the applied twist.
     let last = &seen["robots"]["robot4"]["last"];
     assert_eq!(last[2].as_f64(), Some(v4), "{last}");
