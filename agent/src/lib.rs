@@ -54,19 +54,10 @@ pub struct Cli {
     pub rt_priority: Option<i32>,
 }
 
-fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
-    Duration::try_from_secs_f64(s)
-        .ok()
-        .filter(|d| !d.is_zero())
-        .ok_or_else(|| {
-            AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds"))
-        })
-}
-
 /// Runs the agent until the scenario's last step, the plant's disappearance, or a signal.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    let plant_timeout = seconds("--plant-timeout", cli.plant_timeout)?;
-    let start_timeout = seconds("--start-timeout", cli.start_timeout)?;
+    let plant_timeout = app::positive_seconds("--plant-timeout", cli.plant_timeout)?;
+    let start_timeout = app::positive_seconds("--start-timeout", cli.start_timeout)?;
     let loaded = app::load(&cli.scenario)?;
     let n = loaded.model.n();
     if cli.id == 0 || cli.id > n {

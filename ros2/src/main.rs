@@ -4,7 +4,6 @@ use clap::Parser;
 use formation::app::{self, AppError};
 use formation_ros2::cli::{Cli, Common, Mode};
 use formation_ros2::node::check_endpoints;
-use std::time::Duration;
 
 fn main() {
     // Zenoh reports every session and link at `info`; this process says what matters itself.
@@ -15,15 +14,6 @@ fn main() {
         let code = e.downcast_ref::<AppError>().map_or(1, AppError::exit_code);
         std::process::exit(code);
     }
-}
-
-fn seconds(flag: &str, s: f64) -> Result<Duration, AppError> {
-    Duration::try_from_secs_f64(s)
-        .ok()
-        .filter(|d| !d.is_zero())
-        .ok_or_else(|| {
-            AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds"))
-        })
 }
 
 fn domain(flag: Option<u32>) -> Result<u32, AppError> {
@@ -71,8 +61,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.mode {
         Mode::Robots(a) => {
             check_common(&a.common)?;
-            let connect_timeout = seconds("--connect-timeout", a.connect_timeout)?;
-            let pose_timeout = seconds("--pose-timeout", a.pose_timeout)?;
+            let connect_timeout = app::positive_seconds("--connect-timeout", a.connect_timeout)?;
+            let pose_timeout = app::positive_seconds("--pose-timeout", a.pose_timeout)?;
             let pose_topic = a.pose_topic.clone().unwrap_or_else(|| {
                 match a.pose {
                     formation_ros2::robots::PoseSource::Odom => "odom",
@@ -84,8 +74,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .map_err(|e| AppError::BadInput(e.to_string()))?;
             let loaded = app::load(&a.common.scenario)?;
             let period = match a.rate_hz {
-                None => seconds("h of the scenario", loaded.model.h)?,
-                Some(r) if r.is_finite() && r > 0.0 => seconds("--rate-hz", 1.0 / r)?,
+                None => app::positive_seconds("h of the scenario", loaded.model.h)?,
+                Some(r) if r.is_finite() && r > 0.0 => app::positive_seconds("--rate-hz", 1.0 / r)?,
                 Some(r) => {
                     return Err(AppError::BadInput(format!("--rate-hz {r}: must be > 0")).into())
                 }
@@ -113,8 +103,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             check_common(&a.common)?;
             formation_ros2::rmw::check_name("--odom-topic", &a.odom_topic)
                 .map_err(|e| AppError::BadInput(e.to_string()))?;
-            let cmd_timeout = seconds("--cmd-timeout", a.cmd_timeout)?;
-            let start_timeout = seconds("--start-timeout", a.start_timeout)?;
+            let cmd_timeout = app::positive_seconds("--cmd-timeout", a.cmd_timeout)?;
+            let start_timeout = app::positive_seconds("--start-timeout", a.start_timeout)?;
             let loaded = app::load(&a.common.scenario)?;
             let n = loaded.model.n();
             let mut control = Vec::new();

@@ -13,6 +13,7 @@ use crate::report::{Hist, RobotReport, RunReport};
 use crate::rmw::{self, Attachment, RosType};
 use anyhow::{bail, Context};
 use formation::app::Loaded;
+use formation::hold::{Change, Hold};
 use formation::ipc::{FleetSpec, IpcError, PlantPorts};
 use formation::kinematics::{nearest_equivalent_angle, Command, Pose};
 use formation::msg::{
@@ -130,10 +131,7 @@ struct Robot {
     tracked: Arc<Mutex<Tracked>>,
     cmd: RosPublisher,
     _pose_sub: RosSubscription,
-    last: Command,
-    consecutive_misses: u32,
-    misses: u64,
-    stopped: bool,
+    hold: Hold,
     lost: bool,
     lost_steps: u64,
     pose_age: Hist,
@@ -235,10 +233,7 @@ pub fn run(loaded: Loaded, opts: RobotsOptions) -> anyhow::Result<()> {
             tracked,
             cmd,
             _pose_sub: pose_sub,
-            last: Command::default(),
-            consecutive_misses: 0,
-            misses: 0,
-            stopped: false,
+            hold: Hold::default(),
             lost: false,
             lost_steps: 0,
             pose_age: Hist::default(),
@@ -294,7 +289,7 @@ fn robot_report(r: &Robot) -> RobotReport {
         pose_age_us: r.pose_age.percentiles_us(),
         command_latency_us: r.cmd_latency.percentiles_us(),
         command_out_us: r.cmd_out.percentiles_us(),
-        misses: r.misses,
+        misses: r.hold.misses,
         lost_steps: r.lost_steps,
     }
 }
@@ -415,40 +410,29 @@ fn serve(
         let mut latest = t_pub;
         for (i, r) in robots.iter_mut().enumerate() {
             let entry = &mut telemetry[i];
-            let raw = match set.commands[i] {
-                Some(c) => {
-                    if r.stopped {
-                        tracing::info!("step {k}: robot {}'s controller is back", i + 1);
-                    }
-                    r.consecutive_misses = 0;
-                    r.stopped = false;
-                    r.last = Command::new(c.v, c.w);
+            match set.commands[i] {
+                Some(_) => {
                     latest = latest.max(set.t_receive_ns[i]);
                     entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
                     entry.missed = 0;
                     r.cmd_latency.record_ns(entry.cmd_latency_ns as i64);
-                    r.last
                 }
                 None => {
-                    r.misses += 1;
-                    r.consecutive_misses += 1;
                     entry.cmd_latency_ns = 0;
                     entry.missed = 1;
-                    if r.consecutive_misses > opts.stop_after_misses {
-                        if !r.stopped {
-                            tracing::warn!(
-                                "step {k}: robot {} stopped after {} consecutive deadline misses",
-                                i + 1,
-                                opts.stop_after_misses
-                            );
-                        }
-                        r.stopped = true;
-                        Command::default()
-                    } else {
-                        r.last
-                    }
                 }
-            };
+            }
+            let cmd = set.commands[i].map(|c| Command::new(c.v, c.w));
+            let (raw, change) = r.hold.step(cmd, opts.stop_after_misses);
+            match change {
+                Change::Back => tracing::info!("step {k}: robot {}'s controller is back", i + 1),
+                Change::Stopped => tracing::warn!(
+                    "step {k}: robot {} stopped after {} consecutive deadline misses",
+                    i + 1,
+                    opts.stop_after_misses
+                ),
+                Change::None => {}
+            }
             let (mut applied, hit) = plant.clamp_one(i, raw, &model.limits);
             if r.lost {
                 applied = Command::default();
@@ -472,7 +456,11 @@ fn serve(
                 w: applied.w,
                 flags: if hit.v { FLAG_CLAMPED_V } else { 0 }
                     | if hit.w { FLAG_CLAMPED_W } else { 0 }
-                    | if r.stopped || r.lost { FLAG_STOPPED } else { 0 },
+                    | if r.hold.stopped || r.lost {
+                        FLAG_STOPPED
+                    } else {
+                        0
+                    },
                 ..*entry
             };
         }
@@ -491,8 +479,8 @@ fn serve(
     let misses: Vec<String> = robots
         .iter()
         .enumerate()
-        .filter(|(_, r)| r.misses > 0)
-        .map(|(i, r)| format!("robot {}: {}", i + 1, r.misses))
+        .filter(|(_, r)| r.hold.misses > 0)
+        .map(|(i, r)| format!("robot {}: {}", i + 1, r.hold.misses))
         .collect();
     tracing::info!(
         "ran {} of {} steps in {:.2} s; deadline misses: {}",

@@ -52,6 +52,16 @@ pub fn init_logging_with_default(default_filter: &str) {
     crate::ipc::init_iceoryx2_logging();
 }
 
+/// `s` seconds as a duration, refused (naming `flag`) unless positive and finite.
+pub fn positive_seconds(flag: &str, s: f64) -> Result<std::time::Duration, AppError> {
+    std::time::Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| {
+            AppError::BadInput(format!("{flag} {s}: must be a positive number of seconds"))
+        })
+}
+
 /// The iceoryx2 prefix: the flag if given, else [`crate::ipc::prefix_from_env`].
 pub fn prefix(flag: Option<&str>) -> String {
     flag.filter(|p| !p.is_empty())

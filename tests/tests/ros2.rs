@@ -33,6 +33,16 @@ fn json(path: &Path) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("parsing {}: {e}", path.display()))
 }
 
+/// The liveliness tokens a stand-in found with `@ros2_lv/<domain>/**`.
+fn tokens_seen(report: &Value) -> Vec<&str> {
+    report["tokens_seen"]
+        .as_array()
+        .expect("tokens_seen")
+        .iter()
+        .filter_map(Value::as_str)
+        .collect()
+}
+
 fn assert_clean(prefix: &str, run: &str) {
     let procs = processes_mentioning(run);
     assert!(procs.is_empty(), "processes left behind: {procs:#?}");
@@ -316,12 +326,7 @@ fn the_fleets_agents_drive_four_stand_in_ros2_robots_through_the_paper_ellipse()
             "robot {i} was stopped at the end"
         );
         // formation-ros2's tokens, as `ros2 topic list` / `ros2 node list` would read them.
-        let tokens: Vec<&str> = r["tokens_seen"]
-            .as_array()
-            .expect("tokens_seen")
-            .iter()
-            .filter_map(Value::as_str)
-            .collect();
+        let tokens = tokens_seen(&r);
         let node = format!("/NN/%/%robot{i}/formation_plant");
         let publisher = format!(
             "/MP/%/%robot{i}/formation_plant/%robot{i}%cmd_vel/geometry_msgs::msg::dds_::Twist_/{}/::,10:,:,:,,",
@@ -510,12 +515,7 @@ fn ros2_tools_see_the_simulated_fleet_and_drive_one_of_its_robots() {
     // The last odometry the tool saw of robot 4 carries the applied twist.
     let last = &seen["robots"]["robot4"]["last"];
     assert_eq!(last[2].as_f64(), Some(v4), "{last}");
-    let tokens: Vec<&str> = seen["tokens_seen"]
-        .as_array()
-        .expect("tokens_seen")
-        .iter()
-        .filter_map(Value::as_str)
-        .collect();
+    let tokens = tokens_seen(&seen);
     let odom_pub = format!(
         "/MP/%/%robot2/formation_sim/%robot2%odom/nav_msgs::msg::dds_::Odometry_/{}/::,10:,:,:,,",
         rmw::ODOMETRY.hash

@@ -72,6 +72,17 @@ def step_exact(x, y, th, v, w, dt):
             y - v / w * (math.cos(th2) - math.cos(th)), th2)
 
 
+def open_session(connect):
+    """A peer session to the given endpoints: no multicast, listening on loopback only
+    (gossip makes peers connect to each other, never through another interface)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    return zenoh.open(conf)
+
+
 def percentiles(values):
     """count, p50, p99, max of a list."""
     if not values:
@@ -165,13 +176,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    # Loopback only: gossip makes peers connect to each other, never through another interface.
-    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    session = zenoh.open(conf)
+    session = open_session(args.connect)
     zid = str(session.info.zid())
     ns = "/" + args.namespace.strip("/")
     node = "robot_driver"

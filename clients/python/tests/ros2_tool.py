@@ -15,9 +15,7 @@ import os
 import threading
 import time
 
-import zenoh
-
-from ros2_robot import ODOM, TS, TWIST, T, attachment, token, topic_key
+from ros2_robot import ODOM, TS, TWIST, T, attachment, open_session, token, topic_key
 
 
 def main() -> None:
@@ -36,13 +34,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    # Loopback only: gossip makes peers connect to each other, never through another interface.
-    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    session = zenoh.open(conf)
+    session = open_session(args.connect)
     zid = str(session.info.zid())
     lock = threading.Lock()
     seen = {}
