@@ -10,6 +10,7 @@
 use crate::convert::{self, Counters, Gaps};
 use crate::error::{MonitorError, EXIT_FAILED};
 use crate::mcap_log::McapLog;
+use crate::topics::StepEncoder;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
 use formation::record::{plot, CsvWriter, StepRow, Summary};
@@ -43,6 +44,8 @@ pub struct RecordOptions {
     pub idle_timeout: Duration,
     /// iceoryx2 prefix.
     pub prefix: String,
+    /// Draw a live progress line on the terminal (see [`crate::progress`]).
+    pub progress: bool,
 }
 
 /// Why the recording ended.
@@ -163,6 +166,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
         lockstep: opts.lockstep,
         meta,
         run: run.clone(),
+        progress: crate::progress::Progress::new(opts.progress, steps),
     };
     let handle = std::thread::Builder::new()
         .name("record-writer".to_owned())
@@ -275,6 +279,7 @@ struct Writer {
     lockstep: bool,
     meta: BTreeMap<String, String>,
     run: String,
+    progress: crate::progress::Progress,
 }
 
 /// The open outputs, created with the first frame so that a recorder that never saw its fleet
@@ -308,8 +313,9 @@ impl Writer {
             .map_err(io_err(&csv_partial))?;
         let mcap_path = self.out.join("run.mcap");
         let file = File::create(&mcap_path).map_err(io_err(&mcap_path))?;
-        let mcap =
-            McapLog::new(BufWriter::new(file), self.meta.clone()).map_err(mcap_err(&mcap_path))?;
+        let encoder = StepEncoder::new(&self.model, self.steps);
+        let mcap = McapLog::new(BufWriter::new(file), self.meta.clone(), encoder)
+            .map_err(mcap_err(&mcap_path))?;
         Ok(Streams {
             csv,
             csv_partial,
@@ -318,7 +324,7 @@ impl Writer {
         })
     }
 
-    fn run(self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
+    fn run(mut self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
         let extra_names = if self.lockstep {
             Vec::new()
         } else {
@@ -364,6 +370,7 @@ impl Writer {
                 .write_step(&row, &frame)
                 .map_err(mcap_err(&s.mcap_path))?;
             counters.add(&frame, row.t);
+            self.progress.step(&row, frame.header.misses);
             latencies_us.push(frame.header.loop_latency_ns as f64 / 1e3);
             rows.push(row);
         }
@@ -371,7 +378,7 @@ impl Writer {
     }
 
     fn finish(
-        self,
+        mut self,
         streams: Option<Streams>,
         rows: Vec<StepRow>,
         mut counters: Counters,
@@ -379,6 +386,7 @@ impl Writer {
         mut latencies_us: Vec<f64>,
         ending: Ending,
     ) -> Result<RecordReport, MonitorError> {
+        self.progress.finish();
         let mut files = Vec::new();
         if let Some(s) = streams {
             let mut inner = s.csv.into_inner().map_err(io_err(&s.csv_partial))?;
