@@ -81,7 +81,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             };
             let spec =
-                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
+                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref())?;
             let opts = formation_ros2::robots::RobotsOptions {
                 namespaces: namespaces(&a.common, loaded.model.n())?,
                 spec,
@@ -122,7 +122,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 control.push(id - 1);
             }
             let spec =
-                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref());
+                app::fleet_spec(&loaded, a.common.run.as_deref(), a.common.prefix.as_deref())?;
             let opts = formation_ros2::expose::ExposeOptions {
                 namespaces: namespaces(&a.common, n)?,
                 spec,

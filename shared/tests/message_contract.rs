@@ -4,7 +4,7 @@
 use core::mem::{align_of, offset_of, size_of};
 use formation::ipc::{service_name, Channel, ServiceKind};
 use formation::msg::{
-    CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+    CommandMsg, PerturbMsg, PoseEntry, PosesHeader, ProgressMsg, StepRecordHeader, StepRobotEntry,
 };
 use iceoryx2::prelude::ZeroCopySend;
 use std::collections::BTreeMap;
@@ -117,6 +117,7 @@ fn the_page_states_every_wire_type_exactly() {
         layout!(PerturbMsg; scenario_hash, x, y, theta, t_publish_ns, agent_id, kind),
         layout!(StepRecordHeader; k, scenario_hash, t, t_publish_ns, loop_latency_ns, n, misses),
         layout!(StepRobotEntry; pose, v, w, cmd_latency_ns, missed, flags),
+        layout!(ProgressMsg; k_next, scenario_hash, t_publish_ns),
     ];
     let docs = parse_types(&page());
     let documented: Vec<&String> = docs.keys().collect();
@@ -180,10 +181,14 @@ fn the_page_lists_every_service_with_its_types() {
     assert_eq!(
         payload("formation/{run}/telemetry"),
         (
-            ps,
+            ps.clone(),
             "[formation::StepRobotEntryV1]".into(),
             "formation::StepRecordHeaderV1".into()
         )
+    );
+    assert_eq!(
+        payload("formation/{run}/progress"),
+        (ps, "formation::ProgressMsgV1".into(), "()".into())
     );
     for r in rows.iter().filter(|r| r[0].ends_with(".event")) {
         assert_eq!(r[1], "event", "{}", r[0]);
