@@ -12,7 +12,7 @@ use crate::error::{MonitorError, EXIT_FAILED};
 use crate::mcap_log::McapLog;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
-use formation::record::{plot, CsvWriter, StepRow, Summary};
+use formation::record::{plot, CsvWriter, SafetySpec, StepRow, Summary};
 use formation::sim::FleetModel;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -157,6 +157,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
     let (tx, rx) = crossbeam::channel::unbounded::<Msg>();
     let writer = Writer {
         model: loaded.model,
+        safety: scenario.safety.clone(),
         n,
         steps,
         out: opts.out.clone(),
@@ -253,6 +254,7 @@ fn receive(
 /// The writer thread's state before the first frame.
 struct Writer {
     model: FleetModel,
+    safety: SafetySpec,
     n: usize,
     steps: u64,
     out: PathBuf,
@@ -288,7 +290,7 @@ impl Writer {
     fn open(&self, extra_names: &[String]) -> Result<Streams, MonitorError> {
         let csv_partial = self.out.join("run.csv.partial");
         let file = File::create(&csv_partial).map_err(io_err(&csv_partial))?;
-        let csv = CsvWriter::new(BufWriter::new(file), self.n, extra_names)
+        let csv = CsvWriter::new(BufWriter::new(file), &self.safety, extra_names)
             .map_err(io_err(&csv_partial))?;
         let mcap_path = self.out.join("run.mcap");
         let file = File::create(&mcap_path).map_err(io_err(&mcap_path))?;
@@ -401,6 +403,7 @@ impl Writer {
                 counters.clamps_v.clone(),
                 counters.clamps_w.clone(),
             )
+            .with_safety(&rows, &self.safety)
             .to_string()
         };
         let mut notes = Vec::new();

@@ -322,7 +322,13 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
 
     let reference = fx.dir.0.join("in-process");
     std::fs::create_dir_all(&reference).expect("dir");
-    let want = write_csv(&reference, &fx.rows, &Extras::default()).expect("in-process csv");
+    let want = write_csv(
+        &reference,
+        &fx.rows,
+        &fx.scenario.safety,
+        &Extras::default(),
+    )
+    .expect("in-process csv");
     let got = std::fs::read(out.join("run.csv")).expect("recorded run.csv");
     assert_eq!(
         text(&got),

@@ -53,6 +53,7 @@ pub fn run(loaded: Loaded, out: PathBuf) -> anyhow::Result<()> {
     let (files, summary) = write_run(
         &out,
         &rows,
+        &scenario.safety,
         &Extras::default(),
         &disturbances,
         end.clamps_v,

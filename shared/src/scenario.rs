@@ -41,6 +41,11 @@
 //! agent = 2                # an agent id
 //! by = { dx = 0.0, dy = 0.15, dtheta = 0.0 }   # m, m, rad (dtheta defaults to 0) …
 //! # to = { x = 0.0, y = 0.0, theta = 0.0 }     # … or an absolute pose: exactly one of the two
+//!
+//! [safety]                 # optional: what the end-of-run safety report checks against
+//! radius = 0.037           # m, > 0, every robot's (default: the E-puck's 37 mm); an agent's
+//!                          # own `radius = …` in its [[agents]] block overrides it
+//! arena = { x = [-1.0, 1.0], y = [-0.75, 0.75] }   # m, min < max; default: no arena
 //! ```
 //!
 //! Errors name `file:line:column: field.path: reason`; array positions in field paths are
@@ -63,6 +68,7 @@ pub use file::{GainsSpec, KChiSpec};
 
 use crate::control::Gains;
 use crate::kinematics::{Limits, Pose, Reposition};
+use crate::record::safety::{Arena, SafetySpec, EPUCK_RADIUS};
 use crate::reference::{ReferenceSpec, Trajectory};
 use file::{FileSpec, PoseSpec};
 use locate::{line_col, FieldPath, SpanTree};
@@ -144,6 +150,8 @@ pub struct Scenario {
     pub agents: Vec<Agent>,
     /// The disturbances, sorted by step (file order within a step).
     pub disturbances: Vec<Disturbance>,
+    /// Robot radii and the arena, for the safety report.
+    pub safety: SafetySpec,
     origin: String,
     hash: u64,
 }
@@ -347,6 +355,46 @@ impl Cx<'_> {
         ))
     }
 
+    /// The `[safety]` table with the agents' own radii (index i: agent id i + 1).
+    fn safety(
+        &self,
+        spec: Option<file::SafetyFileSpec>,
+        own: &[Option<f64>],
+    ) -> Result<SafetySpec, ScenarioError> {
+        let p = FieldPath::root().key("safety");
+        let (radius, arena) = spec.map_or((None, None), |s| (s.radius, s.arena));
+        let radius = match radius {
+            Some(r) => self.positive(&p.key("radius"), r)?,
+            None => EPUCK_RADIUS,
+        };
+        let arena = match arena {
+            None => None,
+            Some(a) => {
+                let pa = p.key("arena");
+                for (axis, [lo, hi]) in [("x", a.x), ("y", a.y)] {
+                    self.finite(&pa.key(axis), lo)?;
+                    self.finite(&pa.key(axis), hi)?;
+                    if lo >= hi {
+                        return Err(self.invalid(
+                            &pa.key(axis),
+                            format!("must be [min, max] with min < max, got [{lo}, {hi}]"),
+                        ));
+                    }
+                }
+                Some(Arena {
+                    x_min: a.x[0],
+                    x_max: a.x[1],
+                    y_min: a.y[0],
+                    y_max: a.y[1],
+                })
+            }
+        };
+        Ok(SafetySpec {
+            radii: own.iter().map(|r| r.unwrap_or(radius)).collect(),
+            arena,
+        })
+    }
+
     /// Converts a build failure of the description at `path` into a located error.
     fn reference_error(&self, path: &FieldPath, f: compat::BuildFailure) -> ScenarioError {
         let mut at = path.clone();
@@ -435,6 +483,7 @@ impl Cx<'_> {
             return Err(self.invalid(&ag, "at least one [[agents]] entry is required"));
         }
         let mut slots: Vec<Option<(usize, Agent)>> = vec![None; n];
+        let mut radii: Vec<Option<f64>> = vec![None; n];
         for (i, a) in f.agents.into_iter().enumerate() {
             let p = ag.index(i);
             let id = usize::try_from(a.id).unwrap_or(usize::MAX);
@@ -480,6 +529,11 @@ impl Cx<'_> {
                 .initial
                 .map(|q| self.pose(&p.key("initial"), q))
                 .transpose()?;
+            let radius = a
+                .radius
+                .map(|r| self.positive(&p.key("radius"), r))
+                .transpose()?;
+            radii[id - 1] = radius;
             slots[id - 1] = Some((
                 i,
                 Agent {
@@ -544,6 +598,7 @@ impl Cx<'_> {
             });
         }
         disturbances.sort_by_key(|d| d.step);
+        let safety = self.safety(f.safety, &radii)?;
 
         let name = f.name.unwrap_or_else(|| {
             Path::new(self.origin)
@@ -561,6 +616,7 @@ impl Cx<'_> {
             leader,
             agents,
             disturbances,
+            safety,
             origin: self.origin.to_owned(),
             hash: fnv1a(self.text.as_bytes()),
         })

@@ -160,10 +160,22 @@ impl PlantState {
 /// `disturbances` must be sorted by step. Returns the final plant state (with clamp counts).
 pub fn run_in_process(
     model: &FleetModel,
-    mut plant: PlantState,
+    plant: PlantState,
     disturbances: &[Disturbance],
     steps: u64,
     mut sink: impl FnMut(StepRow),
+) -> PlantState {
+    run_in_process_raw(model, plant, disturbances, steps, |row, _| sink(row))
+}
+
+/// [`run_in_process`] that also hands `sink` the raw commands (24) of the step, before the
+/// clamp: what a study compares with ω_max.
+pub fn run_in_process_raw(
+    model: &FleetModel,
+    mut plant: PlantState,
+    disturbances: &[Disturbance],
+    steps: u64,
+    mut sink: impl FnMut(StepRow, &[Command]),
 ) -> PlantState {
     let mut next = 0;
     let mut refs = Vec::with_capacity(model.n());
@@ -178,13 +190,16 @@ pub fn run_in_process(
         model.references_into(k, &mut refs);
         let raw = model.commands(&plant.poses, &refs);
         let applied = plant.clamp(&raw, &model.limits);
-        sink(StepRow {
-            k,
-            t: model.t(k),
-            poses: plant.poses.clone(),
-            commands: applied.clone(),
-            refs: refs.clone(),
-        });
+        sink(
+            StepRow {
+                k,
+                t: model.t(k),
+                poses: plant.poses.clone(),
+                commands: applied.clone(),
+                refs: refs.clone(),
+            },
+            &raw,
+        );
         if k < steps {
             plant.integrate(&applied, model.h);
         }

@@ -12,7 +12,7 @@
 
 use std::fmt;
 
-use crate::control::KChi;
+use crate::control::{Gains, KChi};
 use crate::reference::Trajectory;
 use crate::scenario::Scenario;
 
@@ -260,6 +260,13 @@ impl Tally {
     }
 }
 
+/// The largest |ω| (24b) can command for any error state, rad/s: |ω_r| + k_θ +
+/// k·√(1+(n−1)l)·c_γ·|v_r|, where √(1+(n−1)l) bounds |γ_i|/α (Cauchy–Schwarz on (25), (26)).
+pub fn worst_case_steering(g: &Gains, n: usize, v_r: f64, w_r: f64) -> f64 {
+    let gamma_gain = g.k * (1.0 + (n.saturating_sub(1) as f64) * g.l).max(0.0).sqrt();
+    w_r.abs() + g.k_theta + gamma_gain * g.c_gamma * v_r.abs()
+}
+
 /// Checks Theorem 1's assumptions for `scenario` with its `trajectories` (index i is agent
 /// id i + 1, as returned by [`Scenario::trajectories`]).
 pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Report {
@@ -283,9 +290,6 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
     let mut t = Tally::new(Assumption::CouplingPositive, "l");
     t.record(0.0, g.l, 0.0, if g.l > 0.0 { 0.0 } else { 1.0 });
     t.finish(None, &mut findings);
-
-    // Upper bound of |γ_i|/α over all error states (Cauchy–Schwarz on (25), (26)).
-    let gamma_gain = g.k * (1.0 + (n.saturating_sub(1) as f64) * g.l).max(0.0).sqrt();
 
     let mut per_agent: Vec<Finding> = Vec::new();
     for (i, tr) in trajectories.iter().enumerate() {
@@ -325,7 +329,7 @@ pub fn check(scenario: &Scenario, trajectories: &[Box<dyn Trajectory>]) -> Repor
             let val = g.k_theta + g.c_gamma * v;
             let b = lim.w_max - w;
             d27.record(t, val, b, fails(val <= b + TOL, val - b));
-            let val = w + g.k_theta + gamma_gain * g.c_gamma * v.abs();
+            let val = worst_case_steering(g, n, v, w);
             worst.record(
                 t,
                 val,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use formation::kinematics::{Command, Pose};
 use formation::record::plot::{plot_errors, plot_paths, ERRORS_SIZE, PATHS_SIZE};
 use formation::record::{csv, read_csv, AppliedDisturbance, CsvWriter, RecordError, StepRow};
-use formation::record::{errors, Summary};
+use formation::record::{errors, SafetySpec, Summary};
 use formation::reference::RefSample;
 
 const H: f64 = 0.02;
@@ -138,18 +138,19 @@ fn run_csv_round_trips_and_matches_format_row() {
     let extras = vec!["deadline_miss".to_string(), "latency_us".to_string()];
     let path = out_dir("csv").join("run.csv");
     let file = fs::File::create(&path).expect("create run.csv");
-    let mut w = CsvWriter::new(BufWriter::new(file), 4, &extras).expect("header");
-    let mut expected = csv::header(4, &extras);
+    let four = SafetySpec::epucks(4);
+    let mut w = CsvWriter::new(BufWriter::new(file), &four, &extras).expect("header");
+    let mut expected = csv::header(&four, &extras);
     for r in &rows {
         let ex = [(r.k % 7 == 0) as u8 as f64, 100.0 + r.t];
         w.write_row(r, &ex).expect("write row");
-        expected.push_str(&csv::format_row(r, &ex));
+        expected.push_str(&csv::format_row(r, &four, &ex));
     }
     w.into_inner().expect("flush");
     assert_eq!(fs::read_to_string(&path).expect("read back"), expected);
 
     let (names, values) = read_csv(&path).expect("parse run.csv");
-    assert_eq!(names.len(), csv::column_count(4, 2));
+    assert_eq!(names.len(), csv::column_count(&four, 2));
     assert_eq!(values.len(), rows.len());
     let col = |name: &str| names.iter().position(|n| n == name).expect(name);
     let (d14, tx3) = (col("delta_1_4"), col("theta_r_3"));

@@ -2,7 +2,10 @@
 //!
 //! Columns, for agents i = 1..=n:
 //! `t`; per agent `x_i,y_i,theta_i,v_i,w_i,x_r_i,y_r_i,theta_r_i`; `delta_i_j` for i < j
-//! (i = 1..n, j = i+1..n); per agent `e_x_i,e_y_i,theta_e_i`; then the caller's extra columns.
+//! (i = 1..n, j = i+1..n); per agent `e_x_i,e_y_i,theta_e_i`; the safety columns (see
+//! [`super::safety`]): `d_min` (smallest centre distance of any pair, m) and `collisions`
+//! (pairs closer than the sum of their radii) when n ≥ 2, `outside` (robots whose disc is not
+//! inside the arena) when the scenario has an arena; then the caller's extra columns.
 //!
 //! Every float is written with `{:?}`, Rust's shortest representation that parses back to the
 //! same f64. That makes a line a pure function of the row's bits, so a multi-process run and
@@ -17,16 +20,35 @@ use std::io::{self, Write};
 use std::path::Path;
 
 use super::errors::{formation_error, pairs, tracking_error};
+use super::safety::{step_safety, SafetySpec};
 use super::{RecordError, StepRow};
 
-/// Number of columns for `n_agents` agents and `n_extra` extra columns.
-pub fn column_count(n_agents: usize, n_extra: usize) -> usize {
-    1 + 8 * n_agents + n_agents * n_agents.saturating_sub(1) / 2 + 3 * n_agents + n_extra
+/// The safety columns of a fleet, in file order.
+fn safety_names(spec: &SafetySpec) -> Vec<&'static str> {
+    let mut v = Vec::new();
+    if spec.n() >= 2 {
+        v.extend(["d_min", "collisions"]);
+    }
+    if spec.arena.is_some() {
+        v.push("outside");
+    }
+    v
 }
 
-/// The column names, in file order.
-pub fn column_names(n_agents: usize, extra_names: &[String]) -> Vec<String> {
-    let mut names = Vec::with_capacity(column_count(n_agents, extra_names.len()));
+/// Number of columns for the fleet of `spec` and `n_extra` extra columns.
+pub fn column_count(spec: &SafetySpec, n_extra: usize) -> usize {
+    let n_agents = spec.n();
+    1 + 8 * n_agents
+        + n_agents * n_agents.saturating_sub(1) / 2
+        + 3 * n_agents
+        + safety_names(spec).len()
+        + n_extra
+}
+
+/// The column names, in file order, for the fleet of `spec`.
+pub fn column_names(spec: &SafetySpec, extra_names: &[String]) -> Vec<String> {
+    let n_agents = spec.n();
+    let mut names = Vec::with_capacity(column_count(spec, extra_names.len()));
     names.push("t".to_string());
     for i in 1..=n_agents {
         for c in ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r"] {
@@ -41,24 +63,25 @@ pub fn column_names(n_agents: usize, extra_names: &[String]) -> Vec<String> {
             names.push(format!("{c}_{i}"));
         }
     }
+    names.extend(safety_names(spec).iter().map(|s| s.to_string()));
     names.extend(extra_names.iter().cloned());
     names
 }
 
 /// The header line, with its trailing `\n`.
-pub fn header(n_agents: usize, extra_names: &[String]) -> String {
-    let mut s = column_names(n_agents, extra_names).join(",");
+pub fn header(spec: &SafetySpec, extra_names: &[String]) -> String {
+    let mut s = column_names(spec, extra_names).join(",");
     s.push('\n');
     s
 }
 
-/// The values of one line, in column order.
+/// The values of one line, in column order; the safety columns are those of `spec`.
 ///
 /// # Panics
 /// If `row.commands` or `row.refs` has fewer entries than `row.poses`.
-pub fn row_values(row: &StepRow, extras: &[f64]) -> Vec<f64> {
+pub fn row_values(row: &StepRow, spec: &SafetySpec, extras: &[f64]) -> Vec<f64> {
     let n = row.poses.len();
-    let mut v = Vec::with_capacity(column_count(n, extras.len()));
+    let mut v = Vec::with_capacity(column_count(spec, extras.len()));
     v.push(row.t);
     for i in 0..n {
         let (p, c, r) = (&row.poses[i], &row.commands[i], &row.refs[i]);
@@ -70,6 +93,13 @@ pub fn row_values(row: &StepRow, extras: &[f64]) -> Vec<f64> {
     for i in 0..n {
         let e = tracking_error(&row.poses[i], &row.refs[i]);
         v.extend_from_slice(&[e.e_x, e.e_y, e.theta_e]);
+    }
+    let s = step_safety(&row.poses, spec);
+    if spec.n() >= 2 {
+        v.extend_from_slice(&[s.d_min, f64::from(s.collisions)]);
+    }
+    if spec.arena.is_some() {
+        v.push(f64::from(s.outside));
     }
     v.extend_from_slice(extras);
     v
@@ -93,8 +123,8 @@ fn push_line(buf: &mut String, values: &[f64]) {
 ///
 /// # Panics
 /// If `row.commands` or `row.refs` has fewer entries than `row.poses`.
-pub fn format_row(row: &StepRow, extras: &[f64]) -> String {
-    let values = row_values(row, extras);
+pub fn format_row(row: &StepRow, spec: &SafetySpec, extras: &[f64]) -> String {
+    let values = row_values(row, spec, extras);
     let mut s = String::with_capacity(values.len() * 20);
     push_line(&mut s, &values);
     s
@@ -105,18 +135,21 @@ pub fn format_row(row: &StepRow, extras: &[f64]) -> String {
 pub struct CsvWriter<W: Write> {
     out: W,
     n_agents: usize,
+    safety: SafetySpec,
     extra_names: Vec<String>,
     buf: String,
     values: Vec<f64>,
 }
 
 impl<W: Write> CsvWriter<W> {
-    /// Writes the header for `n_agents` agents and the given extra columns.
-    pub fn new(mut out: W, n_agents: usize, extra_names: &[String]) -> io::Result<Self> {
-        out.write_all(header(n_agents, extra_names).as_bytes())?;
+    /// Writes the header for the fleet of `safety` (its robots and arena) and the given extra
+    /// columns.
+    pub fn new(mut out: W, safety: &SafetySpec, extra_names: &[String]) -> io::Result<Self> {
+        out.write_all(header(safety, extra_names).as_bytes())?;
         Ok(Self {
             out,
-            n_agents,
+            n_agents: safety.n(),
+            safety: safety.clone(),
             extra_names: extra_names.to_vec(),
             buf: String::new(),
             values: Vec::new(),
@@ -153,9 +186,9 @@ impl<W: Write> CsvWriter<W> {
                 ),
             ));
         }
-        self.values = row_values(row, extras);
+        self.values = row_values(row, &self.safety, extras);
         if let Some(c) = self.values.iter().position(|x| !x.is_finite()) {
-            let name = column_names(n, &self.extra_names).swap_remove(c);
+            let name = column_names(&self.safety, &self.extra_names).swap_remove(c);
             return Err(io::Error::new(
                 io::ErrorKind::InvalidData,
                 format!(
@@ -324,21 +357,36 @@ mod tests {
 
     #[test]
     fn header_matches_the_schema() {
-        let h = header(3, &["miss_1".to_string(), "lat_1".to_string()]);
+        let h = header(
+            &SafetySpec::epucks(3),
+            &["miss_1".to_string(), "lat_1".to_string()],
+        );
         let expected = "t,\
             x_1,y_1,theta_1,v_1,w_1,x_r_1,y_r_1,theta_r_1,\
             x_2,y_2,theta_2,v_2,w_2,x_r_2,y_r_2,theta_r_2,\
             x_3,y_3,theta_3,v_3,w_3,x_r_3,y_r_3,theta_r_3,\
             delta_1_2,delta_1_3,delta_2_3,\
             e_x_1,e_y_1,theta_e_1,e_x_2,e_y_2,theta_e_2,e_x_3,e_y_3,theta_e_3,\
+            d_min,collisions,\
             miss_1,lat_1\n";
         assert_eq!(h, expected);
-        assert_eq!(h.trim_end().split(',').count(), column_count(3, 2));
+        assert_eq!(
+            h.trim_end().split(',').count(),
+            column_count(&SafetySpec::epucks(3), 2)
+        );
+        let mut arena = SafetySpec::epucks(1);
+        arena.arena = Some(crate::record::safety::Arena {
+            x_min: -1.0,
+            x_max: 1.0,
+            y_min: -1.0,
+            y_max: 1.0,
+        });
+        assert!(header(&arena, &[]).ends_with(",theta_e_1,outside\n"));
     }
 
     #[test]
     fn floats_are_shortest_round_trip() {
-        let line = format_row(&row(3), &[]);
+        let line = format_row(&row(3), &SafetySpec::epucks(2), &[]);
         assert!(line.starts_with("0.03,0.1,-0.2,3.0,0.1,1.7,0.1,-0.2,3.1,"));
         assert!(line.contains(",0.3333333333333333,1e-7,-7.5,-0.0,1e21,"));
         assert!(line.ends_with('\n') && !line.contains(' '));
@@ -347,21 +395,22 @@ mod tests {
     #[test]
     fn writer_output_is_header_plus_format_row_and_reads_back_bit_exact() {
         let extras = ["deadline_miss".to_string(), "latency_us".to_string()];
-        let mut w = CsvWriter::new(Vec::new(), 2, &extras).expect("write to Vec");
-        let mut expected = header(2, &extras);
+        let two = SafetySpec::epucks(2);
+        let mut w = CsvWriter::new(Vec::new(), &two, &extras).expect("write to Vec");
+        let mut expected = header(&two, &extras);
         for k in 0..5 {
             let ex = [k as f64, 12.5 + k as f64 / 7.0];
             w.write_row(&row(k), &ex).expect("write to Vec");
-            expected.push_str(&format_row(&row(k), &ex));
+            expected.push_str(&format_row(&row(k), &two, &ex));
         }
         let bytes = w.into_inner().expect("flush Vec");
         assert_eq!(String::from_utf8(bytes).expect("utf8"), expected);
 
         let (names, rows) = parse_csv(&expected).expect("parse");
-        assert_eq!(names, column_names(2, &extras));
+        assert_eq!(names, column_names(&two, &extras));
         assert_eq!(rows.len(), 5);
         for (k, r) in rows.iter().enumerate() {
-            let want = row_values(&row(k as u64), &[k as f64, 12.5 + k as f64 / 7.0]);
+            let want = row_values(&row(k as u64), &two, &[k as f64, 12.5 + k as f64 / 7.0]);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(r), bits(&want));
         }
@@ -369,7 +418,8 @@ mod tests {
 
     #[test]
     fn writer_refuses_non_finite_values_and_wrong_shapes() {
-        let mut w = CsvWriter::new(Vec::new(), 2, &["lat".to_string()]).expect("header");
+        let mut w = CsvWriter::new(Vec::new(), &SafetySpec::epucks(2), &["lat".to_string()])
+            .expect("header");
         let mut bad = row(1);
         bad.poses[1].y = f64::NAN;
         let e = w.write_row(&bad, &[1.0]).expect_err("NaN must be refused");

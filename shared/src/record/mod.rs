@@ -4,6 +4,7 @@ pub mod csv;
 pub mod errors;
 pub mod output;
 pub mod plot;
+pub mod safety;
 pub mod summary;
 
 use std::path::PathBuf;
@@ -12,6 +13,7 @@ use crate::kinematics::{Command, Pose};
 use crate::reference::RefSample;
 
 pub use csv::{read_csv, CsvWriter};
+pub use safety::{SafetyReport, SafetySpec};
 pub use summary::Summary;
 
 /// Everything recorded at step k: the pose after the disturbance at t_k, the command computed

@@ -5,7 +5,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use super::{plot, AppliedDisturbance, CsvWriter, RecordError, StepRow, Summary};
+use super::{plot, AppliedDisturbance, CsvWriter, RecordError, SafetySpec, StepRow, Summary};
 
 /// Extra run.csv columns after the schema's own (the fleet's deadline misses and latency).
 #[derive(Clone, Debug, Default)]
@@ -38,12 +38,17 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
 
 /// Writes run.csv to `dir`, first as `run.csv.partial`, renamed once complete, so a crash
 /// never leaves a truncated file under the final name.
-pub fn write_csv(dir: &Path, rows: &[StepRow], extras: &Extras) -> Result<PathBuf, RecordError> {
-    let n = rows.first().map_or(0, |r| r.poses.len());
+pub fn write_csv(
+    dir: &Path,
+    rows: &[StepRow],
+    safety: &SafetySpec,
+    extras: &Extras,
+) -> Result<PathBuf, RecordError> {
     let final_path = dir.join("run.csv");
     let partial = dir.join("run.csv.partial");
     let file = File::create(&partial).map_err(io_err(&partial))?;
-    let mut w = CsvWriter::new(BufWriter::new(file), n, &extras.names).map_err(io_err(&partial))?;
+    let mut w =
+        CsvWriter::new(BufWriter::new(file), safety, &extras.names).map_err(io_err(&partial))?;
     for (i, row) in rows.iter().enumerate() {
         let ex = extras.values.get(i).map_or(&[][..], Vec::as_slice);
         w.write_row(row, ex).map_err(io_err(&partial))?;
@@ -55,22 +60,24 @@ pub fn write_csv(dir: &Path, rows: &[StepRow], extras: &Extras) -> Result<PathBu
     Ok(final_path)
 }
 
-/// Writes the whole run directory and returns the files and the run's summary.
+/// Writes the whole run directory and returns the files and the run's summary (with its
+/// safety report against `safety`).
 pub fn write_run(
     dir: &Path,
     rows: &[StepRow],
+    safety: &SafetySpec,
     extras: &Extras,
     disturbances: &[AppliedDisturbance],
     clamps_v: Vec<u64>,
     clamps_w: Vec<u64>,
 ) -> Result<(RunFiles, Summary), RecordError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let csv = write_csv(dir, rows, extras)?;
+    let csv = write_csv(dir, rows, safety, extras)?;
     let paths = dir.join("paths.png");
     plot::plot_paths(&paths, rows, disturbances)?;
     let errors = dir.join("errors.png");
     plot::plot_errors(&errors, rows, disturbances)?;
-    let summary = Summary::new(rows, disturbances, clamps_v, clamps_w);
+    let summary = Summary::new(rows, disturbances, clamps_v, clamps_w).with_safety(rows, safety);
     let summary_path = dir.join("summary.txt");
     std::fs::write(&summary_path, summary.to_string()).map_err(io_err(&summary_path))?;
     Ok((

@@ -30,11 +30,14 @@ const MIN_POINTS: usize = 200;
 /// See `summary::T_EPS`.
 const T_EPS: f64 = 1e-9;
 
-const FONT: &str = "sans-serif";
+/// The font family every figure uses (registered by [`ensure_font`]).
+pub const FONT: &str = "sans-serif";
 const LEGEND_WIDTH: u32 = 190;
 const LEGEND_ROW: i32 = 24;
 
-fn ensure_font() -> Result<(), String> {
+/// Registers the embedded DejaVu Sans as [`FONT`] (once per process); other figures of the
+/// project call it too, so that they look like these.
+pub fn ensure_font() -> Result<(), String> {
     static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
     REGISTERED
         .get_or_init(|| {
@@ -48,7 +51,7 @@ fn ensure_font() -> Result<(), String> {
 }
 
 /// Colour of agent or pair `i`: the tab10 palette, then golden-angle hues.
-fn color(i: usize) -> RGBColor {
+pub fn color(i: usize) -> RGBColor {
     const TAB10: [RGBColor; 10] = [
         RGBColor(31, 119, 180),
         RGBColor(255, 127, 14),

@@ -1,8 +1,10 @@
-//! End-of-run summary: final errors, settling after each disturbance, clamp counts.
+//! End-of-run summary: final errors, settling after each disturbance, clamp counts, and
+//! (with [`Summary::with_safety`]) collisions, the closest approach and arena exits.
 
 use std::fmt;
 
 use super::errors::{max_formation_error, max_tracking_error, tracking_errors};
+use super::safety::{SafetyReport, SafetySpec};
 use super::{AppliedDisturbance, StepRow};
 
 /// Default settling tolerance for max|δ_ij| and max|e_i|, m (5 mm).
@@ -33,6 +35,10 @@ pub struct Settling {
     pub formation: Option<f64>,
     /// The same for max|e_i|.
     pub tracking: Option<f64>,
+    /// Largest max|δ_ij| in the window, m.
+    pub peak_formation: f64,
+    /// Largest max|e_i| in the window, m.
+    pub peak_tracking: f64,
 }
 
 /// What a run achieved, computed from its rows.
@@ -58,6 +64,8 @@ pub struct Summary {
     pub clamps_v: Vec<u64>,
     /// Steps in which ω_i was clamped, per agent.
     pub clamps_w: Vec<u64>,
+    /// Collisions, closest approach and arena exits, once [`Summary::with_safety`] added them.
+    pub safety: Option<SafetyReport>,
 }
 
 impl Summary {
@@ -120,11 +128,14 @@ impl Summary {
                 let lo = times.partition_point(|&t| t < d.t - T_EPS);
                 let hi = times.partition_point(|&t| t < until - T_EPS);
                 let window = if until.is_finite() { until } else { t_end } - d.t;
+                let peak = |e: &[f64]| e[lo..hi.max(lo)].iter().copied().fold(0.0, f64::max);
                 Settling {
                     disturbance: *d,
                     window: window.max(0.0),
                     formation: settling_time(&times, &formation, lo, hi, tol_formation, d.t),
                     tracking: settling_time(&times, &tracking, lo, hi, tol_tracking, d.t),
+                    peak_formation: peak(&formation),
+                    peak_tracking: peak(&tracking),
                 }
             })
             .collect();
@@ -140,7 +151,14 @@ impl Summary {
             settling,
             clamps_v,
             clamps_w,
+            safety: None,
         }
+    }
+
+    /// The summary with the safety report of `rows` against `spec` (radii and arena).
+    pub fn with_safety(mut self, rows: &[StepRow], spec: &SafetySpec) -> Self {
+        self.safety = Some(SafetyReport::new(rows, spec));
+        self
     }
 }
 
@@ -226,6 +244,9 @@ impl fmt::Display for Summary {
                 after(s.formation, s.window),
                 after(s.tracking, s.window)
             )?;
+        }
+        if let Some(safety) = &self.safety {
+            write!(f, "{safety}")?;
         }
         Ok(())
     }

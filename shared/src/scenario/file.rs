@@ -26,6 +26,21 @@ pub(super) struct FileSpec {
     pub agents: Vec<AgentSpec>,
     #[serde(default)]
     pub disturbances: Vec<DisturbanceSpec>,
+    pub safety: Option<SafetyFileSpec>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct SafetyFileSpec {
+    pub radius: Option<f64>,
+    pub arena: Option<ArenaSpec>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct ArenaSpec {
+    pub x: [f64; 2],
+    pub y: [f64; 2],
 }
 
 #[derive(Debug, Deserialize)]
@@ -135,6 +150,7 @@ pub(super) struct AgentSpec {
     pub reference: Option<ReferenceSpec>,
     pub offset: Option<OffsetSpec>,
     pub initial: Option<PoseSpec>,
+    pub radius: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, Deserialize)]
