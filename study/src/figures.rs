@@ -205,7 +205,7 @@ fn heatmap(
     let label = |v: &[f64], at: f64| {
         let i = at.floor() as usize;
         match v.get(i) {
-            Some(x) if (at - i as f64 - 0.5).abs() < 1e-6 => format!("{x}"),
+            Some(&x) if (at - i as f64 - 0.5).abs() < 1e-6 => crate::output::short(x),
             _ => String::new(),
         }
     };

@@ -210,11 +210,23 @@ pub fn settling_metrics(results: &[RunResult]) -> Vec<Metric> {
     m
 }
 
-fn cell(s: (Option<(f64, f64, f64)>, usize), total: usize) -> String {
+/// A parameter value for reading: at most 6 decimals, no trailing zeros.
+pub fn short(x: f64) -> String {
+    let s = format!("{x:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".to_owned()
+    } else {
+        s.to_owned()
+    }
+}
+
+/// `median [min, max]` with `d` decimals, and how many runs had no value.
+fn cell(s: (Option<(f64, f64, f64)>, usize), total: usize, d: usize) -> String {
     let base = match s.0 {
         None => "—".to_owned(),
-        Some((med, lo, hi)) if total - s.1 == 1 || lo == hi => format!("{med:.2}"),
-        Some((med, lo, hi)) => format!("{med:.2} [{lo:.2}, {hi:.2}]"),
+        Some((med, lo, hi)) if total - s.1 == 1 || lo == hi => format!("{med:.d$}"),
+        Some((med, lo, hi)) => format!("{med:.d$} [{lo:.d$}, {hi:.d$}]"),
     };
     if s.1 > 0 {
         format!("{base} ({} unsettled)", s.1)
@@ -278,7 +290,7 @@ pub fn summary_md(study: &Study, outcome: &Outcome, figures: &[String]) -> Strin
     let _ = writeln!(s, "| {} |", head.join(" | "));
     let _ = writeln!(s, "|{}|", vec!["---:"; head.len()].join("|"));
     for g in groups(results) {
-        let mut row: Vec<String> = g[0].spec.values.iter().map(|x| format!("{x}")).collect();
+        let mut row: Vec<String> = g[0].spec.values.iter().map(|&x| short(x)).collect();
         row.push(g.len().to_string());
         row.push(format!(
             "{}/{}",
@@ -286,12 +298,17 @@ pub fn summary_md(study: &Study, outcome: &Outcome, figures: &[String]) -> Strin
             g.len()
         ));
         for m in &metrics {
-            row.push(cell(spread(g.iter().map(|r| (m.get)(r))), g.len()));
+            row.push(cell(spread(g.iter().map(|r| (m.get)(r))), g.len(), 2));
         }
-        row.push(cell(spread(g.iter().map(|r| Some(r.max_raw_w))), g.len()));
+        row.push(cell(
+            spread(g.iter().map(|r| Some(r.max_raw_w))),
+            g.len(),
+            2,
+        ));
         row.push(cell(
             spread(g.iter().map(|r| Some(r.clamps_w as f64))),
             g.len(),
+            0,
         ));
         row.push(format!(
             "{}/{}",

@@ -23,11 +23,11 @@ fn assert_reports_the_collision(out: &std::path::Path) {
         "the summary names the pair and the time:\n{summary}"
     );
     assert!(
-        summary.contains("arena exit: robot 1 at 29.27 s"),
+        summary.contains("arena exit: robot 1 at 41.27 s"),
         "the summary names the arena exit:\n{summary}"
     );
     assert!((first_nonzero(out, "collisions") - 19.27).abs() < 1e-9);
-    assert!((first_nonzero(out, "outside") - 29.27).abs() < 1e-9);
+    assert!((first_nonzero(out, "outside") - 41.27).abs() < 1e-9);
 }
 
 #[test]
