@@ -409,7 +409,7 @@ fn lost_telemetry_and_a_vanished_plant_are_reported_with_exit_1() {
         let extras = [0.0, 0.0, 0.0, 120.0, 40.0, 40.0, 40.0];
         assert_eq!(
             format!("{line}\n"),
-            format_row(row, &extras),
+            format_row(row, &fx.scenario.safety, &extras),
             "step {}",
             row.k
         );

@@ -134,7 +134,7 @@ impl Study {
             Scenario::parse(&text, &origin).map_err(|source| StudyError::Scenario {
                 run: run.index,
                 values: describe(self, &run.values),
-                source,
+                source: Box::new(source),
             })?;
         // The origin above would give the scenario a run-specific default name; keep the base's.
         scenario.name = doc
@@ -146,7 +146,7 @@ impl Study {
             .map_err(|source| StudyError::Scenario {
                 run: run.index,
                 values: describe(self, &run.values),
-                source,
+                source: Box::new(source),
             })?;
         if let (Some(s), Some(j)) = (self.starts, run.start) {
             let mut rng = ChaCha8Rng::seed_from_u64(s.seed);

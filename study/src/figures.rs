@@ -240,10 +240,12 @@ fn heatmap(
         chart
             .draw_series(cells.iter().filter_map(|&(i, j, v)| {
                 v.map(|v| {
+                    // Dark text on the bright end of the ramp, white on the dark end.
+                    let ink = if (v - lo) / span > 0.6 { BLACK } else { WHITE };
                     Text::new(
                         format!("{v:.1}"),
                         (i as f64 + 0.35, j as f64 + 0.6),
-                        (FONT, 15).into_font().color(&WHITE),
+                        (FONT, 15).into_font().color(&ink),
                     )
                 })
             }))

@@ -61,7 +61,7 @@ pub enum StudyError {
         values: String,
         /// The scenario's error.
         #[source]
-        source: formation::scenario::ScenarioError,
+        source: Box<formation::scenario::ScenarioError>,
     },
     /// Writing a figure failed.
     #[error("{0}")]

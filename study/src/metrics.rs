@@ -67,7 +67,7 @@ pub fn run(p: &Prepared, tolerance: f64) -> Result<RunResult, StudyError> {
     let fail = |source| StudyError::Scenario {
         run: p.spec.index,
         values: String::new(),
-        source,
+        source: Box::new(source),
     };
     let (model, plant) = FleetModel::from_scenario(s).map_err(fail)?;
     let theorem1_failures = validate::check(s, &model.trajectories).errors().count();

@@ -170,12 +170,15 @@ pub fn groups(results: &[RunResult]) -> Vec<&[RunResult]> {
     out
 }
 
+/// Reads one value off a run; `None`: it has none.
+pub type Getter = Box<dyn Fn(&RunResult) -> Option<f64> + Sync>;
+
 /// A settling metric of the summary and the figures: a name and how to read it off a run.
 pub struct Metric {
     /// Label, e.g. `formation after push 1 (20 s)`.
     pub label: String,
     /// Its value in a run; `None` if it did not settle (or the run has no such event).
-    pub get: Box<dyn Fn(&RunResult) -> Option<f64> + Sync>,
+    pub get: Getter,
 }
 
 /// The settling metrics worth showing: from the start when some run starts off its

@@ -457,3 +457,35 @@ fn print_broken_file_diagnostics() {
         }
     }
 }
+
+#[test]
+fn safety_defaults_to_e_pucks_without_an_arena_and_reads_radii_and_the_arena() {
+    let s = Scenario::parse(BASE, "base.toml").expect("valid");
+    assert_eq!(s.safety, crate::record::SafetySpec::epucks(2));
+    let text = BASE.replace("id = 2\n", "id = 2\nradius = 0.1\n")
+        + "[safety]\nradius = 0.05\narena = { x = [-1.0, 2.0], y = [-0.5, 0.5] }\n";
+    let s = Scenario::parse(&text, "safety.toml").expect("valid");
+    assert_eq!(s.safety.radii, vec![0.05, 0.1]);
+    let a = s.safety.arena.expect("arena");
+    assert_eq!((a.x_min, a.x_max, a.y_min, a.y_max), (-1.0, 2.0, -0.5, 0.5));
+    for (extra, field) in [
+        ("[safety]\nradius = 0.0\n", "safety.radius: must be > 0"),
+        (
+            "[safety]\narena = { x = [1.0, -1.0], y = [-1.0, 1.0] }\n",
+            "safety.arena.x: must be [min, max] with min < max",
+        ),
+        ("[safety]\nradius = 0.05\nwalls = 4\n", "walls"),
+    ] {
+        let e = Scenario::parse(&(BASE.to_owned() + extra), "bad.toml").expect_err(extra);
+        assert!(e.to_string().contains(field), "{extra}: {e}");
+    }
+    let e = Scenario::parse(
+        &BASE.replace("id = 2\n", "id = 2\nradius = -1\n"),
+        "bad.toml",
+    )
+    .expect_err("negative radius");
+    assert!(
+        e.to_string().contains("agents[1].radius: must be > 0"),
+        "{e}"
+    );
+}
