@@ -1,29 +1,13 @@
 //! One run of a study, in process, and what is measured of it.
 
 use formation::record::safety::SafetyReport;
+use formation::record::summary::Settling;
 use formation::record::{AppliedDisturbance, StepRow, Summary};
 use formation::sim::{run_in_process_raw, FleetModel};
 use formation::validate;
 
 use crate::expand::{Prepared, RunSpec};
 use crate::StudyError;
-
-/// Settling after one event (the start or a disturbance).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct After {
-    /// Time of the event, s.
-    pub t: f64,
-    /// The pushed robot (0 for the start).
-    pub agent: usize,
-    /// Time until max|δ_ij| stays below the tolerance; `None`: not within the window.
-    pub formation: Option<f64>,
-    /// The same for max|e_i|.
-    pub tracking: Option<f64>,
-    /// Largest max|δ_ij| in the window, m.
-    pub peak_formation: f64,
-    /// Largest max|e_i| in the window, m.
-    pub peak_tracking: f64,
-}
 
 /// What one run achieved.
 #[derive(Clone, Debug, PartialEq)]
@@ -34,10 +18,11 @@ pub struct RunResult {
     pub n: usize,
     /// Mean distance of the robots from their references at t = 0, m.
     pub start_distance: f64,
-    /// From t = 0 to the first disturbance (or the end).
-    pub from_start: After,
+    /// From t = 0 to the first disturbance (or the end); its disturbance is the start
+    /// (t = 0, agent 0).
+    pub from_start: Settling,
     /// After each disturbance, in time order.
-    pub after: Vec<After>,
+    pub after: Vec<Settling>,
     /// max|δ_ij| at the last step, m.
     pub final_formation: f64,
     /// max|e_i| at the last step, m.
@@ -96,20 +81,12 @@ pub fn run(p: &Prepared, tolerance: f64) -> Result<RunResult, StudyError> {
         tolerance,
         tolerance,
     );
-    let mut after: Vec<After> = summary
-        .settling
-        .iter()
-        .map(|x| After {
-            t: x.disturbance.t,
-            agent: x.disturbance.agent,
-            formation: x.formation,
-            tracking: x.tracking,
-            peak_formation: x.peak_formation,
-            peak_tracking: x.peak_tracking,
-        })
-        .collect();
+    let mut after = summary.settling.clone();
     // The summary sorts by time; the start marker (agent 0) is first among those at t = 0.
-    let at = after.iter().position(|a| a.agent == 0).unwrap_or(0);
+    let at = after
+        .iter()
+        .position(|a| a.disturbance.agent == 0)
+        .unwrap_or(0);
     let from_start = after.remove(at);
     let final_tracking = summary
         .final_tracking

@@ -8,8 +8,9 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::metrics::{After, RunResult};
+use crate::metrics::RunResult;
 use crate::{Outcome, Study, StudyError};
+use formation::record::summary::Settling;
 
 fn opt(x: Option<f64>) -> String {
     x.map_or_else(String::new, |v| format!("{v:?}"))
@@ -36,7 +37,7 @@ fn after_names(prefix: &str, with_event: bool) -> Vec<String> {
     v
 }
 
-fn after_values(a: Option<&After>, with_event: bool) -> Vec<String> {
+fn after_values(a: Option<&Settling>, with_event: bool) -> Vec<String> {
     let mut v = Vec::new();
     match a {
         None => v.extend(std::iter::repeat_n(
@@ -45,8 +46,8 @@ fn after_values(a: Option<&After>, with_event: bool) -> Vec<String> {
         )),
         Some(a) => {
             if with_event {
-                v.push(format!("{:?}", a.t));
-                v.push(a.agent.to_string());
+                v.push(format!("{:?}", a.disturbance.t));
+                v.push(a.disturbance.agent.to_string());
             }
             v.push(opt(a.formation));
             v.push(opt(a.tracking));
@@ -200,7 +201,7 @@ pub fn settling_metrics(results: &[RunResult]) -> Vec<Metric> {
         let t = results
             .iter()
             .find_map(|r| r.after.get(j))
-            .map_or(0.0, |a| a.t);
+            .map_or(0.0, |a| a.disturbance.t);
         m.push(Metric {
             label: format!("formation after push {} ({t:.0} s)", j + 1),
             get: Box::new(move |r| r.after.get(j).and_then(|a| a.formation)),

@@ -265,6 +265,28 @@ pub fn launch(prefix: &str, args: &[&str]) -> Command {
     cmd
 }
 
+/// Runs `scenario` as a lockstep fleet through `launch.sh --lockstep --run RUN --out OUT`
+/// (three minutes at most), asserts it succeeded and returns the fleet's run.csv bytes.
+pub fn lockstep_fleet_csv(prefix: &str, scenario: &Path, run: &str, out: &Path) -> Vec<u8> {
+    let fleet = Proc::spawn(
+        "launch.sh --lockstep",
+        launch(
+            prefix,
+            &[
+                scenario.to_str().expect("utf-8 path"),
+                "--lockstep",
+                "--run",
+                run,
+            ],
+        )
+        .arg("--out")
+        .arg(out),
+    );
+    let res = fleet.wait_output(Duration::from_secs(180));
+    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+    std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv")
+}
+
 /// Runs `formation-plant --in-process` on `scenario` into `out` and returns run.csv's bytes.
 pub fn in_process_csv(scenario: &Path, out: &Path) -> Vec<u8> {
     let status = Command::new(bin("formation-plant"))

@@ -22,18 +22,7 @@ fn lockstep_fleet_records_the_in_process_run_byte_for_byte() {
     let expected = in_process_csv(&s, &dir.join("in-process"));
     let run = format!("lockstep-{}", std::process::id());
     let out = dir.join("fleet");
-    let fleet = Proc::spawn(
-        "launch.sh --lockstep",
-        launch(
-            &prefix,
-            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
-        )
-        .arg("--out")
-        .arg(&out),
-    );
-    let res = fleet.wait_output(Duration::from_secs(180));
-    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
-    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    let got = lockstep_fleet_csv(&prefix, &s, &run, &out);
     assert_eq!(got.len(), expected.len(), "run.csv sizes differ");
     assert!(got == expected, "run.csv differs from the in-process run");
     for f in ["paths.png", "errors.png", "run.mcap", "summary.txt"] {

@@ -41,18 +41,7 @@ fn two_robots_driven_into_each_other_are_reported_in_process_and_in_the_fleet() 
     let prefix = unique_prefix("head-on");
     let run = format!("head-on-{}", std::process::id());
     let out = dir.join("fleet");
-    let fleet = Proc::spawn(
-        "launch.sh --lockstep",
-        launch(
-            &prefix,
-            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
-        )
-        .arg("--out")
-        .arg(&out),
-    );
-    let res = fleet.wait_output(Duration::from_secs(180));
-    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
-    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    let got = lockstep_fleet_csv(&prefix, &s, &run, &out);
     assert!(got == expected, "run.csv differs from the in-process run");
     assert_reports_the_collision(&out);
     let _ = std::fs::remove_dir_all(&dir);
