@@ -25,8 +25,17 @@ pub use spec::Study;
 /// What can go wrong with a study.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    /// An input file (the study, its scenario) could not be read.
+    #[error("{}: cannot read", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An output file could not be written.
+    #[error("{}: cannot write", path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -75,7 +84,8 @@ impl StudyError {
     /// 2 for input that is wrong (the study or a run's scenario), 1 for a failed run or write.
     pub fn exit_code(&self) -> i32 {
         match self {
-            StudyError::Syntax { .. }
+            StudyError::Read { .. }
+            | StudyError::Syntax { .. }
             | StudyError::Invalid { .. }
             | StudyError::Scenario { .. } => formation::app::EXIT_BAD_INPUT,
             StudyError::Io { .. } | StudyError::Record(_) | StudyError::Pool(_) => 1,

@@ -215,7 +215,7 @@ pub struct Study {
 impl Study {
     /// Reads the study at `path` and its base scenario.
     pub fn load(path: &Path) -> Result<Study, StudyError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io {
+        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Read {
             path: path.to_path_buf(),
             source,
         })?;
@@ -239,7 +239,7 @@ impl Study {
             .unwrap_or_else(|| Path::new("."))
             .join(&f.scenario);
         let scenario_text =
-            std::fs::read_to_string(&scenario_path).map_err(|source| StudyError::Io {
+            std::fs::read_to_string(&scenario_path).map_err(|source| StudyError::Read {
                 path: scenario_path.clone(),
                 source,
             })?;
