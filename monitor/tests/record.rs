@@ -322,7 +322,13 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
 
     let reference = fx.dir.0.join("in-process");
     std::fs::create_dir_all(&reference).expect("dir");
-    let want = write_csv(&reference, &fx.rows, &Extras::default()).expect("in-process csv");
+    let want = write_csv(
+        &reference,
+        &fx.rows,
+        &fx.scenario.safety,
+        &Extras::default(),
+    )
+    .expect("in-process csv");
     let got = std::fs::read(out.join("run.csv")).expect("recorded run.csv");
     assert_eq!(
         text(&got),
@@ -405,7 +411,7 @@ fn lost_telemetry_and_a_vanished_plant_are_reported_with_exit_1() {
         let extras = [0.0, 0.0, 0.0, 120.0, 40.0, 40.0, 40.0];
         assert_eq!(
             format!("{line}\n"),
-            format_row(row, &extras),
+            format_row(row, &fx.scenario.safety, &extras),
             "step {}",
             row.k
         );
