@@ -530,7 +530,7 @@ fn perturb_refuses_bad_values_and_unknown_robots_and_sends_nothing() {
         ),
         (
             &["--agent", "0", "--to", "0,0,0"],
-            "--agent 0: no such robot",
+            "--agent 0: robot ids start at 1",
         ),
         (
             &["--agent", "2", "--by", "0.1,abc"],

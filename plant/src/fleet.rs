@@ -148,10 +148,7 @@ fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
 /// stopped moving is cleaned up if its process is dead and the run goes on without it;
 /// a live one that holds the run for `timeout` fails it, as a silent agent would.
 fn hold_recorders(ports: &mut PlantPorts, k: Option<u64>, timeout: Duration) -> anyhow::Result<()> {
-    let hold = |ports: &mut PlantPorts| match k {
-        None => ports.hold_recorders_start(timeout),
-        Some(k) => ports.hold_recorders(k, timeout),
-    };
+    let hold = |ports: &mut PlantPorts| ports.hold_recorders(k, timeout);
     let Gate::Stalled { slowest, recorders } = hold(ports).context("waiting for the recorder")?
     else {
         return Ok(());

@@ -564,9 +564,12 @@ impl PlantPorts {
         self.telemetry_wake_every = every.max(1);
     }
 
-    /// Lockstep, before step 0: waits until every recorder that publishes progress has
-    /// acknowledged once, i.e. is connected (see [`RecorderGate`]).
-    pub fn hold_recorders_start(&mut self, timeout: Duration) -> Result<Gate, IpcError> {
+    /// Lockstep back-pressure (see [`RecorderGate`]). Before step 0 (`k = None`): waits until
+    /// every recorder that publishes progress has acknowledged once, i.e. is connected. Before
+    /// step `k`: waits while a recorder is more than [`super::RECORDER_WINDOW`] steps behind.
+    /// Either ends when the recorders are there or none made progress for `timeout`. Real
+    /// time never calls this: there a slow recorder loses records, never the loop its deadline.
+    pub fn hold_recorders(&mut self, k: Option<u64>, timeout: Duration) -> Result<Gate, IpcError> {
         let Self {
             gate,
             node,
@@ -575,27 +578,11 @@ impl PlantPorts {
             names,
             ..
         } = self;
-        gate.hold_start(node, timeout, stats, || {
-            wake(telem_notifier, &names.telemetry)
-        })
-    }
-
-    /// Lockstep, before step `k`: waits while a recorder is more than
-    /// [`super::RECORDER_WINDOW`] steps behind, until it catches up or makes no progress for
-    /// `timeout`. Real time never calls this: there a slow recorder loses records, never
-    /// the loop its deadline.
-    pub fn hold_recorders(&mut self, k: u64, timeout: Duration) -> Result<Gate, IpcError> {
-        let Self {
-            gate,
-            node,
-            stats,
-            telem_notifier,
-            names,
-            ..
-        } = self;
-        gate.hold_step(k, node, timeout, stats, || {
-            wake(telem_notifier, &names.telemetry)
-        })
+        let wake = || wake(telem_notifier, &names.telemetry);
+        match k {
+            None => gate.hold_start(node, timeout, stats, wake),
+            Some(k) => gate.hold_step(k, node, timeout, stats, wake),
+        }
     }
 
     /// How often a lockstep plant waited for a recorder.
