@@ -79,6 +79,32 @@ fn finish(procs: Vec<Proc>) -> (String, Vec<(String, bool, String)>) {
     (plant_log, results)
 }
 
+/// Byte equality, reporting the row count and the first row that differs.
+fn assert_same_csv(got: &[u8], expected: &[u8], what: &str) {
+    if got == expected {
+        return;
+    }
+    let (g, e) = (
+        String::from_utf8_lossy(got),
+        String::from_utf8_lossy(expected),
+    );
+    let first = g.lines().zip(e.lines()).position(|(a, b)| a != b).map_or(
+        "none (one is a prefix of the other)".to_owned(),
+        |i| {
+            format!(
+                "row {i}:\n  fleet      {}\n  in-process {}",
+                g.lines().nth(i).unwrap_or_default(),
+                e.lines().nth(i).unwrap_or_default()
+            )
+        },
+    );
+    panic!(
+        "{what}: run.csv differs from the in-process run ({} rows vs {}); first difference: {first}",
+        g.lines().count(),
+        e.lines().count()
+    );
+}
+
 fn assert_all_ok(results: &[(String, bool, String)], what: &str) {
     for (name, ok, log) in results {
         assert!(ok, "{what}: {name} failed:\n{log}");
@@ -127,7 +153,7 @@ fn a_recorder_stopped_for_a_second_holds_a_lockstep_run_and_records_every_step()
         "the plant held for the recorder:\n{plant_log}"
     );
     let got = std::fs::read(out.join("run.csv")).expect("the recorder wrote run.csv");
-    assert!(got == expected, "run.csv differs from the in-process run");
+    assert_same_csv(&got, &expected, "the stopped-recorder run");
     let leaks = remove_prefix_files(&prefix);
     assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
 }
@@ -182,10 +208,7 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
             let (plant_log, results) = finish(procs);
             assert_all_ok(&results, &format!("run {runs}"));
             let got = std::fs::read(out.join("run.csv")).expect("run.csv");
-            assert!(
-                got == expected,
-                "run {runs}: run.csv differs from the in-process run"
-            );
+            assert_same_csv(&got, &expected, &format!("run {runs}"));
             late += plant_log
                 .lines()
                 .filter_map(|l| {

@@ -143,9 +143,9 @@ impl MonitorPorts {
     /// whether it was woken. The plant publishes telemetry once per step, so this is the
     /// monitor's step clock; drain the `try_recv_*` methods after it.
     pub fn wait(&mut self, timeout: Duration) -> Result<bool, IpcError> {
-        let woken = self
-            .telem_listener
-            .timed_wait(|_| {}, timeout)
+        // A SIGCONT after a SIGSTOP interrupts the wait too; only a termination request ends it.
+        let res = self.telem_listener.timed_wait(|_| {}, timeout);
+        let woken = super::not_a_termination(res, &self.node)
             .map_err(|e| wait_err(&self.names.telemetry_event, e))?;
         Ok(woken > 0)
     }
