@@ -27,6 +27,7 @@ mod monitor;
 mod plant;
 mod progress;
 pub mod trace;
+mod wake;
 
 pub use agent::AgentPorts;
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
@@ -35,6 +36,9 @@ pub use monitor::MonitorPorts;
 pub use plant::{CommandSet, PlantPorts};
 pub use progress::{Gate, ProgressPublisher, RecorderGate, ACK_EVERY, RECORDER_WINDOW};
 pub use trace::{StepTrace, TraceEvent};
+pub use wake::{
+    AgentGate, Arrival, GatePayload, PlantGate, Token, Wait, WakeError, GATE_MAX_AGENTS,
+};
 
 use crate::msg::{PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
 use core::fmt::Debug;
