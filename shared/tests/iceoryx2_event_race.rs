@@ -13,9 +13,12 @@
 //!
 //! The window is a preemption of the notifier between its `sendto` and its compare-exchange,
 //! so this only shows up under CPU contention and not on every run. The test is ignored by
-//! default because it measures iceoryx2, not this crate, and asserts the bug's absence: it
-//! fails (prints the lost wake-ups) while iceoryx2 has the bug. Run it with
-//! `cargo test --release -p formation --test iceoryx2_event_race -- --ignored --nocapture`.
+//! default because it measures iceoryx2, not this crate, and asserts the bug's absence. So
+//! far it has NOT reproduced the bug: 2.6 million rounds of three threads beside a busy loop
+//! on the 2-vCPU guest passed, while fleets of processes hit it about once in 150 runs (the
+//! evidence is the fleet's step trace, docs/iceoryx2-notes.md). It is kept as the smallest
+//! shape of the race, to run with more load or more notifiers:
+//! `RACE_SECONDS=240 cargo test --release -p formation --test iceoryx2_event_race -- --ignored --nocapture`.
 
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc_threadsafe;
