@@ -218,17 +218,14 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         Err(e) => return Err(e).context("waiting for agents"),
     }
     if opts.wait_recorder {
-        let end = Instant::now() + opts.connect_timeout;
-        while ports.recorders_connected() == 0 {
-            if Instant::now() >= end {
-                bail!(
-                    "no recorder attached within {:.0} s",
-                    opts.connect_timeout.as_secs_f64()
-                );
-            }
-            if ports.node().wait(Duration::from_millis(10)).is_err() {
-                return Ok(());
-            }
+        match ports.wait_for_recorder(opts.connect_timeout) {
+            Ok(true) => {}
+            Ok(false) => bail!(
+                "no recorder attached within {:.0} s",
+                opts.connect_timeout.as_secs_f64()
+            ),
+            Err(IpcError::Interrupted { .. }) => return Ok(()),
+            Err(e) => return Err(e).context("waiting for the recorder"),
         }
     }
     if opts.lockstep {

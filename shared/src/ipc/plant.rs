@@ -215,6 +215,24 @@ impl PlantPorts {
             .number_of_subscribers()
     }
 
+    /// Blocks until a telemetry subscriber (a recorder or watcher) is attached or `timeout`
+    /// passes; returns whether one is. Polls the port count every 10 ms: nothing notifies a
+    /// new subscriber. A termination request is [`IpcError::Interrupted`].
+    pub fn wait_for_recorder(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let end = Instant::now() + timeout;
+        while self.recorders_connected() == 0 {
+            if Instant::now() >= end {
+                return Ok(false);
+            }
+            if self.node.wait(Duration::from_millis(10)).is_err() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.telemetry.clone(),
+                });
+            }
+        }
+        Ok(true)
+    }
+
     /// Blocks until all n agents are connected or `timeout` passes; returns whether they are.
     ///
     /// Publishing step 0 before an agent subscribed would leave that agent without poses
