@@ -10,9 +10,10 @@
 use crate::convert::{self, Counters, Gaps};
 use crate::error::{MonitorError, EXIT_FAILED};
 use crate::mcap_log::McapLog;
+use crate::topics::StepEncoder;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
-use formation::record::{plot, CsvWriter, StepRow, Summary};
+use formation::record::{plot, CsvWriter, SafetySpec, StepRow, Summary};
 use formation::sim::FleetModel;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -43,6 +44,8 @@ pub struct RecordOptions {
     pub idle_timeout: Duration,
     /// iceoryx2 prefix.
     pub prefix: String,
+    /// Draw a live progress line on the terminal (see [`crate::progress`]).
+    pub progress: bool,
 }
 
 /// Why the recording ended.
@@ -157,12 +160,14 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
     let (tx, rx) = crossbeam::channel::unbounded::<Msg>();
     let writer = Writer {
         model: loaded.model,
+        safety: scenario.safety.clone(),
         n,
         steps,
         out: opts.out.clone(),
         lockstep: opts.lockstep,
         meta,
         run: run.clone(),
+        progress: crate::progress::Progress::new(opts.progress, steps),
     };
     let handle = std::thread::Builder::new()
         .name("record-writer".to_owned())
@@ -205,15 +210,18 @@ fn receive(
     let mut got_one = false;
     let mut last_frame = Instant::now();
     let mut foreign_since: Option<Instant> = None;
+    let mut k_next = 0;
     loop {
         match ports.wait(SLICE) {
             Ok(_) => {}
             Err(IpcError::Interrupted { .. }) => return Ok(Ending::Interrupted),
             Err(e) => return Ok(Ending::Transport(e.to_string())),
         }
+        let mut took = false;
         loop {
             match ports.try_recv_telemetry() {
                 Ok(Some(frame)) => {
+                    took = true;
                     let k = frame.header.k;
                     if tx.send(Msg::Frame(frame.clone())).is_err() {
                         return Ok(Ending::WriterStopped);
@@ -227,12 +235,21 @@ fn receive(
                         return Ok(Ending::Complete);
                     }
                     // The frame is in the writer's unbounded queue: it can no longer be lost.
-                    if let Err(e) = ports.ack_progress(k + 1, false) {
+                    k_next = k + 1;
+                    if let Err(e) = ports.ack_progress(k_next, false) {
                         return Ok(Ending::Transport(e.to_string()));
                     }
                 }
                 Ok(None) => break,
                 Err(e) => return Ok(Ending::Transport(e.to_string())),
+            }
+        }
+        // Woken (or timed out) with nothing new: a plant holding for this recorder, or one
+        // that subscribed after the last acknowledgement (a late subscriber gets no old
+        // sample), hears where it stands.
+        if !took {
+            if let Err(e) = ports.ack_progress(k_next, true) {
+                return Ok(Ending::Transport(e.to_string()));
             }
         }
         // The wait only sees a signal that lands during its syscall; one that arrived while
@@ -257,12 +274,14 @@ fn receive(
 /// The writer thread's state before the first frame.
 struct Writer {
     model: FleetModel,
+    safety: SafetySpec,
     n: usize,
     steps: u64,
     out: PathBuf,
     lockstep: bool,
     meta: BTreeMap<String, String>,
     run: String,
+    progress: crate::progress::Progress,
 }
 
 /// The open outputs, created with the first frame so that a recorder that never saw its fleet
@@ -292,12 +311,13 @@ impl Writer {
     fn open(&self, extra_names: &[String]) -> Result<Streams, MonitorError> {
         let csv_partial = self.out.join("run.csv.partial");
         let file = File::create(&csv_partial).map_err(io_err(&csv_partial))?;
-        let csv = CsvWriter::new(BufWriter::new(file), self.n, extra_names)
+        let csv = CsvWriter::new(BufWriter::new(file), &self.safety, extra_names)
             .map_err(io_err(&csv_partial))?;
         let mcap_path = self.out.join("run.mcap");
         let file = File::create(&mcap_path).map_err(io_err(&mcap_path))?;
-        let mcap =
-            McapLog::new(BufWriter::new(file), self.meta.clone()).map_err(mcap_err(&mcap_path))?;
+        let encoder = StepEncoder::new(&self.model, self.steps);
+        let mcap = McapLog::new(BufWriter::new(file), self.meta.clone(), encoder)
+            .map_err(mcap_err(&mcap_path))?;
         Ok(Streams {
             csv,
             csv_partial,
@@ -306,7 +326,7 @@ impl Writer {
         })
     }
 
-    fn run(self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
+    fn run(mut self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
         let extra_names = if self.lockstep {
             Vec::new()
         } else {
@@ -352,6 +372,7 @@ impl Writer {
                 .write_step(&row, &frame)
                 .map_err(mcap_err(&s.mcap_path))?;
             counters.add(&frame, row.t);
+            self.progress.step(&row, frame.header.misses);
             latencies_us.push(frame.header.loop_latency_ns as f64 / 1e3);
             rows.push(row);
         }
@@ -359,7 +380,7 @@ impl Writer {
     }
 
     fn finish(
-        self,
+        mut self,
         streams: Option<Streams>,
         rows: Vec<StepRow>,
         mut counters: Counters,
@@ -367,6 +388,7 @@ impl Writer {
         mut latencies_us: Vec<f64>,
         ending: Ending,
     ) -> Result<RecordReport, MonitorError> {
+        self.progress.finish();
         let mut files = Vec::new();
         if let Some(s) = streams {
             let mut inner = s.csv.into_inner().map_err(io_err(&s.csv_partial))?;
@@ -405,6 +427,7 @@ impl Writer {
                 counters.clamps_v.clone(),
                 counters.clamps_w.clone(),
             )
+            .with_safety(&rows, &self.safety)
             .to_string()
         };
         let mut notes = Vec::new();

@@ -322,7 +322,13 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
 
     let reference = fx.dir.0.join("in-process");
     std::fs::create_dir_all(&reference).expect("dir");
-    let want = write_csv(&reference, &fx.rows, &Extras::default()).expect("in-process csv");
+    let want = write_csv(
+        &reference,
+        &fx.rows,
+        &fx.scenario.safety,
+        &Extras::default(),
+    )
+    .expect("in-process csv");
     let got = std::fs::read(out.join("run.csv")).expect("recorded run.csv");
     assert_eq!(
         text(&got),
@@ -346,7 +352,9 @@ fn lockstep_recording_is_byte_identical_to_the_in_process_run() {
         .expect("mcap summary")
         .and_then(|s| s.stats)
         .expect("statistics");
-    let topics = formation_monitor::mcap_log::TOPICS.len() as u64;
+    // The JSON topics, /scene, and one odometry channel per robot.
+    let n = fx.rows[0].poses.len();
+    let topics = (formation_monitor::mcap_log::TOPICS.len() + 1 + n) as u64;
     assert_eq!(stats.message_count, topics * fx.rows.len() as u64);
     assert_clean(&prefix);
 }
@@ -403,7 +411,7 @@ fn lost_telemetry_and_a_vanished_plant_are_reported_with_exit_1() {
         let extras = [0.0, 0.0, 0.0, 120.0, 40.0, 40.0, 40.0];
         assert_eq!(
             format!("{line}\n"),
-            format_row(row, &extras),
+            format_row(row, &fx.scenario.safety, &extras),
             "step {}",
             row.k
         );
@@ -522,7 +530,7 @@ fn perturb_refuses_bad_values_and_unknown_robots_and_sends_nothing() {
         ),
         (
             &["--agent", "0", "--to", "0,0,0"],
-            "--agent 0: no such robot",
+            "--agent 0: robot ids start at 1",
         ),
         (
             &["--agent", "2", "--by", "0.1,abc"],

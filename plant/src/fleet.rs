@@ -97,7 +97,7 @@ fn refuse(
     }
     let r = reposition_of(p).ok_or_else(|| format!("unknown kind {}", p.kind))?;
     if !r.is_finite() {
-        return Err(format!("robot {}: non-finite values {r:?}", i + 1));
+        return Err(format!("robot {}: non-finite values ({r})", i + 1));
     }
     let after = r.apply(current[i]);
     let dist = (after.x - current[i].x).hypot(after.y - current[i].y);
@@ -150,10 +150,7 @@ fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
 /// stopped moving is cleaned up if its process is dead and the run goes on without it;
 /// a live one that holds the run for `timeout` fails it, as a silent agent would.
 fn hold_recorders(ports: &mut PlantPorts, k: Option<u64>, timeout: Duration) -> anyhow::Result<()> {
-    let hold = |ports: &mut PlantPorts| match k {
-        None => ports.hold_recorders_start(timeout),
-        Some(k) => ports.hold_recorders(k, timeout),
-    };
+    let hold = |ports: &mut PlantPorts| ports.hold_recorders(k, timeout);
     let Gate::Stalled { slowest, recorders } = hold(ports).context("waiting for the recorder")?
     else {
         return Ok(());
@@ -224,17 +221,14 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         Err(e) => return Err(e).context("waiting for agents"),
     }
     if opts.wait_recorder {
-        let end = Instant::now() + opts.connect_timeout;
-        while ports.recorders_connected() == 0 {
-            if Instant::now() >= end {
-                bail!(
-                    "no recorder attached within {:.0} s",
-                    opts.connect_timeout.as_secs_f64()
-                );
-            }
-            if ports.node().wait(Duration::from_millis(10)).is_err() {
-                return Ok(());
-            }
+        match ports.wait_for_recorder(opts.connect_timeout) {
+            Ok(true) => {}
+            Ok(false) => bail!(
+                "no recorder attached within {:.0} s",
+                opts.connect_timeout.as_secs_f64()
+            ),
+            Err(IpcError::Interrupted { .. }) => return Ok(()),
+            Err(e) => return Err(e).context("waiting for the recorder"),
         }
     }
     if opts.lockstep {
@@ -287,7 +281,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                     plant.reposition(i, &r);
                     flags[i] |= FLAG_REPOSITIONED;
                     stats.perturbs_applied += 1;
-                    tracing::info!("step {k}: robot {} repositioned by request ({r:?})", i + 1);
+                    tracing::info!("step {k}: robot {} repositioned by request ({r})", i + 1);
                 }
                 Err(why) => {
                     stats.perturbs_refused += 1;
@@ -490,10 +484,8 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     }
     if ports.late_wakeups() > 0 {
         tracing::warn!(
-            "{} command(s) found only when a bounded wait ran out (wake-up lost or late; {} µs \
-             at most each)",
-            ports.late_wakeups(),
-            formation::ipc::PLANT_WAIT_SLICE.as_micros()
+            "{} command(s) found only when a bounded wait ran out (wake-up lost or late)",
+            ports.late_wakeups()
         );
     }
     let rejects = ports.stats();

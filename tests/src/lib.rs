@@ -162,6 +162,11 @@ impl Proc {
         }
     }
 
+    /// Its stdin, if `cmd` was given `Stdio::piped()` for it (once).
+    pub fn take_stdin(&mut self) -> Option<std::process::ChildStdin> {
+        self.child.as_mut().and_then(|c| c.stdin.take())
+    }
+
     /// The process id.
     pub fn pid(&self) -> u32 {
         self.child.as_ref().map(Child::id).unwrap_or(0)
@@ -235,6 +240,14 @@ pub fn watchdog(limit: Duration) {
     });
 }
 
+/// Reports that `test` did not test what it is for, and why, where a reader of `cargo test`
+/// sees it: libtest captures `eprintln!` of a passing test, but not a write to the stderr
+/// handle itself, so the line shows up in cargo's output next to the test's "ok".
+pub fn skip(test: &str, reason: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "\nSKIPPED {test}: {reason}");
+}
+
 /// A fresh temporary directory for one test's outputs.
 pub fn temp_dir(test: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("formation-{}", unique_prefix(test)));
@@ -263,6 +276,28 @@ pub fn launch(prefix: &str, args: &[&str]) -> Command {
         .env("FORMATION_BIN_DIR", dir)
         .env("IOX2_LOG_LEVEL", "Error");
     cmd
+}
+
+/// Runs `scenario` as a lockstep fleet through `launch.sh --lockstep --run RUN --out OUT`
+/// (three minutes at most), asserts it succeeded and returns the fleet's run.csv bytes.
+pub fn lockstep_fleet_csv(prefix: &str, scenario: &Path, run: &str, out: &Path) -> Vec<u8> {
+    let fleet = Proc::spawn(
+        "launch.sh --lockstep",
+        launch(
+            prefix,
+            &[
+                scenario.to_str().expect("utf-8 path"),
+                "--lockstep",
+                "--run",
+                run,
+            ],
+        )
+        .arg("--out")
+        .arg(out),
+    );
+    let res = fleet.wait_output(Duration::from_secs(180));
+    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+    std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv")
 }
 
 /// Runs `formation-plant --in-process` on `scenario` into `out` and returns run.csv's bytes.
@@ -402,4 +437,41 @@ impl Record {
             .unwrap_or(first);
         (first, last)
     }
+}
+
+/// Exit code of setup-venv.sh when pip cannot reach the index.
+const EX_TEMPFAIL: i32 = 75;
+
+/// The venv's python (clients/python/setup-venv.sh), set up once per test process; `None`:
+/// skip, when pip cannot reach the package index and FORMATION_REQUIRE_PYTHON is not 1 (the
+/// reason is printed).
+pub fn python() -> Option<PathBuf> {
+    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
+    PY.get_or_init(|| {
+        let script = repo_root().join("clients/python/setup-venv.sh");
+        let out = Command::new(&script)
+            .output()
+            .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
+        let required = std::env::var("FORMATION_REQUIRE_PYTHON").is_ok_and(|v| v == "1");
+        match out.status.code() {
+            Some(0) => Some(repo_root().join("target/py-venv/bin/python")),
+            Some(EX_TEMPFAIL) if !required => {
+                skip(
+                    "the Python tests",
+                    &format!(
+                        "pip cannot reach the package index, no Python venv:\n{}",
+                        text(&out)
+                    ),
+                );
+                None
+            }
+            _ => panic!("setup-venv.sh failed:\n{}", text(&out)),
+        }
+    })
+    .clone()
+}
+
+/// A Python test helper, clients/python/tests/NAME.
+pub fn helper(name: &str) -> PathBuf {
+    repo_root().join("clients/python/tests").join(name)
 }

@@ -91,6 +91,7 @@ pub struct PlantPorts {
     set: CommandSet,
     stats: RejectStats,
     wakeups: u64,
+    sleeps_ran_out: u64,
     late_wakeups: u64,
     telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
@@ -183,6 +184,7 @@ impl PlantPorts {
             set,
             stats: RejectStats::default(),
             wakeups: 0,
+            sleeps_ran_out: 0,
             late_wakeups: 0,
             telemetry_wake_every: 1,
             cleanup,
@@ -221,6 +223,24 @@ impl PlantPorts {
         self.telemetry_service
             .dynamic_config()
             .number_of_subscribers()
+    }
+
+    /// Blocks until a telemetry subscriber (a recorder or watcher) is attached or `timeout`
+    /// passes; returns whether one is. Polls the port count every 10 ms: nothing notifies a
+    /// new subscriber. A termination request is [`IpcError::Interrupted`].
+    pub fn wait_for_recorder(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let end = Instant::now() + timeout;
+        while self.recorders_connected() == 0 {
+            if Instant::now() >= end {
+                return Ok(false);
+            }
+            if self.node.wait(Duration::from_millis(10)).is_err() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.telemetry.clone(),
+                });
+            }
+        }
+        Ok(true)
     }
 
     /// Blocks until all n agents are connected or `timeout` passes; returns whether they are.
@@ -304,16 +324,18 @@ impl PlantPorts {
     /// after the step was armed), it sleeps in the command listener (one `recvfrom` with
     /// timeout on a unix datagram socket in 0.10), which those agents notify. Samples are
     /// drained before every sleep, and agents send before they arrive or notify, so nothing
-    /// is missed. Every sleep is [`super::PLANT_WAIT_SLICE`] at most and the buffer is
-    /// re-checked after it, so a wake-up lost in iceoryx2 (its event state can end up
-    /// "notified" on an empty socket when several notifiers race; see
-    /// docs/iceoryx2-notes.md) costs one slice at most; a command found only when a slice ran
-    /// out is counted in [`Self::late_wakeups`].
+    /// is missed. A wake-up lost anyway (iceoryx2's event state can end up "notified" on an
+    /// empty socket when several notifiers race; see docs/iceoryx2-notes.md) costs little:
+    /// after a wake-up the plant sleeps at most [`super::PLANT_WAIT_SLICE`], each further
+    /// sleep without one doubles up to [`super::PLANT_WAIT_SLICE_MAX`], the buffer is
+    /// re-checked after each, and a command found only then is counted in
+    /// [`Self::late_wakeups`] (with the ones whose wake-up was merely late).
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
         }
         let mut slept_out = false;
+        let mut cap = super::PLANT_WAIT_SLICE;
         loop {
             let before = self.set.received;
             self.drain_commands()?;
@@ -325,12 +347,13 @@ impl PlantPorts {
                 break;
             }
             let slice = match deadline {
-                None => super::PLANT_WAIT_SLICE,
+                None => cap,
                 Some(d) => match d.checked_duration_since(Instant::now()) {
-                    Some(left) if !left.is_zero() => left.min(super::PLANT_WAIT_SLICE),
+                    Some(left) if !left.is_zero() => left.min(cap),
                     _ => break,
                 },
             };
+            let events: u64;
             if !self.step_gate.complete(self.set.k) {
                 // The gate's futex does not return on SIGINT/SIGTERM by itself (SA_RESTART).
                 if super::termination_requested() {
@@ -340,19 +363,29 @@ impl PlantPorts {
                 }
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
                 slept_out = woke == Wait::TimedOut;
-                self.trace.record(if slept_out {
-                    TraceEvent::TimedOut
-                } else {
-                    TraceEvent::Woke { events: 1 }
-                });
-                self.wakeups += 1;
-                continue;
+                events = u64::from(!slept_out);
+            } else {
+                let started = Instant::now();
+                let res = self.cmd_listener.timed_wait(|_| {}, slice);
+                events = super::not_a_termination(res, &self.node)
+                    .map_err(|e| wait_err(&self.names.commands_event, e))?
+                    as u64;
+                slept_out = events == 0 && started.elapsed() >= slice;
             }
-            let started = Instant::now();
-            let res = self.cmd_listener.timed_wait(|_| {}, slice);
-            let events = super::not_a_termination(res, &self.node)
-                .map_err(|e| wait_err(&self.names.commands_event, e))?;
-            slept_out = events == 0 && started.elapsed() >= slice;
+            if slept_out {
+                self.sleeps_ran_out += 1;
+            } else {
+                self.wakeups += 1;
+            }
+            // The race that loses a wake-up follows a wake-up (a notifier preempted between
+            // its send and its state update): sleep briefly right after one, and longer the
+            // longer nothing comes, so a missing agent costs a few wake-ups per step, not one
+            // per millisecond.
+            cap = if slept_out {
+                (cap * 2).min(super::PLANT_WAIT_SLICE_MAX)
+            } else {
+                super::PLANT_WAIT_SLICE
+            };
             self.trace.record(if slept_out {
                 TraceEvent::TimedOut
             } else {
@@ -360,7 +393,6 @@ impl PlantPorts {
                     events: events as u32,
                 }
             });
-            self.wakeups += 1;
         }
         Ok(&self.set)
     }
@@ -583,9 +615,12 @@ impl PlantPorts {
         self.telemetry_wake_every = every.max(1);
     }
 
-    /// Lockstep, before step 0: waits until every recorder that publishes progress has
-    /// acknowledged once, i.e. is connected (see [`RecorderGate`]).
-    pub fn hold_recorders_start(&mut self, timeout: Duration) -> Result<Gate, IpcError> {
+    /// Lockstep back-pressure (see [`RecorderGate`]). Before step 0 (`k = None`): waits until
+    /// every recorder that publishes progress has acknowledged once, i.e. is connected. Before
+    /// step `k`: waits while a recorder is more than [`super::RECORDER_WINDOW`] steps behind.
+    /// Either ends when the recorders are there or none made progress for `timeout`. Real
+    /// time never calls this: there a slow recorder loses records, never the loop its deadline.
+    pub fn hold_recorders(&mut self, k: Option<u64>, timeout: Duration) -> Result<Gate, IpcError> {
         let Self {
             gate,
             node,
@@ -594,27 +629,11 @@ impl PlantPorts {
             names,
             ..
         } = self;
-        gate.hold_start(node, timeout, stats, || {
-            wake(telem_notifier, &names.telemetry)
-        })
-    }
-
-    /// Lockstep, before step `k`: waits while a recorder is more than
-    /// [`super::RECORDER_WINDOW`] steps behind, until it catches up or makes no progress for
-    /// `timeout`. Real time never calls this: there a slow recorder loses records, never
-    /// the loop its deadline.
-    pub fn hold_recorders(&mut self, k: u64, timeout: Duration) -> Result<Gate, IpcError> {
-        let Self {
-            gate,
-            node,
-            stats,
-            telem_notifier,
-            names,
-            ..
-        } = self;
-        gate.hold_step(k, node, timeout, stats, || {
-            wake(telem_notifier, &names.telemetry)
-        })
+        let wake = || wake(telem_notifier, &names.telemetry);
+        match k {
+            None => gate.hold_start(node, timeout, stats, wake),
+            Some(k) => gate.hold_step(k, node, timeout, stats, wake),
+        }
     }
 
     /// How often a lockstep plant waited for a recorder.
@@ -637,9 +656,16 @@ impl PlantPorts {
         self.stats
     }
 
-    /// How often the command wait woke up (for checking that the plant does not spin).
+    /// How often the command wait was woken by a notification (for checking that the plant
+    /// does not spin); the bounded sleeps that ran out are [`Self::sleeps_ran_out`].
     pub fn wakeups(&self) -> u64 {
         self.wakeups
+    }
+
+    /// How often a bounded sleep of the command wait ran out without a wake-up: each sleep
+    /// doubles while nothing comes, so a missing agent costs a few per step.
+    pub fn sleeps_ran_out(&self) -> u64 {
+        self.sleeps_ran_out
     }
 
     /// Commands found only when a bounded wait ran out (see [`Self::wait_commands`]): their
