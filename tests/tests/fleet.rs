@@ -1,6 +1,6 @@
 //! The fleet as users run it: launch.sh starting real plant, agent and monitor processes.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use formation::record::errors::{max_formation_error, max_tracking_error};
 use formation_tests::*;
@@ -102,7 +102,17 @@ fn perturb_moves_a_robot_of_a_running_fleet_and_the_formation_recovers() {
             .arg("--out")
             .arg(&out),
     );
-    std::thread::sleep(Duration::from_secs(3));
+    // Pushed once the recorder has written 2 s of the run: on a loaded machine the fleet may
+    // take seconds to start, so a fixed sleep could push it at t = 0.7 s.
+    let partial = out.join("run.csv.partial");
+    let started = Instant::now();
+    while std::fs::read_to_string(&partial).map_or(0, |s| s.lines().count()) < 201 {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the recorder wrote no 2 s of the run within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let poke = std::process::Command::new(bin("formation-monitor"))
         .args(["perturb", "--run", &run, "--agent", "2", "--by", "0,0.12"])
         .env("FORMATION_PREFIX", &prefix)

@@ -172,13 +172,18 @@ impl AgentPorts {
                     _ => return Ok(None),
                 },
             };
+            // Asked before every sleep, in both phases: the gate's futex is restarted after a
+            // signal (it never returns EINTR), and a signal that landed outside a sleep (while
+            // this agent computed, or slept on the gate before its plant left) interrupts no
+            // later socket wait either. Asked only through EINTR, a SIGTERM that came while
+            // the agent slept on the gate was never seen once the plant had left the gate at
+            // shutdown: the agent waited out its 5 s plant timeout (seen in the fleet tests).
+            if super::termination_requested() {
+                return Err(IpcError::Interrupted {
+                    service: self.poses_event_name.clone(),
+                });
+            }
             if self.joined != 0 || self.last_k.is_none() {
-                // The gate's futex does not return on SIGINT/SIGTERM by itself (SA_RESTART).
-                if super::termination_requested() {
-                    return Err(IpcError::Interrupted {
-                        service: self.poses_event_name.clone(),
-                    });
-                }
                 let slice = if self.joined == 0 {
                     slice.min(NO_PLANT_POLL)
                 } else {

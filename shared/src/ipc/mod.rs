@@ -272,8 +272,16 @@ pub fn config(prefix: &str) -> Result<Config, IpcError> {
     }
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| invalid())?;
+    // How long `open_or_create` waits for a service that another process is creating. The
+    // default 1 s ran out on a loaded machine (load ~8, six processes starting at once): the
+    // plant failed with "cannot open or create service …/poses: DoesNotExist" while an agent,
+    // preempted, was still creating it. Only a creator killed mid-creation makes this wait.
+    config.global.creation_timeout = CREATION_TIMEOUT;
     Ok(config)
 }
+
+/// See [`config`].
+pub const CREATION_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Limits of one pub-sub service and its paired event service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

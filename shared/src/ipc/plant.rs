@@ -354,13 +354,14 @@ impl PlantPorts {
                 },
             };
             let events: u64;
+            // Before every sleep, on the gate (whose futex is restarted after a signal) and on
+            // the listener (which sees only a signal that lands during its syscall).
+            if super::termination_requested() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.commands_event.clone(),
+                });
+            }
             if !self.step_gate.complete(self.set.k) {
-                // The gate's futex does not return on SIGINT/SIGTERM by itself (SA_RESTART).
-                if super::termination_requested() {
-                    return Err(IpcError::Interrupted {
-                        service: self.names.commands_event.clone(),
-                    });
-                }
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
                 slept_out = woke == Wait::TimedOut;
                 events = u64::from(!slept_out);
