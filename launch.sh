@@ -16,6 +16,13 @@
 # command that restarts it, and the fleet goes on without it. Any failure is named and makes
 # the exit status non-zero. No process is left behind.
 #
+# A stop is ordered: the plant ends time, tells the agents and the recorder, prints its end
+# report; the recorder writes every step the plant ran and summary.txt; then they leave.
+# Stopped by a signal, launch.sh exits 128 + the signal: 130 after SIGINT, 143 after SIGTERM.
+# A launch.sh started in the background of a script (`./launch.sh &`) ignores SIGINT, as every
+# `&` child of a non-interactive shell does, and so does every process it starts: stop it with
+# SIGTERM (`kill PID`), or start it under `set -m` (job control) to keep SIGINT.
+#
 # One fleet on two hosts: --only PARTS starts only part of the fleet on this host. PARTS is a
 # comma list of plant, monitor and agents=I,J,... (ids 1..n; numbers after agents= are agent
 # ids), e.g. --only plant,monitor,agents=1,2 on host A and --only agents=3,4 on host B. --only
@@ -193,10 +200,12 @@ spawn() { # spawn LABEL CMD...: runs CMD with its output prefixed by LABEL
 }
 
 # SIGTERM, not SIGINT: children started with & by a non-interactive shell ignore SIGINT.
-stop_all() { # stop_all SIGNAL: signal every live child, give them 5 s, then SIGKILL
+stop_all() { # stop_all SIGNAL: signal every live child, give them 10 s, then SIGKILL
+  # Each process follows the ordered stop (docs/faults.md): the plant ends the run and the
+  # others leave when it says so, or 2 s after their signal; the recorder then writes its plots.
   local sig=$1 p
   for p in "${pids[@]}"; do kill "-$sig" "$p" 2>/dev/null; done
-  for _ in $(seq 50); do
+  for _ in $(seq 100); do
     local alive=0
     for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
     ((alive)) || return 0
@@ -205,16 +214,17 @@ stop_all() { # stop_all SIGNAL: signal every live child, give them 5 s, then SIG
   for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null; done
 }
 
-on_signal() {
-  echo "launch.sh: interrupted; stopping the fleet" >&2
+on_signal() { # on_signal NAME: stop the fleet in order, exit 128 + the signal's number
+  echo "launch.sh: interrupted (SIG$1); stopping the fleet" >&2
   stop_all TERM
   wait 2>/dev/null
   if ((record)) && ! rmdir "$out" 2>/dev/null; then
     echo "launch.sh: run recorded in $out (interrupted)" >&2
   fi
-  exit 130
+  exit $((128 + $(kill -l "$1")))
 }
-trap on_signal INT TERM
+trap 'on_signal INT' INT
+trap 'on_signal TERM' TERM
 
 mode=(); [[ $lockstep == 1 ]] && mode=(--lockstep)
 rate_arg=(); [[ -n $rate ]] && rate_arg=(--rate-hz "$rate")

@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Parser;
 use formation::app::{self, AppError};
+use formation::ipc::shutdown::{self, STOP_GRACE};
 use formation::ipc::{AgentPorts, FleetSpec, IpcError};
 use formation::kinematics::Pose;
 
@@ -81,6 +82,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let i = cli.id - 1;
     let spec = app::fleet_spec(&loaded, cli.run.as_deref(), cli.prefix.as_deref())?;
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
+    let _release = shutdown::PrefixRelease(spec.prefix.clone());
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
     ports.set_spin(cli.spin);
@@ -93,9 +95,39 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let mut refs = Vec::with_capacity(n);
     let mut timeout = start_timeout;
     let mut joined = false;
+    // When a termination request came: the agent serves on until the plant ends the run (the
+    // plant got the same signal, or launch.sh's), for STOP_GRACE at most, so that a stopping
+    // fleet's plant never counts its agents as deadline misses.
+    let mut stopping: Option<std::time::Instant> = None;
     loop {
-        match wait_step(&mut ports, &spec, &loaded, timeout, !joined)? {
+        if stopping.is_none() && shutdown::take_request() {
+            stopping = Some(asked_to_stop(cli.id));
+        }
+        let wait = stopping.map_or(timeout, |t| STOP_GRACE.saturating_sub(t.elapsed()));
+        match wait_step(&mut ports, &spec, &loaded, wait, !joined)? {
             Wait::Poses => {}
+            Wait::Ended => {
+                let after = ports
+                    .last_poses()
+                    .map_or("before time started".to_owned(), |f| {
+                        format!("after step {}", f.header.k)
+                    });
+                tracing::info!("agent {}: the plant ended the run {after}; leaving", cli.id);
+                return Ok(());
+            }
+            Wait::Timeout if stopping.is_some() => {
+                tracing::info!(
+                    "agent {}: the plant did not end the run within {:.0} s of the stop request; \
+                     leaving",
+                    cli.id,
+                    STOP_GRACE.as_secs_f64()
+                );
+                return Ok(());
+            }
+            Wait::Interrupted => {
+                stopping.get_or_insert_with(|| asked_to_stop(cli.id));
+                continue;
+            }
             Wait::Timeout => {
                 ports.trace().dump(
                     &format!("agent {}", cli.id),
@@ -107,10 +139,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 spec.run,
                 timeout.as_secs_f64()
                 )
-            }
-            Wait::Interrupted => {
-                tracing::info!("agent {}: interrupted, leaving the fleet", cli.id);
-                return Ok(());
             }
         }
         let Some(frame) = ports.last_poses() else {
@@ -137,11 +165,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
             // A subscriber reads a sample only while its publisher lives: leaving at once can
-            // take the last command away before the plant has read it (a miss at step N).
-            let _ = ports.node().wait(LAST_STEP_LINGER);
+            // take the last command away before the plant has read it (a miss at step N). The
+            // plant's end of run says it has; without one (a remote plant), the linger ends it.
+            let _ = ports.wait_poses(Some(LAST_STEP_LINGER));
             return Ok(());
         }
     }
+}
+
+/// Logs a termination request and returns when it came.
+fn asked_to_stop(id: usize) -> std::time::Instant {
+    tracing::info!(
+        "agent {id}: asked to stop; serving until the plant ends the run (at most {:.0} s)",
+        STOP_GRACE.as_secs_f64()
+    );
+    std::time::Instant::now()
 }
 
 /// How long an agent keeps its ports after its last command, so the plant can still read it.
@@ -157,6 +195,8 @@ enum Wait {
     Poses,
     /// None within the timeout.
     Timeout,
+    /// The plant announced the end of the run.
+    Ended,
     /// SIGINT or SIGTERM.
     Interrupted,
 }
@@ -185,10 +225,12 @@ fn wait_step(
         } else {
             left
         };
-        match ports.wait_poses(Some(slice)) {
-            Ok(Some(_)) => return Ok(Wait::Poses),
-            Ok(None) if !first => return Ok(Wait::Timeout),
-            Ok(None) => {}
+        let got = ports.wait_poses(Some(slice)).map(|p| p.is_some());
+        match got {
+            Ok(true) => return Ok(Wait::Poses),
+            Ok(false) if ports.plant_ended() => return Ok(Wait::Ended),
+            Ok(false) if !first => return Ok(Wait::Timeout),
+            Ok(false) => {}
             Err(IpcError::Interrupted { .. }) => return Ok(Wait::Interrupted),
             Err(e) => return Err(e).context("waiting for poses"),
         }

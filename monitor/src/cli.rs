@@ -199,6 +199,8 @@ fn seconds(text: &str) -> Result<Duration, String> {
 /// Runs the subcommand; returns the exit code of a run that completed, whatever its outcome.
 pub fn run(cli: Cli) -> Result<i32, MonitorError> {
     let prefix = cli.prefix.unwrap_or_else(formation::ipc::prefix_from_env);
+    // Runs when the subcommand's ports are gone: the last process of a prefix cleans it.
+    let _release = formation::ipc::shutdown::PrefixRelease(prefix.clone());
     match cli.command {
         Command::Record(a) => {
             let report = record::record(&RecordOptions {
@@ -223,6 +225,9 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
             })?;
             match end {
                 WatchEnd::Finished => formation::app::print_line("the fleet finished its run"),
+                WatchEnd::Stopped => {
+                    formation::app::print_line("the plant ended the run before its last step")
+                }
                 WatchEnd::Silent => {
                     formation::app::print_line("the fleet went silent: no telemetry any more")
                 }

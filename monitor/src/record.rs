@@ -12,6 +12,7 @@ use crate::error::{MonitorError, EXIT_FAILED};
 use crate::mcap_log::McapLog;
 use crate::topics::StepEncoder;
 use formation::app;
+use formation::ipc::shutdown::{self, STOP_GRACE};
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
 use formation::record::{plot, CsvWriter, SafetySpec, StepRow, Summary};
 use formation::sim::FleetModel;
@@ -55,7 +56,10 @@ pub enum Ending {
     Complete,
     /// No telemetry for the idle timeout after the first frame.
     PlantGone(Duration),
-    /// SIGINT or SIGTERM.
+    /// The plant ended the run before its last step (it was asked to stop) and said so: every
+    /// step it ran is recorded.
+    PlantEnded,
+    /// SIGINT or SIGTERM, and no end of run from the plant within the grace time.
     Interrupted,
     /// The transport failed.
     Transport(String),
@@ -87,7 +91,7 @@ impl RecordReport {
     pub fn exit_code(&self) -> i32 {
         match self.ending {
             Ending::Interrupted => 0,
-            Ending::Complete if self.missing == 0 => 0,
+            Ending::Complete | Ending::PlantEnded if self.missing == 0 => 0,
             _ => EXIT_FAILED,
         }
     }
@@ -211,10 +215,23 @@ fn receive(
     let mut last_frame = Instant::now();
     let mut foreign_since: Option<Instant> = None;
     let mut k_next = 0;
+    // When a termination request came: the recorder goes on until the plant ends the run and
+    // has published its last record (the plant got the same signal, or launch.sh's), for
+    // STOP_GRACE at most.
+    let mut stopping: Option<Instant> = None;
+    let asked = || {
+        tracing::info!(
+            "asked to stop; recording until the plant ends the run (at most {:.0} s)",
+            STOP_GRACE.as_secs_f64()
+        );
+        Instant::now()
+    };
     loop {
         match ports.wait(SLICE) {
             Ok(_) => {}
-            Err(IpcError::Interrupted { .. }) => return Ok(Ending::Interrupted),
+            Err(IpcError::Interrupted { .. }) => {
+                stopping.get_or_insert_with(asked);
+            }
             Err(e) => return Ok(Ending::Transport(e.to_string())),
         }
         let mut took = false;
@@ -252,9 +269,16 @@ fn receive(
                 return Ok(Ending::Transport(e.to_string()));
             }
         }
+        // The plant published every record before it announced the end: all are taken.
+        if ports.plant_ended() {
+            return Ok(Ending::PlantEnded);
+        }
         // The wait only sees a signal that lands during its syscall; one that arrived while
         // this loop was busy is only visible in iceoryx2's flag.
-        if ports.node().wait(Duration::ZERO).is_err() {
+        if stopping.is_none() && shutdown::take_request() {
+            stopping = Some(asked());
+        }
+        if stopping.is_some_and(|t| t.elapsed() >= STOP_GRACE) {
             return Ok(Ending::Interrupted);
         }
         let now = Instant::now();
@@ -402,9 +426,15 @@ impl Writer {
             files.push(s.mcap_path);
         }
         if !rows.is_empty() {
-            gaps.finish(self.steps);
+            // A run the plant ended early has no steps after its last: none is missing there.
+            gaps.finish(match (&ending, rows.last().map(|r| r.k)) {
+                (Ending::PlantEnded, Some(k)) => k,
+                _ => self.steps,
+            });
         }
-        let missing = if rows.is_empty() {
+        let missing = if rows.is_empty() && ending == Ending::PlantEnded {
+            0
+        } else if rows.is_empty() {
             self.steps + 1
         } else {
             gaps.missing()
@@ -464,7 +494,16 @@ impl Writer {
                 "the plant went silent {after}: no telemetry for {:.1} s; recorded what arrived",
                 idle.as_secs_f64()
             )),
-            Ending::Interrupted => notes.push(format!("recording interrupted by a signal {after}")),
+            Ending::PlantEnded => notes.push(format!(
+                "stopped: the plant ended the run {after} (of 0..={}); every step it ran is \
+                 recorded",
+                self.steps
+            )),
+            Ending::Interrupted => notes.push(format!(
+                "recording interrupted by a signal {after}; the plant did not end the run within \
+                 {:.0} s",
+                STOP_GRACE.as_secs_f64()
+            )),
             Ending::Transport(e) => notes.push(format!("transport failed {after}: {e}")),
             Ending::WriterStopped => notes.push(format!("recording stopped {after}")),
         }

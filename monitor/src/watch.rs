@@ -175,6 +175,8 @@ impl View {
 pub enum WatchEnd {
     /// The fleet reached its last step.
     Finished,
+    /// The plant ended the run before its last step (it was asked to stop).
+    Stopped,
     /// No telemetry for the idle timeout after the first frame.
     Silent,
     /// Ctrl-C or SIGTERM.
@@ -230,6 +232,9 @@ pub fn watch(opts: &WatchOptions) -> Result<WatchEnd, MonitorError> {
         }
         if view.finished() {
             break WatchEnd::Finished;
+        }
+        if ports.plant_ended() {
+            break WatchEnd::Stopped;
         }
         if view.started() && last_frame.elapsed() >= opts.idle_timeout {
             break WatchEnd::Silent;

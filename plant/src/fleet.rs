@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use formation::app::Loaded;
-use formation::ipc::{FleetSpec, Gate, IpcError, PlantPorts};
+use formation::ipc::{shutdown, FleetSpec, Gate, IpcError, PlantPorts};
 use formation::kinematics::{Command, Pose, Reposition};
 use formation::msg::{
     PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
@@ -178,7 +178,42 @@ fn hold_recorders(ports: &mut PlantPorts, k: Option<u64>, timeout: Duration) -> 
 }
 
 /// Serves the fleet until the scenario's last step; returns when it is done or interrupted.
+///
+/// However it ends (done, a termination request, a failure), the plant then tells every agent
+/// and monitor that the run is over and waits for the recorders to leave (see
+/// [`formation::ipc::shutdown`]); the last process of the prefix removes what iceoryx2 keeps
+/// per prefix.
 pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
+    let _release = shutdown::PrefixRelease(opts.spec.prefix.clone());
+    let mut ports = PlantPorts::create(&opts.spec)
+        .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
+    let served = serve(loaded, &opts, &mut ports);
+    end_run(&mut ports);
+    served
+}
+
+/// The ordered end: announce it, then give the recorders [`shutdown::END_LINGER`] to take the
+/// last records (they read them only while this publisher lives) and leave.
+fn end_run(ports: &mut PlantPorts) {
+    match ports.announce_end() {
+        Ok(reached) => tracing::debug!("end of run announced to {reached} listener(s)"),
+        Err(e) => tracing::warn!("cannot announce the end of the run: {e}"),
+    }
+    let until = Instant::now() + shutdown::END_LINGER;
+    while ports.recorders_attached() > 0 {
+        if Instant::now() >= until {
+            tracing::warn!(
+                "{} recorder(s) still attached {:.0} s after the end of the run; leaving",
+                ports.recorders_attached(),
+                shutdown::END_LINGER.as_secs_f64()
+            );
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn serve(loaded: Loaded, opts: &FleetOptions, ports: &mut PlantPorts) -> anyhow::Result<()> {
     let Loaded {
         scenario,
         model,
@@ -186,8 +221,6 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     } = loaded;
     let n = model.n();
     let steps = scenario.steps();
-    let mut ports = PlantPorts::create(&opts.spec)
-        .with_context(|| format!("creating the plant of fleet '{}'", opts.spec.run))?;
     ports.set_spin(opts.spin);
     // Monitors keep up from their buffer; a wake per step would cost the loop a context switch.
     ports.set_telemetry_wake_every(TELEMETRY_WAKE_EVERY);
@@ -229,7 +262,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         }
     }
     if opts.lockstep {
-        hold_recorders(&mut ports, None, opts.connect_timeout)?;
+        hold_recorders(ports, None, opts.connect_timeout)?;
     }
     let mode = if opts.lockstep {
         "lockstep".to_owned()
@@ -253,8 +286,14 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
     let mut interrupted = false;
 
     for k in 0..=steps {
+        // A signal that landed between two blocking calls interrupted neither, and a plant
+        // whose agents are gone is never early for a tick: look at every step.
+        if shutdown::take_request() {
+            interrupted = true;
+            break;
+        }
         if opts.lockstep {
-            hold_recorders(&mut ports, Some(k), opts.lockstep_timeout)?;
+            hold_recorders(ports, Some(k), opts.lockstep_timeout)?;
         }
         flags.iter_mut().for_each(|f| *f = 0);
         while let Some(d) = scenario.disturbances.get(next_disturbance) {
@@ -411,7 +450,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
             .context("publishing telemetry")?;
         for &i in &newly_stopped {
-            report_dead_controller(&ports, &opts.spec.run, i, k);
+            report_dead_controller(ports, &opts.spec.run, i, k);
         }
         if k < steps {
             let applied: Vec<Command> = telemetry.iter().map(|e| Command::new(e.v, e.w)).collect();

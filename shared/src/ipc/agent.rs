@@ -36,6 +36,7 @@ pub struct AgentPorts {
     spin: bool,
     last_step: Option<u64>,
     trace: StepTrace,
+    ended: bool,
 }
 
 impl AgentPorts {
@@ -94,6 +95,7 @@ impl AgentPorts {
             spin: false,
             last_step: None,
             trace: StepTrace::default(),
+            ended: false,
         })
     }
 
@@ -112,7 +114,8 @@ impl AgentPorts {
     }
 
     /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
-    /// passes (`None`: wait forever). Returns `None` on timeout.
+    /// passes (`None`: wait forever). Returns `None` on timeout, or once the plant ended the run
+    /// ([`Self::plant_ended`]).
     ///
     /// One plant publish + one notify per step means one wake-up per step, whatever n is.
     /// The buffer is drained before any wait, and the plant sends before it notifies, so a
@@ -139,6 +142,9 @@ impl AgentPorts {
                 }
                 return Ok(Some(&self.frame));
             }
+            if self.ended {
+                return Ok(None);
+            }
             let slice = match end {
                 None => super::AGENT_WAIT_SLICE,
                 Some(end) => match end.checked_duration_since(Instant::now()) {
@@ -147,9 +153,14 @@ impl AgentPorts {
                 },
             };
             let started = Instant::now();
-            let res = self.poses_listener.timed_wait(|_| {}, slice);
+            let mut ended = false;
+            let res = self
+                .poses_listener
+                .timed_wait(|id| ended |= super::shutdown::is_end_of_run(id.id), slice);
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
+            // The plant sent its last poses before the end: the next drain takes them first.
+            self.ended |= ended;
             slept_out = events == 0 && started.elapsed() >= slice;
             if slept_out {
                 self.sleeps_ran_out += 1;
@@ -180,7 +191,12 @@ impl AgentPorts {
             polls = polls.wrapping_add(1);
             // Clock and signal checks are syscalls (or vDSO calls); do them rarely.
             if polls.is_multiple_of(4096) {
-                if end.is_some_and(|end| Instant::now() >= end) {
+                let mut ended = false;
+                self.poses_listener
+                    .try_wait(|id| ended |= super::shutdown::is_end_of_run(id.id))
+                    .map_err(|e| wait_err(&self.poses_event_name, e))?;
+                if ended || end.is_some_and(|end| Instant::now() >= end) {
+                    self.ended |= ended;
                     return Ok(None);
                 }
                 if self.node.wait(Duration::ZERO).is_err() {
@@ -267,6 +283,12 @@ impl AgentPorts {
             notified: notified as u32,
         });
         Ok(())
+    }
+
+    /// Whether the plant announced the end of the run
+    /// ([`super::shutdown::END_OF_RUN_EVENT`]); [`Self::wait_poses`] then returns `None` at once.
+    pub fn plant_ended(&self) -> bool {
+        self.ended
     }
 
     /// This agent's id.

@@ -26,6 +26,7 @@ mod inject;
 mod monitor;
 mod plant;
 mod progress;
+pub mod shutdown;
 pub mod trace;
 mod wake;
 
@@ -617,6 +618,8 @@ pub fn create_node<S: iceoryx2::service::Service>(
         .config(&cfg)
         .create::<S>()
         .map_err(|e| node_err(boxed(e)))?;
+    shutdown::arm();
+    shutdown::secure_prefix(&spec.prefix);
     if is_exclusive(role) && live_nodes_named::<S>(&cfg, &name, node.id())? > 0 {
         return Err(IpcError::RoleTaken {
             role: describe_role(role),

@@ -46,6 +46,7 @@ pub struct MonitorPorts {
     last_telemetry_k: Option<u64>,
     last_cmd_k: Vec<Option<u64>>,
     stats: RejectStats,
+    ended: bool,
 }
 
 impl MonitorPorts {
@@ -124,6 +125,7 @@ impl MonitorPorts {
             last_cmd_k: vec![None; spec.n as usize],
             stats: RejectStats::default(),
             progress,
+            ended: false,
         };
         ports.ack_progress(0, true)?;
         Ok(ports)
@@ -144,10 +146,21 @@ impl MonitorPorts {
     /// monitor's step clock; drain the `try_recv_*` methods after it.
     pub fn wait(&mut self, timeout: Duration) -> Result<bool, IpcError> {
         // A SIGCONT after a SIGSTOP interrupts the wait too; only a termination request ends it.
-        let res = self.telem_listener.timed_wait(|_| {}, timeout);
+        let mut ended = false;
+        let res = self
+            .telem_listener
+            .timed_wait(|e| ended |= super::shutdown::is_end_of_run(e.id), timeout);
+        self.ended |= ended;
         let woken = super::not_a_termination(res, &self.node)
             .map_err(|e| wait_err(&self.names.telemetry_event, e))?;
         Ok(woken > 0)
+    }
+
+    /// Whether the plant announced the end of its run
+    /// ([`super::shutdown::END_OF_RUN_EVENT`], seen by [`Self::wait`]). It publishes its last
+    /// record before, so a monitor that drains after seeing it has every record there is.
+    pub fn plant_ended(&self) -> bool {
+        self.ended
     }
 
     /// The next in-order poses sample, if any.

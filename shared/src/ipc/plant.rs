@@ -250,6 +250,12 @@ impl PlantPorts {
             if now >= end {
                 return Ok(false);
             }
+            // A signal that landed between two waits interrupted neither.
+            if super::shutdown::take_request() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.commands_event.clone(),
+                });
+            }
             let slice = (end - now).min(Duration::from_millis(50));
             self.cmd_listener
                 .timed_wait(|_| {}, slice)
@@ -603,6 +609,11 @@ impl PlantPorts {
         }
     }
 
+    /// Recorders (`formation-monitor record`) attached now; watchers are not counted.
+    pub fn recorders_attached(&self) -> usize {
+        self.gate.recorders()
+    }
+
     /// How often a lockstep plant waited for a recorder.
     pub fn recorder_holds(&self) -> u64 {
         self.gate.holds()
@@ -611,6 +622,22 @@ impl PlantPorts {
     /// Wakes every monitor now (after the last step, so they see it without waiting).
     pub fn wake_monitors(&mut self) -> Result<(), IpcError> {
         wake(&self.telem_notifier, &self.names.telemetry)
+    }
+
+    /// Tells every agent and monitor that the run is over (see [`super::shutdown`]): notifies
+    /// [`super::shutdown::END_OF_RUN_EVENT`] on `poses.event` and `telemetry.event`, after the
+    /// last telemetry sample. Returns how many listeners it reached.
+    pub fn announce_end(&mut self) -> Result<usize, IpcError> {
+        let end = super::shutdown::end_of_run();
+        let agents = self
+            .poses_notifier
+            .notify_with_custom_event_id(end)
+            .map_err(|e| io_err("notify", &self.names.poses)(boxed(e)))?;
+        let monitors = self
+            .telem_notifier
+            .notify_with_custom_event_id(end)
+            .map_err(|e| io_err("notify", &self.names.telemetry)(boxed(e)))?;
+        Ok(agents + monitors)
     }
 
     /// The plant's step trace (see [`StepTrace`]).

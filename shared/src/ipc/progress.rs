@@ -191,6 +191,11 @@ impl RecorderGate {
         })
     }
 
+    /// Recorders attached now (their progress publishers), connected or not yet.
+    pub fn recorders(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
     /// How often the plant had to wait for a recorder.
     pub fn holds(&self) -> u64 {
         self.holds
