@@ -182,6 +182,9 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
         })?;
 
     let ending = receive(&mut ports, &tx, steps, opts.idle_timeout);
+    // Every frame is in the writer's queue: leaving now lets a plant waiting for its recorders
+    // (see formation::ipc::shutdown) go while the plots are drawn.
+    drop(ports);
     let foreign = match &ending {
         Err(theirs) => Some(*theirs),
         Ok(_) => None,
