@@ -128,6 +128,20 @@ fn walk(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: u32) {
     }
 }
 
+/// Files (not folders) of `prefix` that grant any permission to group or others, as
+/// "mode path": a fleet's files must be its user's alone.
+pub fn not_owner_only(prefix: &str) -> Vec<String> {
+    use std::os::unix::fs::PermissionsExt;
+    iox2_files(prefix)
+        .iter()
+        .filter(|f| !f.is_dir())
+        .filter_map(|f| {
+            let mode = std::fs::metadata(f).ok()?.permissions().mode() & 0o777;
+            (mode & 0o077 != 0).then(|| format!("{mode:o} {}", f.display()))
+        })
+        .collect()
+}
+
 /// Pids of live children, so the watchdog can end them before it aborts.
 static LIVE: Mutex<Vec<u32>> = Mutex::new(Vec::new());
 

@@ -767,6 +767,15 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
     let fleet = start_fleet("otheruser", &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(1));
+    // What README promises: every file owner-only, iceoryx2's per-prefix node counter too.
+    let open = not_owner_only(&fleet.prefix);
+    assert!(open.is_empty(), "files others may open: {open:#?}");
+    assert!(
+        iox2_files(&fleet.prefix)
+            .iter()
+            .any(|f| f.to_string_lossy().ends_with("global_mgmt")),
+        "the node counter exists while the fleet runs, so its mode was checked"
+    );
     let poke = Command::new("runuser")
         .args(["-u", &user, "--"])
         .arg("env")

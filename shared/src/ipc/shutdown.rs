@@ -144,7 +144,9 @@ mod tests {
     fn the_end_of_run_id_is_neither_a_data_wake_up_nor_a_new_notifier() {
         assert!(is_end_of_run(end_of_run()));
         assert!(!is_end_of_run(EventId::new(0)));
-        assert!(!is_end_of_run(EventId::new(super::super::NOTIFIER_CREATED_EVENT)));
+        assert!(!is_end_of_run(EventId::new(
+            super::super::NOTIFIER_CREATED_EVENT
+        )));
     }
 
     #[test]
@@ -160,7 +162,10 @@ mod tests {
         let node = super::super::create_node::<Service>(&spec, "monitor").expect("node");
         let files = global_mgmt_files(&prefix);
         assert_eq!(files.len(), 1, "{files:?}");
-        let mode = std::fs::metadata(&files[0]).expect("stat").permissions().mode();
+        let mode = std::fs::metadata(&files[0])
+            .expect("stat")
+            .permissions()
+            .mode();
         assert_eq!(mode & 0o777, 0o600, "{mode:o}");
         // Not while a node lives.
         release_prefix(&prefix).expect("release");
