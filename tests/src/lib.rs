@@ -358,6 +358,28 @@ pub fn processes_mentioning(needle: &str) -> Vec<String> {
         .collect()
 }
 
+/// SIGKILLs every process whose command line mentions `needle` (a run name: launch.sh, the
+/// recorder, the agents, the plant), this test excepted, and waits up to 10 s until they are
+/// gone; returns whether they are.
+pub fn sigkill_all_mentioning(needle: &str) -> bool {
+    let me = std::process::id().to_string();
+    for line in processes_mentioning(needle) {
+        if let Some((pid, _)) = line.split_once(": ") {
+            if pid != me {
+                let _ = Command::new("kill").args(["-KILL", pid]).status();
+            }
+        }
+    }
+    let end = Instant::now() + Duration::from_secs(10);
+    while !processes_mentioning(needle).is_empty() {
+        if Instant::now() >= end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    true
+}
+
 /// Removes the one iceoryx2 file a prefix keeps after every node is gone (its node counter,
 /// `…global_mgmt`), and returns every other file of the prefix: those are leaks.
 pub fn remove_prefix_files(prefix: &str) -> Vec<PathBuf> {

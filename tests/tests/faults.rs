@@ -439,19 +439,8 @@ fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_
             }
         }
         // Everything at once: launch.sh, recorder, agents, plant.
-        let me = std::process::id().to_string();
-        for line in processes_mentioning(&run) {
-            if let Some((pid, _)) = line.split_once(": ") {
-                if pid != me {
-                    let _ = Command::new("kill").args(["-KILL", pid]).status();
-                }
-            }
-        }
+        sigkill_all_mentioning(&run);
         let _ = fleet.wait_output(Duration::from_secs(30));
-        let end = Instant::now() + Duration::from_secs(10);
-        while !processes_mentioning(&run).is_empty() && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(50));
-        }
         counts.push(count_files(&prefix));
     }
     eprintln!(

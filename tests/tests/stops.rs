@@ -202,20 +202,9 @@ fn the_dead_nodes_of_a_sigkilled_fleet_are_removed_by_the_next_launch_of_the_pre
             .arg(&out),
     );
     wait_for_time(&out);
-    let me = std::process::id().to_string();
-    for line in processes_mentioning(&killed) {
-        if let Some((pid, _)) = line.split_once(": ") {
-            if pid != me {
-                let _ = Command::new("kill").args(["-KILL", pid]).status();
-            }
-        }
-    }
+    let gone = sigkill_all_mentioning(&killed);
     let _ = fleet.wait_output(Duration::from_secs(30));
-    let end = Instant::now() + Duration::from_secs(10);
-    while !processes_mentioning(&killed).is_empty() {
-        assert!(Instant::now() < end, "the killed fleet is still running");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    assert!(gone, "the killed fleet is still running");
     let nodes = |prefix: &str| -> Vec<_> {
         iox2_files(prefix)
             .into_iter()
