@@ -128,6 +128,20 @@ fn walk(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: u32) {
     }
 }
 
+/// Files (not folders) of `prefix` that grant any permission to group or others, as
+/// "mode path": a fleet's files must be its user's alone.
+pub fn not_owner_only(prefix: &str) -> Vec<String> {
+    use std::os::unix::fs::PermissionsExt;
+    iox2_files(prefix)
+        .iter()
+        .filter(|f| !f.is_dir())
+        .filter_map(|f| {
+            let mode = std::fs::metadata(f).ok()?.permissions().mode() & 0o777;
+            (mode & 0o077 != 0).then(|| format!("{mode:o} {}", f.display()))
+        })
+        .collect()
+}
+
 /// Pids of live children, so the watchdog can end them before it aborts.
 static LIVE: Mutex<Vec<u32>> = Mutex::new(Vec::new());
 
@@ -342,6 +356,28 @@ pub fn processes_mentioning(needle: &str) -> Vec<String> {
                 .then(|| format!("{}: {cmd}", e.file_name().to_string_lossy()))
         })
         .collect()
+}
+
+/// SIGKILLs every process whose command line mentions `needle` (a run name: launch.sh, the
+/// recorder, the agents, the plant), this test excepted, and waits up to 10 s until they are
+/// gone; returns whether they are.
+pub fn sigkill_all_mentioning(needle: &str) -> bool {
+    let me = std::process::id().to_string();
+    for line in processes_mentioning(needle) {
+        if let Some((pid, _)) = line.split_once(": ") {
+            if pid != me {
+                let _ = Command::new("kill").args(["-KILL", pid]).status();
+            }
+        }
+    }
+    let end = Instant::now() + Duration::from_secs(10);
+    while !processes_mentioning(needle).is_empty() {
+        if Instant::now() >= end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    true
 }
 
 /// Removes the one iceoryx2 file a prefix keeps after every node is gone (its node counter,

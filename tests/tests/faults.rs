@@ -439,19 +439,8 @@ fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_
             }
         }
         // Everything at once: launch.sh, recorder, agents, plant.
-        let me = std::process::id().to_string();
-        for line in processes_mentioning(&run) {
-            if let Some((pid, _)) = line.split_once(": ") {
-                if pid != me {
-                    let _ = Command::new("kill").args(["-KILL", pid]).status();
-                }
-            }
-        }
+        sigkill_all_mentioning(&run);
         let _ = fleet.wait_output(Duration::from_secs(30));
-        let end = Instant::now() + Duration::from_secs(10);
-        while !processes_mentioning(&run).is_empty() && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(50));
-        }
         counts.push(count_files(&prefix));
     }
     eprintln!(
@@ -767,6 +756,15 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
     let fleet = start_fleet("otheruser", &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(1));
+    // What README promises: every file owner-only, iceoryx2's per-prefix node counter too.
+    let open = not_owner_only(&fleet.prefix);
+    assert!(open.is_empty(), "files others may open: {open:#?}");
+    assert!(
+        iox2_files(&fleet.prefix)
+            .iter()
+            .any(|f| f.to_string_lossy().ends_with("global_mgmt")),
+        "the node counter exists while the fleet runs, so its mode was checked"
+    );
     let poke = Command::new("runuser")
         .args(["-u", &user, "--"])
         .arg("env")
