@@ -52,6 +52,7 @@ pub struct AgentPorts {
     spin: bool,
     last_step: Option<u64>,
     trace: StepTrace,
+    ended: bool,
 }
 
 impl AgentPorts {
@@ -111,6 +112,7 @@ impl AgentPorts {
             spin: false,
             last_step: None,
             trace: StepTrace::default(),
+            ended: false,
         })
     }
 
@@ -129,7 +131,8 @@ impl AgentPorts {
     }
 
     /// Blocks until the poses of a step newer than the last returned one arrive, or `timeout`
-    /// passes (`None`: wait forever). Returns `None` on timeout.
+    /// passes (`None`: wait forever). Returns `None` on timeout, or once the plant ended the run
+    /// ([`Self::plant_ended`]).
     ///
     /// When a plant holds this host's step gate (see [`super::wake`]), the agent joins it and
     /// sleeps on it: one `FUTEX_WAKE` from the plant wakes every agent. Otherwise the plant
@@ -150,13 +153,7 @@ impl AgentPorts {
         }
         let mut slept_out = false;
         loop {
-            let epoch = self.step_gate.plant_epoch();
-            if epoch != self.joined {
-                if epoch != 0 {
-                    self.step_gate.join(epoch);
-                }
-                self.joined = epoch;
-            }
+            self.follow_gate();
             let token = self.step_gate.token();
             if self.drain_newest()? {
                 if slept_out {
@@ -164,6 +161,9 @@ impl AgentPorts {
                     self.trace.record(TraceEvent::LateWakeup);
                 }
                 return Ok(Some(&self.frame));
+            }
+            if self.ended {
+                return Ok(None);
             }
             let slice = match end {
                 None => super::AGENT_WAIT_SLICE,
@@ -210,9 +210,12 @@ impl AgentPorts {
                 ),
             };
             let started = Instant::now();
-            let res = listener.timed_wait(|_| {}, slice);
+            let mut ended = false;
+            let res = listener.timed_wait(|id| ended |= super::shutdown::is_end_of_run(id.id), slice);
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
+            // The plant sent its last poses before the end: the next drain takes them first.
+            self.ended |= ended;
             slept_out = events == 0 && started.elapsed() >= slice;
             if slept_out {
                 self.sleeps_ran_out += 1;
@@ -244,7 +247,15 @@ impl AgentPorts {
             polls = polls.wrapping_add(1);
             // Clock and signal checks are syscalls (or vDSO calls); do them rarely.
             if polls.is_multiple_of(4096) {
-                if end.is_some_and(|end| Instant::now() >= end) {
+                let mut ended = false;
+                if let Some(l) = &self.poses_listener {
+                    l.try_wait(|id| ended |= super::shutdown::is_end_of_run(id.id))
+                        .map_err(|e| wait_err(&self.poses_event_name, e))?;
+                }
+                self.follow_gate();
+                ended |= self.ended;
+                if ended || end.is_some_and(|end| Instant::now() >= end) {
+                    self.ended |= ended;
                     return Ok(None);
                 }
                 if self.node.wait(Duration::ZERO).is_err() {
@@ -354,6 +365,27 @@ impl AgentPorts {
             self.step_gate
                 .take_over_removal(self.step_gate.plant_epoch());
         }
+    }
+
+    /// Joins the gate of a plant that holds it now. A local plant that leaves the gate it
+    /// served this agent on has ended the run (it leaves when it announces the end, and on a
+    /// clean exit): agents on the gate have no listener to hear the end-of-run event.
+    fn follow_gate(&mut self) {
+        let epoch = self.step_gate.plant_epoch();
+        if epoch != self.joined {
+            if epoch != 0 {
+                self.step_gate.join(epoch);
+            } else if self.last_k.is_some() {
+                self.ended = true;
+            }
+            self.joined = epoch;
+        }
+    }
+
+    /// Whether the plant announced the end of the run
+    /// ([`super::shutdown::END_OF_RUN_EVENT`]); [`Self::wait_poses`] then returns `None` at once.
+    pub fn plant_ended(&self) -> bool {
+        self.ended
     }
 
     /// This agent's id.

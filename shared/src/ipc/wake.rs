@@ -579,16 +579,27 @@ impl<T: GatePayload> PlantGate<T> {
     }
 }
 
-impl<T: GatePayload> Drop for PlantGate<T> {
+impl<T: GatePayload> PlantGate<T> {
     /// Says the plant is gone (epoch 0) and wakes every agent sleeping on the gate, so they
-    /// stop waiting on it at once.
-    fn drop(&mut self) {
+    /// stop waiting on it at once; for the agents on it, the end of the run. Only the first
+    /// call does anything (the drop calls it too).
+    pub fn leave(&mut self) {
+        if self.epoch == 0 {
+            return;
+        }
+        self.epoch = 0;
         let w = self.words();
         w.plant.store(0, Ordering::Release);
         w.generation.fetch_add(1, Ordering::Release);
         if let Err(e) = wake(&w.generation, i32::MAX as u32) {
             tracing::warn!("step gate: waking the agents on the plant's exit failed: {e}");
         }
+    }
+}
+
+impl<T: GatePayload> Drop for PlantGate<T> {
+    fn drop(&mut self) {
+        self.leave();
     }
 }
 
