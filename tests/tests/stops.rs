@@ -141,8 +141,11 @@ fn a_live_fleet_stopped_at_random_moments_ends_in_order_and_leaves_nothing() {
             "{ctx}: the plant's end report is missing:\n{t}"
         );
         for (k, line) in stopped_for_misses(&t) {
+            // A streak that began at the probe's step began before the signal: that step's
+            // poses were out before it was sent, and a stopping agent still answers them (seen
+            // once: the whole machine stalled 314 ms from step 55, the probe read 56).
             assert!(
-                k < k_signal + STOP_AFTER_MISSES,
+                k <= k_signal + STOP_AFTER_MISSES,
                 "{ctx}: a robot was stopped for misses that began after the signal at step \
                  {k_signal}: {line}\n{t}"
             );

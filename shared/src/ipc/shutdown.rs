@@ -97,8 +97,8 @@ pub fn secure_prefix(prefix: &str) {
     }
 }
 
-/// Removes the prefix's global management segment once no node of the prefix exists (none
-/// alive, none dead), so that a clean run leaves nothing behind. Call after the last port and
+/// Removes the prefix's global management segment and its unused step gates once no node of
+/// the prefix exists (none alive, none dead), so that a clean run leaves nothing behind. Call after the last port and
 /// node of this process are dropped. A process of the prefix starting at the same moment may
 /// find it gone and create it again, with its counter back at 0: node ids also carry the
 /// process id and creation time, so they stay unique.
@@ -111,6 +111,11 @@ pub fn release_prefix(prefix: &str) -> Result<(), IpcError> {
     });
     if listed.is_err() || nodes > 0 {
         return Ok(());
+    }
+    match super::wake::remove_unused_segments(prefix) {
+        Ok(0) => {}
+        Ok(n) => tracing::debug!("removed {n} unused step gate segment(s) of prefix {prefix}"),
+        Err(e) => tracing::debug!("cannot remove the step gates of prefix {prefix}: {e}"),
     }
     for f in global_mgmt_files(prefix) {
         match std::fs::remove_file(&f) {

@@ -80,7 +80,7 @@ use iceoryx2_cal::dynamic_storage::posix_shared_memory::{Builder, Configuration,
 use iceoryx2_cal::dynamic_storage::{
     DynamicStorage, DynamicStorageBuilder, DynamicStorageOpenOrCreateError,
 };
-use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration};
+use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt};
 use rustix::io::Errno;
 use rustix::thread::futex;
 
@@ -263,6 +263,26 @@ fn segment_config<T: GatePayload>(
     let name = FileName::new(run.as_bytes()).map_err(|_| invalid())?;
     let cfg = Configuration::default().prefix(&prefix).suffix(&suffix);
     Ok((name, cfg))
+}
+
+/// Removes every step gate segment (of the fleet's payload type) under `prefix`, for the last
+/// process of a prefix, when no node of it is left: a gate then serves no one, and a SIGKILLed
+/// fleet's would otherwise stay in `/dev/shm` (the next launch's cleanup of dead nodes only
+/// knows iceoryx2's own files). Returns how many it removed.
+pub(crate) fn remove_unused_segments(prefix: &str) -> Result<usize, WakeError> {
+    let (_, cfg) = segment_config::<()>(prefix, "any")?;
+    let names = <Storage<Shared<()>> as NamedConceptMgmt>::list_cfg(&cfg).unwrap_or_default();
+    let mut removed = 0;
+    for name in &names {
+        // SAFETY: no node of the prefix exists (the caller checked), so no process of it has
+        // the segment mapped; removal only unlinks its name.
+        #[allow(unsafe_code)]
+        let res = unsafe { <Storage<Shared<()>> as NamedConceptMgmt>::remove_cfg(name, &cfg) };
+        if res.unwrap_or(false) {
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 fn open_segment<T: GatePayload>(
