@@ -148,6 +148,9 @@ pub enum IpcError {
         /// The iceoryx2 prefix.
         prefix: String,
     },
+    /// The step gate (see [`wake`]) failed.
+    #[error(transparent)]
+    StepGate(#[from] WakeError),
     /// A slice passed to a publish call does not have one entry per robot.
     #[error("{what} has {got} entries but the fleet has n = {n}")]
     WrongLength {
@@ -270,8 +273,16 @@ pub fn config(prefix: &str) -> Result<Config, IpcError> {
     }
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| invalid())?;
+    // How long `open_or_create` waits for a service that another process is creating. The
+    // default 1 s ran out on a loaded machine (load ~8, six processes starting at once): the
+    // plant failed with "cannot open or create service …/poses: DoesNotExist" while an agent,
+    // preempted, was still creating it. Only a creator killed mid-creation makes this wait.
+    config.global.creation_timeout = CREATION_TIMEOUT;
     Ok(config)
 }
+
+/// See [`config`].
+pub const CREATION_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Limits of one pub-sub service and its paired event service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -857,6 +868,12 @@ fn not_a_termination(
         }
         other => other,
     }
+}
+
+/// Whether SIGINT or SIGTERM arrived (and consumes it): the step gate's futex waits are
+/// restarted after iceoryx2's signal handler, so its callers ask between bounded waits.
+fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
 /// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.

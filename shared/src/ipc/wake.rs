@@ -80,7 +80,7 @@ use iceoryx2_cal::dynamic_storage::posix_shared_memory::{Builder, Configuration,
 use iceoryx2_cal::dynamic_storage::{
     DynamicStorage, DynamicStorageBuilder, DynamicStorageOpenOrCreateError,
 };
-use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration};
+use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt};
 use rustix::io::Errno;
 use rustix::thread::futex;
 
@@ -93,6 +93,9 @@ const SLOTS: usize = MAX_FLEET as usize;
 
 /// Marks a slot whose agent is expected and has not arrived yet.
 const PENDING: u64 = 1 << 63;
+
+/// The plant word of a segment that a leaving agent is removing (no plant on this host).
+const REMOVING: u32 = u32::MAX;
 
 /// Suffix of the gate's shared-memory file.
 const SUFFIX: &[u8] = b".step_gate";
@@ -191,11 +194,11 @@ pub struct Token(u32);
 /// The gate's words, each hot word on its own cache line so the plant's and the agents'
 /// traffic do not share one.
 #[derive(Debug, ZeroCopySend)]
-#[type_name("formation::StepGateWordsV1")]
+#[type_name("formation::StepGateWordsV2")]
 #[repr(C)]
 struct Words {
     generation: AtomicU32,
-    _pad0: u32,
+    plant: AtomicU32,
     published: AtomicU64,
     _line0: [u64; 6],
     done: AtomicU32,
@@ -203,13 +206,14 @@ struct Words {
     fanin: AtomicU64,
     _line1: [u64; 6],
     slots: [AtomicU64; SLOTS],
+    joined: [AtomicU32; SLOTS],
 }
 
 impl Words {
     fn new() -> Self {
         Self {
             generation: AtomicU32::new(0),
-            _pad0: 0,
+            plant: AtomicU32::new(0),
             published: AtomicU64::new(0),
             _line0: [0; 6],
             done: AtomicU32::new(0),
@@ -217,6 +221,7 @@ impl Words {
             fanin: AtomicU64::new(0),
             _line1: [0; 6],
             slots: core::array::from_fn(|_| AtomicU64::new(0)),
+            joined: core::array::from_fn(|_| AtomicU32::new(0)),
         }
     }
 }
@@ -258,6 +263,26 @@ fn segment_config<T: GatePayload>(
     let name = FileName::new(run.as_bytes()).map_err(|_| invalid())?;
     let cfg = Configuration::default().prefix(&prefix).suffix(&suffix);
     Ok((name, cfg))
+}
+
+/// Removes every step gate segment (of the fleet's payload type) under `prefix`, for the last
+/// process of a prefix, when no node of it is left: a gate then serves no one, and a SIGKILLed
+/// fleet's would otherwise stay in `/dev/shm` (the next launch's cleanup of dead nodes only
+/// knows iceoryx2's own files). Returns how many it removed.
+pub(crate) fn remove_unused_segments(prefix: &str) -> Result<usize, WakeError> {
+    let (_, cfg) = segment_config::<()>(prefix, "any")?;
+    let names = <Storage<Shared<()>> as NamedConceptMgmt>::list_cfg(&cfg).unwrap_or_default();
+    let mut removed = 0;
+    for name in &names {
+        // SAFETY: no node of the prefix exists (the caller checked), so no process of it has
+        // the segment mapped; removal only unlinks its name.
+        #[allow(unsafe_code)]
+        let res = unsafe { <Storage<Shared<()>> as NamedConceptMgmt>::remove_cfg(name, &cfg) };
+        if res.unwrap_or(false) {
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 fn open_segment<T: GatePayload>(
@@ -307,6 +332,23 @@ fn spin_until(spin: Duration, mut ready: impl FnMut() -> bool) -> bool {
         if start.elapsed() >= spin {
             return false;
         }
+    }
+}
+
+/// Polls `ready` with `sched_yield` between checks for up to `poll`; whether it became true.
+fn yield_until(poll: Duration, mut ready: impl FnMut() -> bool) -> bool {
+    if poll.is_zero() {
+        return false;
+    }
+    let start = Instant::now();
+    loop {
+        if ready() {
+            return true;
+        }
+        if start.elapsed() >= poll {
+            return false;
+        }
+        std::thread::yield_now();
     }
 }
 
@@ -384,8 +426,10 @@ fn wake(word: &core::sync::atomic::AtomicU32, count: u32) -> Result<usize, WakeE
 pub struct PlantGate<T: GatePayload = ()> {
     storage: Storage<Shared<T>>,
     n: u32,
+    epoch: u32,
     armed: Option<u64>,
     spin: Duration,
+    yield_poll: Duration,
 }
 
 impl<T: GatePayload> PlantGate<T> {
@@ -403,6 +447,9 @@ impl<T: GatePayload> PlantGate<T> {
             s.store(0, Ordering::Relaxed);
         }
         w.fanin.store(0, Ordering::Relaxed);
+        // A new epoch (never 0): agents that joined a crashed plant's gate must join again.
+        let epoch = w.plant.load(Ordering::Relaxed).wrapping_add(1).max(1);
+        w.plant.store(epoch, Ordering::Relaxed);
         // Release: an agent that sees published = 0 after this sees the cleared slots.
         w.published.store(0, Ordering::Release);
         // The generation is never reset: a waiter that loaded an old value must see a change.
@@ -411,9 +458,39 @@ impl<T: GatePayload> PlantGate<T> {
         Ok(Self {
             storage,
             n,
+            epoch,
             armed: None,
             spin: Duration::ZERO,
+            yield_poll: Duration::ZERO,
         })
+    }
+
+    /// Polls with `sched_yield` for up to `poll` before sleeping in
+    /// [`PlantGate::wait_arrivals`] (default: none): gives the CPU to an agent that is ready
+    /// to run, and returns without a futex sleep and wake when the fan-in completes meanwhile.
+    pub fn set_yield_poll(&mut self, poll: Duration) {
+        self.yield_poll = poll;
+    }
+
+    /// Arms step `k` (see [`PlantGate::arm`]) for the agents that have joined this plant's
+    /// gate ([`PlantGate::joined`]); returns how many.
+    pub fn arm_joined(&mut self, k: u64) -> Result<u32, WakeError> {
+        let mut ids = [0u32; SLOTS];
+        let mut m = 0;
+        for id in 0..self.n {
+            if self.joined(id) {
+                ids[m] = id;
+                m += 1;
+            }
+        }
+        self.arm(k, ids[..m].iter().copied())
+    }
+
+    /// Whether agent `id` has joined this plant's gate ([`AgentGate::join`]) and so arrives
+    /// on it; agents that have not (remote ones behind a bridge, or not started yet) answer
+    /// only through the commands service.
+    pub fn joined(&self, id: u32) -> bool {
+        id < self.n && self.words().joined[id as usize].load(Ordering::Acquire) == self.epoch
     }
 
     /// Polls for up to `spin` before sleeping in [`PlantGate::wait_arrivals`] (default: none).
@@ -500,6 +577,9 @@ impl<T: GatePayload> PlantGate<T> {
         if spin_until(self.spin.min(timeout), || self.complete(k)) {
             return Ok(Wait::Ready);
         }
+        if yield_until(self.yield_poll.min(timeout), || self.complete(k)) {
+            return Ok(Wait::Ready);
+        }
         let w = self.words();
         futex_wait_until(&w.done, timeout, |_| self.complete(k))
     }
@@ -516,6 +596,30 @@ impl<T: GatePayload> PlantGate<T> {
         (0..self.n)
             .filter(|&id| w.slots[id as usize].load(Ordering::Acquire) == k | PENDING)
             .collect()
+    }
+}
+
+impl<T: GatePayload> PlantGate<T> {
+    /// Says the plant is gone (epoch 0) and wakes every agent sleeping on the gate, so they
+    /// stop waiting on it at once; for the agents on it, the end of the run. Only the first
+    /// call does anything (the drop calls it too).
+    pub fn leave(&mut self) {
+        if self.epoch == 0 {
+            return;
+        }
+        self.epoch = 0;
+        let w = self.words();
+        w.plant.store(0, Ordering::Release);
+        w.generation.fetch_add(1, Ordering::Release);
+        if let Err(e) = wake(&w.generation, i32::MAX as u32) {
+            tracing::warn!("step gate: waking the agents on the plant's exit failed: {e}");
+        }
+    }
+}
+
+impl<T: GatePayload> Drop for PlantGate<T> {
+    fn drop(&mut self) {
+        self.leave();
     }
 }
 
@@ -584,6 +688,39 @@ impl<T: GatePayload> AgentGate<T> {
     /// This agent's id.
     pub fn id(&self) -> u32 {
         self.id
+    }
+
+    /// The epoch of the plant that holds the gate now (0: no plant; a new one per plant).
+    pub fn plant_epoch(&self) -> u32 {
+        match self.words().plant.load(Ordering::Acquire) {
+            REMOVING => 0,
+            e => e,
+        }
+    }
+
+    /// Joins the gate of the plant of `epoch` (from [`AgentGate::plant_epoch`]): from the
+    /// next step it arms, that plant expects this agent's [`AgentGate::arrive`] instead of a
+    /// wake-up through the commands service.
+    pub fn join(&self, epoch: u32) {
+        self.words().joined[self.id as usize].store(epoch, Ordering::Release);
+    }
+
+    /// After the plant of `epoch` died without removing the gate (SIGKILL): takes the
+    /// segment over so that dropping this gate removes it. Only one agent wins (a CAS of the
+    /// epoch to 0); returns whether it was this one.
+    pub fn take_over_removal(&self, epoch: u32) -> bool {
+        // Epoch 0 (no plant ever held it here: the plant is remote) becomes REMOVING, so that
+        // one leaving agent removes a segment that only agents used.
+        let to = if epoch == 0 { REMOVING } else { 0 };
+        let won = self
+            .words()
+            .plant
+            .compare_exchange(epoch, to, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if won {
+            self.storage.acquire_ownership();
+        }
+        won
     }
 
     /// The current generation, to wait on after checking the data.
