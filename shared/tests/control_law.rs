@@ -264,3 +264,125 @@ fn from_random_starts_metres_away_every_robot_converges_with_the_clamp_on() {
     // Starts metres away saturate ω: the runs must really have exercised the clamp.
     assert!(clamps > 0, "no clamp was active in any trial");
 }
+
+/// The fast form as it was before the active set existed: the oracle the all-active law must
+/// reproduce bit for bit.
+fn old_fast_commands(poses: &[Pose], refs: &[RefSample], gains: &Gains) -> Vec<Command> {
+    let n = poses.len();
+    let e: Vec<[f64; 2]> = poses
+        .iter()
+        .zip(refs)
+        .map(|(p, r)| [r.x - p.x, r.y - p.y])
+        .collect();
+    let mut sum = [0.0, 0.0];
+    let mut sq = 0.0;
+    for ei in &e {
+        sum[0] += ei[0];
+        sum[1] += ei[1];
+        sq += ei[0] * ei[0] + ei[1] * ei[1];
+    }
+    let nf = n as f64;
+    let mean = [sum[0] / nf, sum[1] / nf];
+    let mut spread = 0.0;
+    for ei in &e {
+        let d = [ei[0] - mean[0], ei[1] - mean[1]];
+        spread += d[0] * d[0] + d[1] * d[1];
+    }
+    let alpha = (gains.k * gains.k + sq + gains.l * nf * spread).sqrt();
+    (0..n)
+        .map(|i| {
+            let ei = e[i];
+            let w = [
+                ei[0] + gains.l * nf * (ei[0] - mean[0]),
+                ei[1] + gains.l * nf * (ei[1] - mean[1]),
+            ];
+            let (s, c) = poses[i].theta.sin_cos();
+            let (chi, gamma) = (c * w[0] + s * w[1], -s * w[0] + c * w[1]);
+            let r = &refs[i];
+            let theta_e = r.theta - poses[i].theta;
+            let k_chi = gains.k_chi.at(r.v, LIMITS.v_max);
+            let phi = gains.saturation;
+            let v = r.v * theta_e.cos() + phi.phi(k_chi, gains.c_chi, chi);
+            let w = r.w
+                + phi.phi(gains.k_theta, gains.c_theta, theta_e)
+                + r.v * formation::kinematics::sinc(theta_e) * gains.k * gains.c_gamma * gamma
+                    / alpha;
+            Command { v, w }
+        })
+        .collect()
+}
+
+fn bits(c: &[Command]) -> Vec<(u64, u64)> {
+    c.iter().map(|c| (c.v.to_bits(), c.w.to_bits())).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn the_all_active_law_is_the_old_law_bit_for_bit(n in 1usize..=12, (poses, refs) in state(12), l in 0.1..5.0f64) {
+        let gains = Gains { l, ..paper_gains() };
+        let all = vec![true; n];
+        let old = old_fast_commands(&poses[..n], &refs[..n], &gains);
+        let over = formation::control::commands_over(&poses[..n], &refs[..n], &gains, &LIMITS, &all);
+        prop_assert_eq!(bits(&old), bits(&over));
+        let plain = formation::control::commands(&poses[..n], &refs[..n], &gains, &LIMITS);
+        prop_assert_eq!(bits(&old), bits(&plain));
+    }
+
+    #[test]
+    fn the_fast_law_over_an_active_set_equals_the_pairwise_law(
+        n in 1usize..=12, (poses, refs) in state(12), l in 0.1..5.0f64,
+        mask in proptest::collection::vec(any::<bool>(), 12),
+    ) {
+        let gains = Gains { l, ..paper_gains() };
+        let active = &mask[..n];
+        let fast = formation::control::commands_over(&poses[..n], &refs[..n], &gains, &LIMITS, active);
+        let slow = pairwise::commands_over(&poses[..n], &refs[..n], &gains, &LIMITS, active);
+        let errs = FleetErrors::over(&poses[..n], &refs[..n], &gains, active);
+        prop_assert_eq!(errs.members, active.iter().filter(|&&a| a).count());
+        prop_assert!((errs.alpha - pairwise::alpha_over(&poses[..n], &refs[..n], &gains, active)).abs() < 1e-10);
+        for (i, (f, s)) in fast.iter().zip(&slow).enumerate() {
+            if !active[i] {
+                prop_assert_eq!(*f, Command::default());
+                prop_assert_eq!(*s, Command::default());
+            }
+            prop_assert!((f.v - s.v).abs() < 1e-12 && (f.w - s.w).abs() < 1e-10, "{f:?} vs {s:?}");
+        }
+    }
+
+    #[test]
+    fn the_law_over_an_active_set_is_the_law_of_the_smaller_fleet(
+        n in 1usize..=12, (poses, refs) in state(12), l in 0.1..5.0f64,
+        mask in proptest::collection::vec(any::<bool>(), 12),
+    ) {
+        // Robots outside A are not there for (24)-(26): the same law with n = |A|, bit for bit.
+        let gains = Gains { l, ..paper_gains() };
+        let active = &mask[..n];
+        let over = formation::control::commands_over(&poses[..n], &refs[..n], &gains, &LIMITS, active);
+        let idx: Vec<usize> = (0..n).filter(|&i| active[i]).collect();
+        let sub_p: Vec<Pose> = idx.iter().map(|&i| poses[i]).collect();
+        let sub_r: Vec<RefSample> = idx.iter().map(|&i| refs[i]).collect();
+        let sub = formation::control::commands(&sub_p, &sub_r, &gains, &LIMITS);
+        let picked: Vec<Command> = idx.iter().map(|&i| over[i]).collect();
+        prop_assert_eq!(bits(&picked), bits(&sub));
+    }
+
+    #[test]
+    fn the_last_term_of_24b_over_an_active_set_respects_the_bound_of_m(
+        n in 2usize..=8, (poses, refs) in state(8), l in 0.1..5.0f64,
+        mask in proptest::collection::vec(any::<bool>(), 8),
+    ) {
+        // |k c_γ v_r γ_i / α| ≤ k √(1+(m−1)l) c_γ v_r with m = |A|: the bound shrinks with A.
+        let gains = Gains { l, ..paper_gains() };
+        let active = &mask[..n];
+        let errs = FleetErrors::over(&poses[..n], &refs[..n], &gains, active);
+        let m = errs.members as f64;
+        for i in (0..n).filter(|&i| active[i]) {
+            let gamma = errs.chi_gamma(i, poses[i].theta, l)[1];
+            let term = gains.k * gains.c_gamma * refs[i].v * gamma / errs.alpha;
+            let bound = gains.k * (1.0 + (m - 1.0) * l).sqrt() * gains.c_gamma * refs[i].v;
+            prop_assert!(term.abs() <= bound * (1.0 + 1e-12));
+        }
+    }
+}

@@ -4,6 +4,10 @@
 //! so the pairwise sums of (25) and (26) need only the fleet's mean world-frame error ē and
 //! the spread Σ|e_i − ē|². Every agent evaluates [`FleetErrors::new`] on the same poses in the
 //! same order, so each process computes bit-identical inputs to (24).
+//!
+//! Over an active set A (robots that left or were stopped drop out) the law is the paper's
+//! with the fleet replaced by A: (25) sums over j ∈ A, j ≠ i, (26) over i ∈ A and pairs of A,
+//! so n becomes m = |A| in every sum, mean and weight below; an inactive robot is commanded 0.
 
 use super::Gains;
 use crate::kinematics::{sinc, Command, Limits, Pose};
@@ -14,41 +18,62 @@ use crate::reference::RefSample;
 pub struct FleetErrors {
     /// e_i = q_r,i − q_i (11a), world frame, m.
     pub e: Vec<[f64; 2]>,
-    /// ē = (1/n) Σ_j e_j, m.
+    /// ē = (1/m) Σ_{j∈A} e_j over the m active agents, m (0 when none is active).
     pub mean: [f64; 2],
-    /// α (26).
+    /// α (26) over the active agents.
     pub alpha: f64,
+    /// Whether agent i is in the active set A (all true for [`Self::new`]).
+    pub active: Vec<bool>,
+    /// m = |A|.
+    pub members: usize,
 }
 
 impl FleetErrors {
-    /// Errors (11a) and α (26) for poses `poses` against references `refs` (same order).
-    ///
-    /// Σ_{i<j}|e_i − e_j|² = n·Σ_i|e_i − ē|²: the two-pass form avoids the cancellation of
-    /// n·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
+    /// Errors (11a) and α (26) for poses `poses` against references `refs` (same order),
+    /// every agent active.
     pub fn new(poses: &[Pose], refs: &[RefSample], gains: &Gains) -> Self {
+        Self::over(poses, refs, gains, &vec![true; poses.len()])
+    }
+
+    /// Errors (11a) and α (26) over the active set `active` (one flag per pose).
+    ///
+    /// Σ_{i<j∈A}|e_i − e_j|² = m·Σ_{i∈A}|e_i − ē|²: the two-pass form avoids the cancellation
+    /// of m·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
+    pub fn over(poses: &[Pose], refs: &[RefSample], gains: &Gains, active: &[bool]) -> Self {
         assert_eq!(poses.len(), refs.len(), "one reference per pose");
-        let n = poses.len();
+        assert_eq!(poses.len(), active.len(), "one active flag per pose");
         let e: Vec<[f64; 2]> = poses
             .iter()
             .zip(refs)
             .map(|(p, r)| [r.x - p.x, r.y - p.y])
             .collect();
+        let members = active.iter().filter(|&&a| a).count();
         let mut sum = [0.0, 0.0];
         let mut sq = 0.0;
-        for ei in &e {
+        for ei in e.iter().zip(active).filter(|(_, &a)| a).map(|(ei, _)| ei) {
             sum[0] += ei[0];
             sum[1] += ei[1];
             sq += ei[0] * ei[0] + ei[1] * ei[1];
         }
-        let nf = n as f64;
-        let mean = [sum[0] / nf, sum[1] / nf];
+        let mf = members as f64;
+        let mean = if members == 0 {
+            [0.0, 0.0]
+        } else {
+            [sum[0] / mf, sum[1] / mf]
+        };
         let mut spread = 0.0;
-        for ei in &e {
+        for ei in e.iter().zip(active).filter(|(_, &a)| a).map(|(ei, _)| ei) {
             let d = [ei[0] - mean[0], ei[1] - mean[1]];
             spread += d[0] * d[0] + d[1] * d[1];
         }
-        let alpha = (gains.k * gains.k + sq + gains.l * nf * spread).sqrt(); // (26)
-        Self { e, mean, alpha }
+        let alpha = (gains.k * gains.k + sq + gains.l * mf * spread).sqrt(); // (26) over A
+        Self {
+            e,
+            mean,
+            alpha,
+            active: active.to_vec(),
+            members,
+        }
     }
 
     /// Number of agents.
@@ -56,9 +81,9 @@ impl FleetErrors {
         self.e.len()
     }
 
-    /// [χ_i γ_i]ᵀ of (25) = Rᵀ(θ_i)·(e_i + l·n·(e_i − ē)).
+    /// [χ_i γ_i]ᵀ of (25) over A = Rᵀ(θ_i)·(e_i + l·m·(e_i − ē)), for an active agent i.
     pub fn chi_gamma(&self, i: usize, theta_i: f64, l: f64) -> [f64; 2] {
-        let nf = self.n() as f64;
+        let nf = self.members as f64;
         let ei = self.e[i];
         let w = [
             ei[0] + l * nf * (ei[0] - self.mean[0]),
@@ -69,7 +94,8 @@ impl FleetErrors {
     }
 }
 
-/// The commands (24a,b) of agent `i`, before any actuator clamp.
+/// The commands (24a,b) of agent `i`, before any actuator clamp; 0 for an agent outside the
+/// active set of `errors`.
 pub fn command(
     i: usize,
     pose: &Pose,
@@ -78,6 +104,9 @@ pub fn command(
     gains: &Gains,
     limits: &Limits,
 ) -> Command {
+    if !errors.active[i] {
+        return Command::default();
+    }
     let [chi, gamma] = errors.chi_gamma(i, pose.theta, gains.l);
     law(
         chi,
@@ -117,7 +146,18 @@ pub fn commands(
     gains: &Gains,
     limits: &Limits,
 ) -> Vec<Command> {
-    let errors = FleetErrors::new(poses, refs, gains);
+    commands_over(poses, refs, gains, limits, &vec![true; poses.len()])
+}
+
+/// Commands (24) of every agent over the active set `active`; inactive agents get 0.
+pub fn commands_over(
+    poses: &[Pose],
+    refs: &[RefSample],
+    gains: &Gains,
+    limits: &Limits,
+    active: &[bool],
+) -> Vec<Command> {
+    let errors = FleetErrors::over(poses, refs, gains, active);
     (0..poses.len())
         .map(|i| command(i, &poses[i], &refs[i], &errors, gains, limits))
         .collect()

@@ -36,9 +36,20 @@ pub fn sigma_from_e_xy(pi: &Pose, ri: &RefSample, pj: &Pose, rj: &RefSample) -> 
 
 /// [χ_i γ_i]ᵀ (25), summed pair by pair.
 pub fn chi_gamma(i: usize, poses: &[Pose], refs: &[RefSample], l: f64) -> Vector2<f64> {
+    chi_gamma_over(i, poses, refs, l, &vec![true; poses.len()])
+}
+
+/// [χ_i γ_i]ᵀ (25) with j running over the active set only.
+pub fn chi_gamma_over(
+    i: usize,
+    poses: &[Pose],
+    refs: &[RefSample],
+    l: f64,
+    active: &[bool],
+) -> Vector2<f64> {
     let mut cg = e_xy(&poses[i], &refs[i]);
     for j in 0..poses.len() {
-        if j != i {
+        if j != i && active[j] {
             cg += l * rot(poses[j].theta) * sigma(&poses[i], &refs[i], &poses[j], &refs[j]);
         }
     }
@@ -47,13 +58,18 @@ pub fn chi_gamma(i: usize, poses: &[Pose], refs: &[RefSample], l: f64) -> Vector
 
 /// α (26), summed pair by pair.
 pub fn alpha(poses: &[Pose], refs: &[RefSample], gains: &Gains) -> f64 {
-    let n = poses.len();
+    alpha_over(poses, refs, gains, &vec![true; poses.len()])
+}
+
+/// α (26) with i and the pairs (i, j) running over the active set only.
+pub fn alpha_over(poses: &[Pose], refs: &[RefSample], gains: &Gains, active: &[bool]) -> f64 {
+    let a: Vec<usize> = (0..poses.len()).filter(|&i| active[i]).collect();
     let mut s = gains.k * gains.k;
-    for i in 0..n {
+    for &i in &a {
         s += e_xy(&poses[i], &refs[i]).norm_squared();
     }
-    for i in 0..n {
-        for j in i + 1..n {
+    for (x, &i) in a.iter().enumerate() {
+        for &j in &a[x + 1..] {
             s += gains.l * sigma(&poses[i], &refs[i], &poses[j], &refs[j]).norm_squared();
         }
     }
@@ -67,10 +83,24 @@ pub fn commands(
     gains: &Gains,
     limits: &Limits,
 ) -> Vec<Command> {
-    let a = alpha(poses, refs, gains);
+    commands_over(poses, refs, gains, limits, &vec![true; poses.len()])
+}
+
+/// Commands (24) over the active set `active`, pair by pair; inactive agents get 0.
+pub fn commands_over(
+    poses: &[Pose],
+    refs: &[RefSample],
+    gains: &Gains,
+    limits: &Limits,
+    active: &[bool],
+) -> Vec<Command> {
+    let a = alpha_over(poses, refs, gains, active);
     (0..poses.len())
         .map(|i| {
-            let cg = chi_gamma(i, poses, refs, gains.l);
+            if !active[i] {
+                return Command::default();
+            }
+            let cg = chi_gamma_over(i, poses, refs, gains.l, active);
             law(cg.x, cg.y, a, poses[i].theta, &refs[i], gains, limits)
         })
         .collect()
