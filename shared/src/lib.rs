@@ -12,6 +12,7 @@ pub mod hold;
 pub mod ipc;
 pub mod jet;
 pub mod kinematics;
+pub mod membership;
 pub mod msg;
 pub mod record;
 pub mod reference;

@@ -42,6 +42,11 @@
 //! by = { dx = 0.0, dy = 0.15, dtheta = 0.0 }   # m, m, rad (dtheta defaults to 0) …
 //! # to = { x = 0.0, y = 0.0, theta = 0.0 }     # … or an absolute pose: exactly one of the two
 //!
+//! [[membership]]           # optional, any number: a robot leaves or rejoins the formation
+//! t = 10.0                 # s, on the step grid, 0 ≤ t ≤ duration (as for disturbances)
+//! agent = 2                # an agent id
+//! event = "leave"          # "leave" (parked: out of (25)-(26), commanded 0) | "join"
+//!
 //! [safety]                 # optional: what the end-of-run safety report checks against
 //! radius = 0.037           # m, > 0, every robot's (default: the E-puck's 37 mm); an agent's
 //!                          # own `radius = …` in its [[agents]] block overrides it
@@ -68,6 +73,7 @@ pub use file::{GainsSpec, KChiSpec};
 
 use crate::control::Gains;
 use crate::kinematics::{Limits, Pose, Reposition};
+use crate::membership::Event;
 use crate::record::safety::{Arena, SafetySpec, EPUCK_RADIUS};
 use crate::reference::{ReferenceSpec, Trajectory};
 use file::{FileSpec, PoseSpec};
@@ -125,6 +131,20 @@ impl Disturbance {
     }
 }
 
+/// A scripted membership change: robot `agent` leaves or rejoins the formation at step
+/// `step`, applied by the in-process run and the fleet plant at the same step boundary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MembershipChange {
+    /// Step index k before whose poses the change is applied.
+    pub step: u64,
+    /// The time written in the file, s.
+    pub t: f64,
+    /// The agent id.
+    pub agent: usize,
+    /// Leave or join.
+    pub event: Event,
+}
+
 /// A parsed and range-checked scenario.
 ///
 /// Fields are public so tests and tools can vary a parameter (`s.gains.l = 0.5`,
@@ -150,6 +170,8 @@ pub struct Scenario {
     pub agents: Vec<Agent>,
     /// The disturbances, sorted by step (file order within a step).
     pub disturbances: Vec<Disturbance>,
+    /// The scripted membership changes, sorted by step (file order within a step).
+    pub membership: Vec<MembershipChange>,
     /// Robot radii and the arena, for the safety report.
     pub safety: SafetySpec,
     origin: String,
@@ -550,27 +572,8 @@ impl Cx<'_> {
         let mut disturbances = Vec::with_capacity(f.disturbances.len());
         for (i, d) in f.disturbances.into_iter().enumerate() {
             let p = ds.index(i);
-            let t = self.finite(&p.key("t"), d.t)?;
-            let k = t / h;
-            if (k - k.round()).abs() > GRID_TOL * k.abs().max(1.0) {
-                return Err(self.invalid(
-                    &p.key("t"),
-                    format!("must be on the step grid (a multiple of h = {h}), got {t}"),
-                ));
-            }
-            if k.round() < 0.0 || k.round() as u64 > steps {
-                return Err(self.invalid(
-                    &p.key("t"),
-                    format!("must be in [0, duration = {duration}], got {t}"),
-                ));
-            }
-            let agent = usize::try_from(d.agent).unwrap_or(usize::MAX);
-            if agent == 0 || agent > n {
-                return Err(self.invalid(
-                    &p.key("agent"),
-                    format!("no agent with id {} (ids are 1..={n})", d.agent),
-                ));
-            }
+            let (k, t) = self.grid_step(&p.key("t"), d.t, h, duration, steps)?;
+            let agent = self.agent_id(&p.key("agent"), d.agent, n)?;
             let push = match (d.by, d.to) {
                 (Some(b), None) => Push::By {
                     dx: self.finite(&p.key("by").key("dx"), b.dx)?,
@@ -591,13 +594,38 @@ impl Cx<'_> {
                 (None, None) => return Err(self.invalid(&p, "needs either `by` or `to`")),
             };
             disturbances.push(Disturbance {
-                step: k.round() as u64,
+                step: k,
                 t,
                 agent,
                 push,
             });
         }
         disturbances.sort_by_key(|d| d.step);
+
+        let ms = root.key("membership");
+        let mut membership = Vec::with_capacity(f.membership.len());
+        for (i, m) in f.membership.into_iter().enumerate() {
+            let p = ms.index(i);
+            let (step, t) = self.grid_step(&p.key("t"), m.t, h, duration, steps)?;
+            let agent = self.agent_id(&p.key("agent"), m.agent, n)?;
+            let event = match m.event.as_str() {
+                "leave" => Event::Leave,
+                "join" => Event::Join,
+                other => {
+                    return Err(self.invalid(
+                        &p.key("event"),
+                        format!("must be \"leave\" or \"join\", got \"{other}\""),
+                    ))
+                }
+            };
+            membership.push(MembershipChange {
+                step,
+                t,
+                agent,
+                event,
+            });
+        }
+        membership.sort_by_key(|m| m.step);
         let safety = self.safety(f.safety, &radii)?;
 
         let name = f.name.unwrap_or_else(|| {
@@ -616,10 +644,51 @@ impl Cx<'_> {
             leader,
             agents,
             disturbances,
+            membership,
             safety,
             origin: self.origin.to_owned(),
             hash: fnv1a(self.text.as_bytes()),
         })
+    }
+}
+
+impl Cx<'_> {
+    /// The step k of a time `t` that must lie on the grid of h within [0, duration].
+    fn grid_step(
+        &self,
+        path: &FieldPath,
+        t: f64,
+        h: f64,
+        duration: f64,
+        steps: u64,
+    ) -> Result<(u64, f64), ScenarioError> {
+        let t = self.finite(path, t)?;
+        let k = t / h;
+        if (k - k.round()).abs() > GRID_TOL * k.abs().max(1.0) {
+            return Err(self.invalid(
+                path,
+                format!("must be on the step grid (a multiple of h = {h}), got {t}"),
+            ));
+        }
+        if k.round() < 0.0 || k.round() as u64 > steps {
+            return Err(self.invalid(
+                path,
+                format!("must be in [0, duration = {duration}], got {t}"),
+            ));
+        }
+        Ok((k.round() as u64, t))
+    }
+
+    /// An agent id that must be in 1..=n.
+    fn agent_id(&self, path: &FieldPath, id: u64, n: usize) -> Result<usize, ScenarioError> {
+        let agent = usize::try_from(id).unwrap_or(usize::MAX);
+        if agent == 0 || agent > n {
+            return Err(self.invalid(
+                path,
+                format!("no agent with id {id} (ids are 1..={n})"),
+            ));
+        }
+        Ok(agent)
     }
 }
 

@@ -7,9 +7,10 @@
 
 use crate::control::{self, FleetErrors, Gains};
 use crate::kinematics::{clamp, step_exact, Clamped, Command, Limits, Pose, Reposition};
+use crate::membership::{Membership, State};
 use crate::record::StepRow;
 use crate::reference::{RefSample, Trajectory};
-use crate::scenario::{Disturbance, Scenario, ScenarioError};
+use crate::scenario::{Disturbance, MembershipChange, Scenario, ScenarioError};
 
 /// The controllers' side: references, gains and limits of every agent.
 #[derive(Debug)]
@@ -92,9 +93,26 @@ impl FleetModel {
         control::command(i, &poses[i], &refs[i], &errors, &self.gains, &self.limits)
     }
 
+    /// [`Self::command_for`] over the active set `active` of the step (0 if `i` is not in it).
+    pub fn command_over(
+        &self,
+        i: usize,
+        poses: &[Pose],
+        refs: &[RefSample],
+        active: &[bool],
+    ) -> Command {
+        let errors = FleetErrors::over(poses, refs, &self.gains, active);
+        control::command(i, &poses[i], &refs[i], &errors, &self.gains, &self.limits)
+    }
+
     /// The commands (24) of every agent: the in-process fleet step, O(n).
     pub fn commands(&self, poses: &[Pose], refs: &[RefSample]) -> Vec<Command> {
         control::commands(poses, refs, &self.gains, &self.limits)
+    }
+
+    /// The commands (24) of every agent over the active set `active`.
+    pub fn commands_over(&self, poses: &[Pose], refs: &[RefSample], active: &[bool]) -> Vec<Command> {
+        control::commands_over(poses, refs, &self.gains, &self.limits, active)
     }
 }
 
@@ -172,13 +190,34 @@ pub fn run_in_process(
 /// clamp: what a study compares with ω_max.
 pub fn run_in_process_raw(
     model: &FleetModel,
-    mut plant: PlantState,
+    plant: PlantState,
     disturbances: &[Disturbance],
     steps: u64,
     mut sink: impl FnMut(StepRow, &[Command]),
 ) -> PlantState {
+    run_in_process_members(model, plant, disturbances, &[], steps, |row, raw, _| {
+        sink(row, raw)
+    })
+}
+
+/// [`run_in_process_raw`] with the scenario's membership changes (sorted by step), applied at
+/// the step boundary exactly as the fleet plant applies them; `sink` also gets every robot's
+/// state in the step.
+pub fn run_in_process_members(
+    model: &FleetModel,
+    mut plant: PlantState,
+    disturbances: &[Disturbance],
+    membership: &[MembershipChange],
+    steps: u64,
+    mut sink: impl FnMut(StepRow, &[Command], &[State]),
+) -> PlantState {
     let mut next = 0;
+    let mut next_member = 0;
     let mut refs = Vec::with_capacity(model.n());
+    // Every controller answers in process, so no robot is ever held or stopped.
+    let mut members = Membership::new(model.n(), u32::MAX);
+    let mut active = Vec::with_capacity(model.n());
+    let mut states = Vec::with_capacity(model.n());
     for k in 0..=steps {
         while next < disturbances.len() && disturbances[next].step <= k {
             let d = &disturbances[next];
@@ -187,9 +226,26 @@ pub fn run_in_process_raw(
             }
             next += 1;
         }
+        while next_member < membership.len() && membership[next_member].step <= k {
+            let m = &membership[next_member];
+            if m.step == k {
+                members.apply(m.agent - 1, m.event);
+            }
+            next_member += 1;
+        }
+        members.announce();
+        members.active_into(&mut active);
+        states.clear();
+        states.extend((0..model.n()).map(|i| members.state(i)));
         model.references_into(k, &mut refs);
-        let raw = model.commands(&plant.poses, &refs);
-        let applied = plant.clamp(&raw, &model.limits);
+        let raw = model.commands_over(&plant.poses, &refs, &active);
+        let settled: Vec<Command> = raw
+            .iter()
+            .enumerate()
+            .map(|(i, c)| members.settle(i, Some(*c)).0)
+            .collect();
+        members.end_step();
+        let applied = plant.clamp(&settled, &model.limits);
         sink(
             StepRow {
                 k,
@@ -199,6 +255,7 @@ pub fn run_in_process_raw(
                 refs: refs.clone(),
             },
             &raw,
+            &states,
         );
         if k < steps {
             plant.integrate(&applied, model.h);

@@ -26,7 +26,17 @@ pub(super) struct FileSpec {
     pub agents: Vec<AgentSpec>,
     #[serde(default)]
     pub disturbances: Vec<DisturbanceSpec>,
+    #[serde(default)]
+    pub membership: Vec<MembershipSpec>,
     pub safety: Option<SafetyFileSpec>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct MembershipSpec {
+    pub t: f64,
+    pub agent: u64,
+    pub event: String,
 }
 
 #[derive(Debug, Deserialize)]
