@@ -91,6 +91,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let model = &loaded.model;
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut refs = Vec::with_capacity(n);
+    let mut active: Vec<bool> = Vec::with_capacity(n);
+    let mut epoch = None;
     let mut timeout = start_timeout;
     let mut joined = false;
     loop {
@@ -120,9 +122,40 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         joined = true;
         let k = frame.header.k;
         poses.clear();
-        poses.extend(frame.poses.iter().map(|p| Pose::new(p.x, p.y, p.theta)));
+        poses.extend(
+            frame
+                .poses
+                .iter()
+                .map(|p| Pose::new(p.pose.x, p.pose.y, p.pose.theta)),
+        );
+        // The plant's states, not this agent's own view, decide the set: every agent sums
+        // (25), (26) over the same robots in the same step.
+        active.clear();
+        active.extend(
+            frame
+                .poses
+                .iter()
+                .map(|p| p.state().is_ok_and(|s| s.in_formation())),
+        );
+        if epoch != Some(frame.header.epoch) {
+            epoch = Some(frame.header.epoch);
+            let members: Vec<String> = (0..n)
+                .filter(|&j| active[j])
+                .map(|j| (j + 1).to_string())
+                .collect();
+            tracing::info!(
+                "agent {}: step {k}, membership epoch {}: robots in the formation: {}",
+                cli.id,
+                frame.header.epoch,
+                if members.is_empty() {
+                    "none".to_owned()
+                } else {
+                    members.join(", ")
+                }
+            );
+        }
         model.references_for_agent_into(i, k, &mut refs);
-        let cmd = model.command_for(i, &poses, &refs);
+        let cmd = model.command_over(i, &poses, &refs, &active);
         ports
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;

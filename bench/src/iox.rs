@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context};
 use formation::ipc::{AgentGate, PlantGate, Wait};
-use formation::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
+use formation::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
@@ -19,8 +19,11 @@ use iceoryx2::service::ipc;
 use crate::baseline::{DriverArgs, EchoArgs, Ticker};
 
 type S = ipc::Service;
-type Poses =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [PoseEntry], PosesHeader>;
+type Poses = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    S,
+    [PoseStateEntry],
+    PosesHeader,
+>;
 type Cmds = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, CommandMsg, ()>;
 type Events = iceoryx2::service::port_factory::event::PortFactory<S>;
 
@@ -44,7 +47,7 @@ fn open(prefix: &str, n: usize, name: &str) -> anyhow::Result<Services> {
     let peers = n + 1;
     let poses = node
         .service_builder(&sname("bench/poses")?)
-        .publish_subscribe::<[PoseEntry]>()
+        .publish_subscribe::<[PoseStateEntry]>()
         .user_header::<PosesHeader>()
         .max_publishers(1)
         .max_subscribers(n)
@@ -198,7 +201,13 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow!("interrupted: {e:?}"))?;
     }
 
-    let poses = crate::baseline::poses(n);
+    let poses: Vec<PoseStateEntry> = crate::baseline::poses(n)
+        .into_iter()
+        .map(|pose| PoseStateEntry {
+            pose,
+            ..PoseStateEntry::default()
+        })
+        .collect();
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut seen = vec![false; n];
     let mut ticker = Ticker::new(a.rate_hz);
@@ -218,6 +227,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             scenario_hash: 0,
             t: 0.0,
             t_publish_ns: t_pub,
+            epoch: 0,
             n: n as u32,
             _reserved: 0,
         };
@@ -334,7 +344,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         ),
         (None, None) => bail!("an echo needs a listener or a gate"),
     };
-    let mut copy: Vec<PoseEntry> = Vec::with_capacity(n);
+    let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
     let mut last_k = None;
     let total = a.total_steps;
     loop {
@@ -375,7 +385,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         let cmd = CommandMsg {
             k,
             scenario_hash: 0,
-            v: copy.first().map_or(0.0, |p| p.x),
+            v: copy.first().map_or(0.0, |p| p.pose.x),
             w: 0.0,
             t_wake_ns: t_wake,
             t_publish_ns: monotonic_ns(),

@@ -8,7 +8,7 @@
 //! No `unsafe` and no field-by-field re-encoding: the bytes cross the network unchanged.
 
 use formation::msg::{
-    CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+    CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
 };
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -74,16 +74,16 @@ pub trait Twin: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
 }
 
 twin!(
-    /// Twin of [`PoseEntry`] (`formation::PoseEntryV1`).
+    /// Twin of [`PoseStateEntry`] (`formation::PoseEntryV2`), the poses service's payload.
     PoseBytes,
-    PoseEntry,
-    "formation::PoseEntryV1"
+    PoseStateEntry,
+    "formation::PoseEntryV2"
 );
 twin!(
-    /// Twin of [`PosesHeader`] (`formation::PosesHeaderV1`).
+    /// Twin of [`PosesHeader`] (`formation::PosesHeaderV2`).
     PosesHeaderBytes,
     PosesHeader,
-    "formation::PosesHeaderV1"
+    "formation::PosesHeaderV2"
 );
 twin!(
     /// Twin of [`CommandMsg`] (`formation::CommandMsgV1`).
@@ -134,7 +134,7 @@ mod tests {
         unsafe {
             assert_eq!(
                 <PoseBytes as ZeroCopySend>::type_name(),
-                <PoseEntry as ZeroCopySend>::type_name()
+                <PoseStateEntry as ZeroCopySend>::type_name()
             );
             assert_eq!(
                 <PosesHeaderBytes as ZeroCopySend>::type_name(),

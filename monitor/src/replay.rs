@@ -11,7 +11,8 @@
 use crate::error::MonitorError;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, PlantPorts};
-use formation::msg::{PoseEntry, StepRobotEntry};
+use formation::membership::{flags_of, State};
+use formation::msg::{PoseStateEntry, StepRobotEntry};
 use formation::record::csv::rows_from_csv;
 use formation::record::{read_csv, StepRow};
 use std::collections::BTreeMap;
@@ -208,9 +209,10 @@ pub fn identity(dir: &Path, scenario: Option<&Path>) -> Result<Identity, Monitor
 struct Step {
     k: u64,
     t: f64,
-    poses: Vec<PoseEntry>,
+    poses: Vec<PoseStateEntry>,
     robots: Vec<StepRobotEntry>,
     loop_latency_ns: u64,
+    epoch: u64,
 }
 
 /// Reads run.csv into wire samples; the timing columns of a real-time run are used when there.
@@ -231,32 +233,45 @@ fn steps_from_csv(path: &Path, n: u32) -> Result<Vec<Step>, MonitorError> {
         .map(|i| col(format!("cmd_latency_us_{i}")))
         .collect();
     let loop_lat = col("loop_latency_us".to_owned());
+    let state_col: Vec<Option<usize>> = (1..=n).map(|i| col(format!("state_{i}"))).collect();
+    // The epoch as the plant counted it: one more whenever the set in the formation changes.
+    let mut epoch = 0;
+    let mut announced: Option<Vec<bool>> = None;
     // µs in the file, ns on the wire; negative or NaN never came from a plant, so 0.
     let ns = |us: f64| (us.max(0.0) * 1e3).round() as u64;
     Ok(rows
         .into_iter()
         .zip(&values)
         .map(|(row, v)| {
-            let poses: Vec<PoseEntry> = row
+            let states: Vec<State> = state_col
+                .iter()
+                .map(|c| {
+                    c.and_then(|c| State::from_wire(v[c] as u32))
+                        .unwrap_or_default()
+                })
+                .collect();
+            let set: Vec<bool> = states.iter().map(|s| s.in_formation()).collect();
+            if announced.as_ref().is_some_and(|a| *a != set) {
+                epoch += 1;
+            }
+            announced = Some(set);
+            let poses: Vec<PoseStateEntry> = row
                 .poses
                 .iter()
-                .map(|p| PoseEntry {
-                    x: p.x,
-                    y: p.y,
-                    theta: p.theta,
-                })
+                .zip(&states)
+                .map(|(p, &s)| PoseStateEntry::new(p.x, p.y, p.theta, s))
                 .collect();
             let robots = poses
                 .iter()
                 .zip(&row.commands)
                 .enumerate()
                 .map(|(i, (p, c))| StepRobotEntry {
-                    pose: *p,
+                    pose: p.pose,
                     v: c.v,
                     w: c.w,
                     cmd_latency_ns: cmd_lat[i].map_or(0, |c| ns(v[c])),
                     missed: missed[i].map_or(0, |c| u32::from(v[c] != 0.0)),
-                    flags: 0,
+                    flags: flags_of(states[i]),
                 })
                 .collect();
             Step {
@@ -265,6 +280,7 @@ fn steps_from_csv(path: &Path, n: u32) -> Result<Vec<Step>, MonitorError> {
                 poses,
                 robots,
                 loop_latency_ns: loop_lat.map_or(0, |c| ns(v[c])),
+                epoch,
             }
         })
         .collect())
@@ -334,7 +350,7 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplayReport, MonitorError> {
             return Ok(report(published, start.elapsed(), ReplayEnd::Interrupted));
         }
         match ports
-            .publish_poses(s.k, s.t, &s.poses)
+            .publish_poses(s.k, s.t, s.epoch, &s.poses)
             .and_then(|_| ports.publish_telemetry(s.k, s.t, s.loop_latency_ns, &s.robots))
         {
             Ok(()) => published += 1,

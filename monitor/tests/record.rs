@@ -6,7 +6,9 @@
 //! hard timeout, so a hang fails the test instead of blocking the suite.
 
 use formation::ipc::{FleetSpec, PlantPorts, StepRecordFrame};
-use formation::msg::{PoseEntry, StepRecordHeader, StepRobotEntry, FLAG_REPOSITIONED};
+use formation::msg::{
+    PoseEntry, PoseStateEntry, StepRecordHeader, StepRobotEntry, FLAG_REPOSITIONED,
+};
 use formation::record::csv::format_row;
 use formation::record::output::{write_csv, Extras};
 use formation::record::StepRow;
@@ -242,8 +244,15 @@ fn play(prefix: &str, fx: &Fixture, hash: u64, keep: impl Fn(u64) -> bool) {
     let mut plant = PlantPorts::create(&spec).expect("plant");
     for row in fx.rows.iter().filter(|r| keep(r.k)) {
         let f = frame_of(row, &fx.scenario);
-        let poses: Vec<PoseEntry> = f.robots.iter().map(|r| r.pose).collect();
-        plant.publish_poses(row.k, row.t, &poses).expect("poses");
+        let poses: Vec<PoseStateEntry> = f
+            .robots
+            .iter()
+            .map(|r| PoseStateEntry {
+                pose: r.pose,
+                ..PoseStateEntry::default()
+            })
+            .collect();
+        plant.publish_poses(row.k, row.t, 0, &poses).expect("poses");
         plant
             .publish_telemetry(row.k, row.t, f.header.loop_latency_ns, &f.robots)
             .expect("telemetry");
@@ -482,7 +491,7 @@ fn serve(prefix: String, n: usize, hash: u64, stop: Arc<AtomicBool>) -> Vec<(u32
     while !stop.load(Ordering::Relaxed) {
         requests.clear();
         plant.recv_perturbs(&mut requests).expect("perturbs");
-        let poses = vec![PoseEntry::default(); n];
+        let poses = vec![PoseStateEntry::default(); n];
         let mut robots = vec![StepRobotEntry::default(); n];
         for p in &requests {
             received.push((p.agent_id, k));
@@ -494,7 +503,7 @@ fn serve(prefix: String, n: usize, hash: u64, stop: Arc<AtomicBool>) -> Vec<(u32
             };
         }
         plant
-            .publish_poses(k, k as f64 * 0.01, &poses)
+            .publish_poses(k, k as f64 * 0.01, 0, &poses)
             .expect("poses");
         plant
             .publish_telemetry(k, k as f64 * 0.01, 0, &robots)

@@ -52,6 +52,11 @@ pub struct Cli {
           allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
 
+    /// Start time without robot I's controller (repeatable): robot I starts stopped, out of
+    /// the formation, and joins it when `formation-agent --id I` connects. Real time only.
+    #[arg(long, value_name = "I", conflicts_with_all = ["in_process", "lockstep"])]
+    pub start_without: Vec<usize>,
+
     /// Consecutive deadline misses after which a robot is stopped (v = ω = 0) until its
     /// controller is back.
     #[arg(long, value_name = "N", default_value_t = 10)]

@@ -7,9 +7,10 @@ use anyhow::{bail, Context};
 use formation::app::Loaded;
 use formation::ipc::{FleetSpec, Gate, IpcError, PlantPorts};
 use formation::kinematics::{Command, Pose, Reposition};
+use formation::membership::{self, Change, Membership};
 use formation::msg::{
-    PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
-    FLAG_REPOSITIONED, FLAG_STOPPED,
+    PerturbKind, PerturbMsg, PoseEntry, PoseStateEntry, StepRobotEntry, FLAG_CLAMPED_V,
+    FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED,
 };
 use formation::stats::{LatencyHistogram, LoopStats};
 
@@ -39,15 +40,9 @@ pub struct FleetOptions {
     pub stats_json: Option<PathBuf>,
     /// Busy-poll for commands instead of sleeping (see [`PlantPorts::set_spin`]).
     pub spin: bool,
-}
-
-/// Per-robot bookkeeping of late controllers.
-#[derive(Clone, Debug, Default)]
-struct Robot {
-    last: Command,
-    consecutive_misses: u32,
-    misses: u64,
-    stopped: bool,
+    /// Robots (0-based) whose controllers time does not wait for: they start stopped, out of
+    /// the formation, and join when their controller answers (`--start-without`).
+    pub start_without: Vec<usize>,
 }
 
 /// What the run saw, for the closing report.
@@ -204,10 +199,11 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         opts.spec.run,
         opts.spec.prefix
     );
-    match ports.wait_for_agents(opts.connect_timeout) {
+    let expected = n - opts.start_without.len();
+    match ports.wait_for_some_agents(expected, opts.connect_timeout) {
         Ok(true) => {}
         Ok(false) => bail!(
-            "only {} of {n} agents connected within {:.0} s",
+            "only {} of {expected} agents connected within {:.0} s",
             ports.agents_connected(),
             opts.connect_timeout.as_secs_f64()
         ),
@@ -241,9 +237,14 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         steps + 1
     );
 
-    let mut robots = vec![Robot::default(); n];
+    let mut members = Membership::new(n, opts.stop_after_misses);
+    for &i in &opts.start_without {
+        members.start_without(i);
+    }
+    let mut next_member = 0;
+    let mut epoch = None;
     let mut stats = Stats::default();
-    let mut entries = vec![PoseEntry::default(); n];
+    let mut entries = vec![PoseStateEntry::default(); n];
     let mut telemetry = vec![StepRobotEntry::default(); n];
     let mut flags = vec![0u32; n];
     let mut perturbs = Vec::new();
@@ -287,6 +288,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             }
         }
 
+        crate::members::apply_scheduled(&mut members, &scenario.membership, &mut next_member, k);
+        crate::members::announce(&mut members, &mut epoch, k);
+
         let tick = t0 + opts.period.mul_f64(k as f64);
         if !opts.lockstep {
             let now = Instant::now();
@@ -300,15 +304,11 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             }
         }
 
-        for (e, p) in entries.iter_mut().zip(&plant.poses) {
-            *e = PoseEntry {
-                x: p.x,
-                y: p.y,
-                theta: p.theta,
-            };
+        for (i, (e, p)) in entries.iter_mut().zip(&plant.poses).enumerate() {
+            *e = PoseStateEntry::new(p.x, p.y, p.theta, members.state(i));
         }
         let t_pub = ports
-            .publish_poses(k, model.t(k), &entries)
+            .publish_poses(k, model.t(k), members.epoch(), &entries)
             .context("publishing poses")?;
         let deadline = if opts.lockstep {
             Instant::now() + opts.lockstep_timeout
@@ -338,50 +338,44 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         let mut latest = t_pub;
         newly_stopped.clear();
         for i in 0..n {
-            let r = &mut robots[i];
             let entry = &mut telemetry[i];
-            let raw = match set.commands[i] {
-                Some(c) => {
-                    if r.stopped {
-                        tracing::info!("step {k}: robot {}'s controller is back", i + 1);
-                    }
-                    r.consecutive_misses = 0;
-                    r.stopped = false;
-                    r.last = Command::new(c.v, c.w);
-                    latest = latest.max(set.t_receive_ns[i]);
-                    stats.wake.record(c.t_wake_ns.saturating_sub(t_pub));
-                    stats
-                        .compute
-                        .record(c.t_publish_ns.saturating_sub(c.t_wake_ns));
-                    stats
-                        .ret
-                        .record(set.t_receive_ns[i].saturating_sub(c.t_publish_ns));
-                    entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
-                    entry.missed = 0;
-                    r.last
+            let state = members.state(i);
+            let cmd = set.commands[i].map(|c| Command::new(c.v, c.w));
+            if let Some(c) = set.commands[i] {
+                latest = latest.max(set.t_receive_ns[i]);
+                stats.wake.record(c.t_wake_ns.saturating_sub(t_pub));
+                stats
+                    .compute
+                    .record(c.t_publish_ns.saturating_sub(c.t_wake_ns));
+                stats
+                    .ret
+                    .record(set.t_receive_ns[i].saturating_sub(c.t_publish_ns));
+                entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
+                entry.missed = 0;
+            } else {
+                entry.cmd_latency_ns = 0;
+                // A parked robot has no deadline: its controller may be shut down.
+                entry.missed = u32::from(state != membership::State::Left);
+            }
+            let (raw, change) = members.settle(i, cmd);
+            match change {
+                Change::Stopped => {
+                    tracing::warn!(
+                        "step {k}: robot {} stopped after {} consecutive deadline misses; it \
+                         leaves the formation from step {}",
+                        i + 1,
+                        opts.stop_after_misses,
+                        k + 1
+                    );
+                    newly_stopped.push(i);
                 }
-                None => {
-                    r.misses += 1;
-                    r.consecutive_misses += 1;
-                    entry.cmd_latency_ns = 0;
-                    entry.missed = 1;
-                    if r.consecutive_misses > opts.stop_after_misses {
-                        if !r.stopped {
-                            tracing::warn!(
-                                "step {k}: robot {} stopped after {} consecutive deadline misses",
-                                i + 1,
-                                opts.stop_after_misses
-                            );
-                            newly_stopped.push(i);
-                        }
-                        r.stopped = true;
-                        Command::default()
-                    } else {
-                        // Zero-order hold: the robot keeps its last command.
-                        r.last
-                    }
-                }
-            };
+                Change::Back => tracing::info!(
+                    "step {k}: robot {}'s controller is back; it rejoins the formation at step {}",
+                    i + 1,
+                    k + 1
+                ),
+                _ => {}
+            }
             let (applied, hit) = plant.clamp_one(i, raw, &model.limits);
             let p = plant.poses[i];
             *entry = StepRobotEntry {
@@ -395,7 +389,8 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
                 flags: flags[i]
                     | if hit.v { FLAG_CLAMPED_V } else { 0 }
                     | if hit.w { FLAG_CLAMPED_W } else { 0 }
-                    | if r.stopped { FLAG_STOPPED } else { 0 },
+                    | if members.halted(i) { FLAG_STOPPED } else { 0 }
+                    | membership::flags_of(state),
                 ..*entry
             };
         }
@@ -413,6 +408,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         for &i in &newly_stopped {
             report_dead_controller(&ports, &opts.spec.run, i, k);
         }
+        members.end_step();
         if k < steps {
             let applied: Vec<Command> = telemetry.iter().map(|e| Command::new(e.v, e.w)).collect();
             plant.integrate(&applied, model.h);
@@ -449,18 +445,16 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             hop_wake_us: stats.wake.percentiles(),
             hop_compute_us: stats.compute.percentiles(),
             hop_return_us: stats.ret.percentiles(),
-            misses: robots.iter().map(|r| r.misses).collect(),
+            misses: (0..n).map(|i| members.misses(i)).collect(),
             overruns: stats.overruns,
             plant_wakeups: ports.wakeups(),
         };
         let json = serde_json::to_string_pretty(&report).context("encoding loop stats")?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
     }
-    let misses: Vec<String> = robots
-        .iter()
-        .enumerate()
-        .filter(|(_, r)| r.misses > 0)
-        .map(|(i, r)| format!("robot {}: {}", i + 1, r.misses))
+    let misses: Vec<String> = (0..n)
+        .filter(|&i| members.misses(i) > 0)
+        .map(|i| format!("robot {}: {}", i + 1, members.misses(i)))
         .collect();
     if misses.is_empty() {
         tracing::info!("deadline misses: none");

@@ -5,9 +5,10 @@ use std::time::Instant;
 
 use anyhow::Context;
 use formation::app::Loaded;
+use formation::membership::{state_column_names, TimeOut};
 use formation::record::output::{write_run, Extras};
 use formation::record::AppliedDisturbance;
-use formation::sim::run_in_process;
+use formation::sim::run_in_process_members;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Runs `loaded` to its end and writes the run directory `out`.
@@ -26,13 +27,34 @@ pub fn run(loaded: Loaded, out: PathBuf) -> anyhow::Result<()> {
     );
     bar.set_prefix(scenario.name.clone());
     let mut rows = Vec::with_capacity(usize::try_from(steps + 1).unwrap_or(0));
+    // Only a scenario with membership changes gets the state columns, so every other run.csv
+    // keeps its bytes.
+    let scripted = !scenario.membership.is_empty();
+    let mut extras = Extras::default();
+    if scripted {
+        extras.names = state_column_names(model.n());
+    }
+    let mut time_out = TimeOut::new(model.n());
     let started = Instant::now();
-    let end = run_in_process(&model, plant, &scenario.disturbances, steps, |row| {
-        if row.k % 256 == 0 {
-            bar.set_position(row.k);
-        }
-        rows.push(row);
-    });
+    let end = run_in_process_members(
+        &model,
+        plant,
+        &scenario.disturbances,
+        &scenario.membership,
+        steps,
+        |row, _raw, states| {
+            if row.k % 256 == 0 {
+                bar.set_position(row.k);
+            }
+            if scripted {
+                extras
+                    .values
+                    .push(states.iter().map(|&s| f64::from(s as u32)).collect());
+            }
+            time_out.add(states.iter().copied());
+            rows.push(row);
+        },
+    );
     bar.finish_and_clear();
     let elapsed = started.elapsed();
     tracing::info!(
@@ -54,10 +76,11 @@ pub fn run(loaded: Loaded, out: PathBuf) -> anyhow::Result<()> {
         &out,
         &rows,
         &scenario.safety,
-        &Extras::default(),
+        &extras,
         &disturbances,
         end.clamps_v,
         end.clamps_w,
+        scripted.then(|| time_out.seconds(model.h)),
     )
     .with_context(|| format!("writing the run to {}", out.display()))?;
     formation::app::print_line(&summary);

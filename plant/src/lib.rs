@@ -3,3 +3,4 @@
 pub mod cli;
 pub mod fleet;
 pub mod in_process;
+pub mod members;

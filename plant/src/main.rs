@@ -49,6 +49,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cli.connect_timeout
         ))
     })?;
+    let n = loaded.scenario.n();
+    let mut start_without = Vec::new();
+    for &id in &cli.start_without {
+        if id == 0 || id > n {
+            return Err(AppError::BadInput(format!(
+                "--start-without {id}: no such robot; {} has robots 1..={n}",
+                loaded.scenario.origin()
+            ))
+            .into());
+        }
+        if !start_without.contains(&(id - 1)) {
+            start_without.push(id - 1);
+        }
+    }
+    if start_without.len() == n {
+        return Err(AppError::BadInput(format!(
+            "--start-without: all {n} robots left out; at least one controller must start the fleet"
+        ))
+        .into());
+    }
     let opts = FleetOptions {
         spec,
         lockstep: cli.lockstep,
@@ -60,6 +80,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         max_perturb: (1.0, std::f64::consts::PI),
         stats_json: cli.stats_json.clone(),
         spin: cli.spin,
+        start_without,
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     formation_plant::fleet::run(loaded, opts)

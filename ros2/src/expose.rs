@@ -218,9 +218,9 @@ fn publish_odometry(
                     stamp,
                     "world",
                     &format!("{ns}/base_link"),
-                    p.x,
-                    p.y,
-                    p.theta,
+                    p.pose.x,
+                    p.pose.y,
+                    p.pose.theta,
                     *v,
                     *w,
                 );

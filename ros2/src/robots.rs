@@ -13,11 +13,12 @@ use crate::report::{Hist, RobotReport, RunReport};
 use crate::rmw::{self, Attachment, RosType};
 use anyhow::{bail, Context};
 use formation::app::Loaded;
-use formation::hold::{Change, Hold};
 use formation::ipc::{FleetSpec, IpcError, PlantPorts};
 use formation::kinematics::{nearest_equivalent_angle, Command, Pose};
+use formation::membership::{self, Change, Membership};
 use formation::msg::{
-    monotonic_ns, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_STOPPED,
+    monotonic_ns, PoseEntry, PoseStateEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
+    FLAG_STOPPED,
 };
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -131,7 +132,8 @@ struct Robot {
     tracked: Arc<Mutex<Tracked>>,
     cmd: RosPublisher,
     _pose_sub: RosSubscription,
-    hold: Hold,
+    /// Deadline misses of its controller so far (the plant's [`Membership`] counts them).
+    misses: u64,
     lost: bool,
     lost_steps: u64,
     pose_age: Hist,
@@ -233,7 +235,7 @@ pub fn run(loaded: Loaded, opts: RobotsOptions) -> anyhow::Result<()> {
             tracked,
             cmd,
             _pose_sub: pose_sub,
-            hold: Hold::default(),
+            misses: 0,
             lost: false,
             lost_steps: 0,
             pose_age: Hist::default(),
@@ -289,7 +291,7 @@ fn robot_report(r: &Robot) -> RobotReport {
         pose_age_us: r.pose_age.percentiles_us(),
         command_latency_us: r.cmd_latency.percentiles_us(),
         command_out_us: r.cmd_out.percentiles_us(),
-        misses: r.hold.misses,
+        misses: r.misses,
         lost_steps: r.lost_steps,
     }
 }
@@ -343,7 +345,8 @@ fn serve(
         1.0 / opts.period.as_secs_f64(),
         steps + 1
     );
-    let mut entries = vec![PoseEntry::default(); n];
+    let mut entries = vec![PoseStateEntry::default(); n];
+    let mut members = Membership::new(n, opts.stop_after_misses);
     let mut telemetry = vec![StepRobotEntry::default(); n];
     let mut perturbs = Vec::new();
     let t0 = Instant::now();
@@ -373,11 +376,7 @@ fn serve(
             let age = t.t_receive.map_or(Duration::MAX, |at| now - at);
             drop(t);
             plant.poses[i] = p;
-            entries[i] = PoseEntry {
-                x: p.x,
-                y: p.y,
-                theta: p.theta,
-            };
+            entries[i] = PoseStateEntry::new(p.x, p.y, p.theta, members.state(i));
             r.pose_age
                 .record_ns(i64::try_from(age.as_nanos()).unwrap_or(i64::MAX));
             let lost = age > opts.pose_timeout;
@@ -396,7 +395,7 @@ fn serve(
             }
         }
         let t_pub = ports
-            .publish_poses(k, model.t(k), &entries)
+            .publish_poses(k, model.t(k), members.announce(), &entries)
             .context("publishing poses")?;
         let set = match ports.wait_commands(Some(tick + opts.period)) {
             Ok(s) => s.clone(),
@@ -420,15 +419,23 @@ fn serve(
                 }
             }
             let cmd = set.commands[i].map(|c| Command::new(c.v, c.w));
-            let (raw, change) = r.hold.step(cmd, opts.stop_after_misses);
+            let state = members.state(i);
+            let (raw, change) = members.settle(i, cmd);
+            r.misses = members.misses(i);
             match change {
-                Change::Back => tracing::info!("step {k}: robot {}'s controller is back", i + 1),
-                Change::Stopped => tracing::warn!(
-                    "step {k}: robot {} stopped after {} consecutive deadline misses",
+                Change::Back => tracing::info!(
+                    "step {k}: robot {}'s controller is back; it rejoins the formation at step {}",
                     i + 1,
-                    opts.stop_after_misses
+                    k + 1
                 ),
-                Change::None => {}
+                Change::Stopped => tracing::warn!(
+                    "step {k}: robot {} stopped after {} consecutive deadline misses; it leaves \
+                     the formation from step {}",
+                    i + 1,
+                    opts.stop_after_misses,
+                    k + 1
+                ),
+                _ => {}
             }
             let (mut applied, hit) = plant.clamp_one(i, raw, &model.limits);
             if r.lost {
@@ -453,11 +460,12 @@ fn serve(
                 w: applied.w,
                 flags: if hit.v { FLAG_CLAMPED_V } else { 0 }
                     | if hit.w { FLAG_CLAMPED_W } else { 0 }
-                    | if r.hold.stopped || r.lost {
+                    | if members.halted(i) || r.lost {
                         FLAG_STOPPED
                     } else {
                         0
-                    },
+                    }
+                    | membership::flags_of(state),
                 ..*entry
             };
         }
@@ -470,14 +478,15 @@ fn serve(
         ports
             .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
             .context("publishing telemetry")?;
+        members.end_step();
     }
     ports.wake_monitors().context("waking the monitors")?;
     outcome.elapsed_s = t0.elapsed().as_secs_f64();
     let misses: Vec<String> = robots
         .iter()
         .enumerate()
-        .filter(|(_, r)| r.hold.misses > 0)
-        .map(|(i, r)| format!("robot {}: {}", i + 1, r.hold.misses))
+        .filter(|(_, r)| r.misses > 0)
+        .map(|(i, r)| format!("robot {}: {}", i + 1, r.misses))
         .collect();
     tracing::info!(
         "ran {} of {} steps in {:.2} s; deadline misses: {}",

@@ -273,6 +273,61 @@ impl Membership {
     }
 }
 
+/// The telemetry flags ([`crate::msg::StepRobotEntry::flags`]) that carry `state`.
+pub fn flags_of(state: State) -> u32 {
+    use crate::msg::{FLAG_HELD, FLAG_LEFT, FLAG_OUT};
+    match state {
+        State::Active => 0,
+        State::Held => FLAG_HELD,
+        State::Stopped => FLAG_OUT,
+        State::Left => FLAG_LEFT | FLAG_OUT,
+    }
+}
+
+/// The state [`flags_of`] encoded in telemetry flags.
+pub fn state_of_flags(flags: u32) -> State {
+    use crate::msg::{FLAG_HELD, FLAG_LEFT, FLAG_OUT};
+    if flags & FLAG_LEFT != 0 {
+        State::Left
+    } else if flags & FLAG_OUT != 0 {
+        State::Stopped
+    } else if flags & FLAG_HELD != 0 {
+        State::Held
+    } else {
+        State::Active
+    }
+}
+
+/// The run.csv columns of the robots' states: `state_1..state_n`.
+pub fn state_column_names(n: usize) -> Vec<String> {
+    (1..=n).map(|i| format!("state_{i}")).collect()
+}
+
+/// Accumulates each robot's steps out of the formation from the recorded states.
+#[derive(Clone, Debug, Default)]
+pub struct TimeOut {
+    steps: Vec<u64>,
+}
+
+impl TimeOut {
+    /// No step counted yet for `n` robots.
+    pub fn new(n: usize) -> Self {
+        Self { steps: vec![0; n] }
+    }
+
+    /// Counts one step with robot states `states`.
+    pub fn add(&mut self, states: impl IntoIterator<Item = State>) {
+        for (c, s) in self.steps.iter_mut().zip(states) {
+            *c += u64::from(!s.in_formation());
+        }
+    }
+
+    /// Seconds out of the formation per robot, at control period `h`.
+    pub fn seconds(&self, h: f64) -> Vec<f64> {
+        self.steps.iter().map(|&k| k as f64 * h).collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -376,7 +431,22 @@ mod tests {
         m.end_step();
         assert_eq!(m.apply(0, Event::Leave), Change::Left);
         assert!(!m.halted(0));
-        assert_eq!(m.settle(0, Some(Command::new(0.1, 0.0))).0, Command::default());
+        assert_eq!(
+            m.settle(0, Some(Command::new(0.1, 0.0))).0,
+            Command::default()
+        );
+    }
+
+    #[test]
+    fn telemetry_flags_carry_the_state_and_time_out_counts_stopped_and_left() {
+        let all = [State::Active, State::Held, State::Stopped, State::Left];
+        for s in all {
+            assert_eq!(state_of_flags(flags_of(s) | crate::msg::FLAG_CLAMPED_V), s);
+        }
+        let mut t = TimeOut::new(4);
+        t.add(all);
+        t.add(all);
+        assert_eq!(t.seconds(0.5), [0.0, 0.0, 1.0, 1.0]);
     }
 
     #[test]

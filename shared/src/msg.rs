@@ -50,9 +50,40 @@ pub struct PoseEntry {
     pub theta: f64,
 }
 
-/// User header of the poses sample; the payload is a slice of `n` [`PoseEntry`], index = agent id.
+/// One robot in the poses sample: its pose and its membership state.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PosesHeaderV1")]
+#[type_name("formation::PoseEntryV2")]
+#[repr(C)]
+pub struct PoseStateEntry {
+    /// Pose [m, m, rad].
+    pub pose: PoseEntry,
+    /// [`crate::membership::State`] as `u32`: 0 active, 1 held, 2 stopped, 3 left (an enum
+    /// field would make every foreign bit pattern UB).
+    pub state: u32,
+    /// Zero; explicit padding.
+    pub _reserved: u32,
+}
+
+impl PoseStateEntry {
+    /// An entry for a robot at `(x, y, θ)` in `state`.
+    pub fn new(x: f64, y: f64, theta: f64, state: crate::membership::State) -> Self {
+        Self {
+            pose: PoseEntry { x, y, theta },
+            state: state as u32,
+            _reserved: 0,
+        }
+    }
+
+    /// The decoded state, or the raw value when it is none of the known ones.
+    pub fn state(&self) -> Result<crate::membership::State, u32> {
+        crate::membership::State::from_wire(self.state).ok_or(self.state)
+    }
+}
+
+/// User header of the poses sample; the payload is a slice of `n` [`PoseStateEntry`], index =
+/// agent id.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PosesHeaderV2")]
 #[repr(C)]
 pub struct PosesHeader {
     /// Step index.
@@ -63,6 +94,9 @@ pub struct PosesHeader {
     pub t: f64,
     /// When the plant published the sample [ns, CLOCK_MONOTONIC].
     pub t_publish_ns: u64,
+    /// Membership epoch: grows by one whenever the set of robots in the formation changes, so
+    /// that two samples with one epoch name the same set.
+    pub epoch: u64,
     /// Number of robots, equal to the slice length.
     pub n: u32,
     /// Zero; keeps the size a multiple of 8 without implicit padding.
@@ -231,6 +265,14 @@ pub const FLAG_CLAMPED_V: u32 = 2;
 pub const FLAG_CLAMPED_W: u32 = 4;
 /// The robot is stopped (v = ω = 0) after too many consecutive deadline misses.
 pub const FLAG_STOPPED: u32 = 8;
+/// The robot was held in this step's poses: its controller missed the previous deadline and
+/// the robot kept its last command (zero-order hold), still in the formation.
+pub const FLAG_HELD: u32 = 16;
+/// The robot was parked (`leave`): out of the formation, v = ω = 0.
+pub const FLAG_LEFT: u32 = 32;
+/// The robot was out of the formation in this step's poses (stopped or left): no agent
+/// summed it in (25), (26).
+pub const FLAG_OUT: u32 = 64;
 
 #[cfg(test)]
 mod tests {
@@ -243,14 +285,22 @@ mod tests {
         assert_eq!(offset_of!(PoseEntry, theta), 16);
 
         assert_eq!(
+            (size_of::<PoseStateEntry>(), align_of::<PoseStateEntry>()),
+            (32, 8)
+        );
+        assert_eq!(offset_of!(PoseStateEntry, state), 24);
+        assert_eq!(offset_of!(PoseStateEntry, _reserved), 28);
+
+        assert_eq!(
             (size_of::<PosesHeader>(), align_of::<PosesHeader>()),
-            (40, 8)
+            (48, 8)
         );
         assert_eq!(offset_of!(PosesHeader, scenario_hash), 8);
         assert_eq!(offset_of!(PosesHeader, t), 16);
         assert_eq!(offset_of!(PosesHeader, t_publish_ns), 24);
-        assert_eq!(offset_of!(PosesHeader, n), 32);
-        assert_eq!(offset_of!(PosesHeader, _reserved), 36);
+        assert_eq!(offset_of!(PosesHeader, epoch), 32);
+        assert_eq!(offset_of!(PosesHeader, n), 40);
+        assert_eq!(offset_of!(PosesHeader, _reserved), 44);
 
         assert_eq!((size_of::<CommandMsg>(), align_of::<CommandMsg>()), (56, 8));
         assert_eq!(offset_of!(CommandMsg, v), 16);
@@ -302,6 +352,7 @@ mod tests {
         let names = unsafe {
             [
                 <PoseEntry as ZeroCopySend>::type_name(),
+                <PoseStateEntry as ZeroCopySend>::type_name(),
                 <PosesHeader as ZeroCopySend>::type_name(),
                 <CommandMsg as ZeroCopySend>::type_name(),
                 <PerturbMsg as ZeroCopySend>::type_name(),
@@ -314,7 +365,8 @@ mod tests {
             names,
             [
                 "formation::PoseEntryV1",
-                "formation::PosesHeaderV1",
+                "formation::PoseEntryV2",
+                "formation::PosesHeaderV2",
                 "formation::CommandMsgV1",
                 "formation::PerturbMsgV1",
                 "formation::StepRecordHeaderV1",

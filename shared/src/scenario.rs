@@ -683,10 +683,7 @@ impl Cx<'_> {
     fn agent_id(&self, path: &FieldPath, id: u64, n: usize) -> Result<usize, ScenarioError> {
         let agent = usize::try_from(id).unwrap_or(usize::MAX);
         if agent == 0 || agent > n {
-            return Err(self.invalid(
-                path,
-                format!("no agent with id {id} (ids are 1..={n})"),
-            ));
+            return Err(self.invalid(path, format!("no agent with id {id} (ids are 1..={n})")));
         }
         Ok(agent)
     }

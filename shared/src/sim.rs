@@ -111,7 +111,12 @@ impl FleetModel {
     }
 
     /// The commands (24) of every agent over the active set `active`.
-    pub fn commands_over(&self, poses: &[Pose], refs: &[RefSample], active: &[bool]) -> Vec<Command> {
+    pub fn commands_over(
+        &self,
+        poses: &[Pose],
+        refs: &[RefSample],
+        active: &[bool],
+    ) -> Vec<Command> {
         control::commands_over(poses, refs, &self.gains, &self.limits, active)
     }
 }

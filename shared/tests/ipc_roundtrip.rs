@@ -5,7 +5,8 @@
 //! is left in `/dev/shm` or `/tmp/iceoryx2`.
 
 use formation::ipc::{AgentPorts, FleetSpec, IpcError, MonitorPorts, PlantPorts};
-use formation::msg::{PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry};
+use formation::membership::State;
+use formation::msg::{PerturbKind, PerturbMsg, PoseStateEntry, StepRobotEntry};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::thread;
@@ -35,16 +36,22 @@ fn spec(prefix: &str, n: u32) -> FleetSpec {
 
 /// Test double for the control law: plain arithmetic whose result encodes who answered which
 /// step from which poses, so the plant can check every command exactly.
-fn test_double_law(agent_id: u32, k: u64, poses: &[PoseEntry]) -> (f64, f64) {
-    (k as f64 + 0.5 * agent_id as f64, poses[agent_id as usize].x)
+fn test_double_law(agent_id: u32, k: u64, poses: &[PoseStateEntry]) -> (f64, f64) {
+    (
+        k as f64 + 0.5 * agent_id as f64,
+        poses[agent_id as usize].pose.x,
+    )
 }
 
-fn poses_of_step(n: u32, k: u64) -> Vec<PoseEntry> {
+fn poses_of_step(n: u32, k: u64) -> Vec<PoseStateEntry> {
     (0..n)
-        .map(|i| PoseEntry {
-            x: k as f64 * 10.0 + i as f64,
-            y: -(i as f64),
-            theta: 0.01 * k as f64,
+        .map(|i| {
+            PoseStateEntry::new(
+                k as f64 * 10.0 + i as f64,
+                -(i as f64),
+                0.01 * k as f64,
+                State::Active,
+            )
         })
         .collect()
 }
@@ -139,7 +146,7 @@ fn lockstep(n: u32) {
             let mut latency_sum = 0u64;
             for k in 0..STEPS {
                 let poses = poses_of_step(n, k);
-                let t_pub = plant.publish_poses(k, k as f64 * 0.01, &poses)?;
+                let t_pub = plant.publish_poses(k, k as f64 * 0.01, k, &poses)?;
                 let set = plant.wait_commands(Some(Instant::now() + STEP_TIMEOUT))?;
                 assert!(
                     set.is_complete(),
@@ -153,7 +160,7 @@ fn lockstep(n: u32) {
                     assert_eq!((cmd.v, cmd.w), test_double_law(i as u32, k, &poses));
                     assert!(cmd.t_wake_ns >= t_pub && cmd.t_publish_ns >= cmd.t_wake_ns);
                     robots.push(StepRobotEntry {
-                        pose: poses[i],
+                        pose: poses[i].pose,
                         v: cmd.v,
                         w: cmd.w,
                         cmd_latency_ns: set.t_receive_ns[i] - t_pub,
@@ -279,7 +286,7 @@ fn foreign_scenario_is_rejected_and_counted() {
         };
         assert!(plant.wait_for_agents(STEP_TIMEOUT).expect("wait"));
         plant
-            .publish_poses(0, 0.0, &poses_of_step(2, 0))
+            .publish_poses(0, 0.0, 0, &poses_of_step(2, 0))
             .expect("publish");
         let set = plant
             .wait_commands(Some(Instant::now() + Duration::from_millis(1500)))
@@ -323,7 +330,7 @@ fn real_time_deadline_returns_with_silent_agent_missing() {
         assert!(plant.wait_for_agents(STEP_TIMEOUT).expect("wait"));
         for k in 0..RT_STEPS {
             plant
-                .publish_poses(k, 0.0, &poses_of_step(N, k))
+                .publish_poses(k, 0.0, 0, &poses_of_step(N, k))
                 .expect("publish");
             let start = Instant::now();
             let set = plant.wait_commands(Some(start + deadline)).expect("wait");
@@ -419,7 +426,7 @@ fn a_command_whose_wake_up_is_lost_still_completes_a_lockstep_step() {
     {
         let mut plant = PlantPorts::create(&spec).expect("plant");
         plant
-            .publish_poses(0, 0.0, &poses_of_step(1, 0))
+            .publish_poses(0, 0.0, 0, &poses_of_step(1, 0))
             .expect("publish");
         // The command comes while the plant sleeps, and without its notify: the plant's
         // listener is never told.

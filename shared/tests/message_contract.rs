@@ -4,7 +4,8 @@
 use core::mem::{align_of, offset_of, size_of};
 use formation::ipc::{service_name, Channel, ServiceKind};
 use formation::msg::{
-    CommandMsg, PerturbMsg, PoseEntry, PosesHeader, ProgressMsg, StepRecordHeader, StepRobotEntry,
+    CommandMsg, PerturbMsg, PoseEntry, PoseStateEntry, PosesHeader, ProgressMsg, StepRecordHeader,
+    StepRobotEntry,
 };
 use iceoryx2::prelude::ZeroCopySend;
 use std::collections::BTreeMap;
@@ -112,7 +113,8 @@ macro_rules! layout {
 fn the_page_states_every_wire_type_exactly() {
     let real = [
         layout!(PoseEntry; x, y, theta),
-        layout!(PosesHeader; k, scenario_hash, t, t_publish_ns, n, _reserved),
+        layout!(PoseStateEntry; pose, state, _reserved),
+        layout!(PosesHeader; k, scenario_hash, t, t_publish_ns, epoch, n, _reserved),
         layout!(CommandMsg; k, scenario_hash, v, w, t_wake_ns, t_publish_ns, agent_id, _reserved),
         layout!(PerturbMsg; scenario_hash, x, y, theta, t_publish_ns, agent_id, kind),
         layout!(StepRecordHeader; k, scenario_hash, t, t_publish_ns, loop_latency_ns, n, misses),
@@ -166,8 +168,8 @@ fn the_page_lists_every_service_with_its_types() {
         payload("formation/{run}/poses"),
         (
             ps.clone(),
-            "[formation::PoseEntryV1]".into(),
-            "formation::PosesHeaderV1".into()
+            "[formation::PoseEntryV2]".into(),
+            "formation::PosesHeaderV2".into()
         )
     );
     assert_eq!(

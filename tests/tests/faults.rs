@@ -12,7 +12,7 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use formation::ipc::{probe, FleetSpec, Injector};
-use formation::msg::{CommandMsg, PerturbMsg, PoseEntry, PosesHeader};
+use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use formation::record::errors::max_formation_error;
 use formation::record::StepRow;
 use formation_tests::*;
@@ -590,21 +590,15 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         scenario_hash: spec.scenario_hash,
         t: 0.0,
         t_publish_ns: 0,
+        epoch: 0,
         n: spec.n,
         _reserved: 0,
     };
-    let good = vec![
-        PoseEntry {
-            x: 0.0,
-            y: 0.0,
-            theta: 0.0
-        };
-        spec.n as usize
-    ];
+    let good = vec![PoseStateEntry::default(); spec.n as usize];
     let mut nan = good.clone();
-    nan[1].x = f64::NAN;
+    nan[1].pose.x = f64::NAN;
     let mut inf = good.clone();
-    inf[0].theta = f64::INFINITY;
+    inf[0].pose.theta = f64::INFINITY;
     inj.poses(header(k + 30), &nan).expect("poses sent");
     inj.poses(header(k + 31), &inf).expect("poses sent");
     // A step far beyond the scenario's last: accepting it would make every later real step

@@ -5,7 +5,7 @@ Facts of the 0.10.0 bindings this module relies on (checked against the installe
 - ``iceoryx2.config.default()`` gives the built-in defaults (no config file is read, like the
   Rust side's ``Config::default()``); ``cfg.global_cfg`` is a live view, so
   ``cfg.global_cfg.prefix = FileName.new(prefix)`` sets the prefix.
-- ``service_builder(name).publish_subscribe(iox2.Slice[PoseEntry]).user_header(PosesHeader)``
+- ``service_builder(name).publish_subscribe(iox2.Slice[PoseStateEntry]).user_header(PosesHeader)``
   opens a slice service with a user header; the type names come from each ctypes class's
   ``type_name()``.
 - ``Sample.payload()`` of a slice service returns a ``Slice`` whose ``len()`` is the payload
@@ -20,7 +20,7 @@ import ctypes
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import iceoryx2 as iox2
@@ -29,7 +29,7 @@ from .messages import (
     PERTURB_BY,
     PERTURB_TO,
     PerturbMsg,
-    PoseEntry,
+    PoseStateEntry,
     PosesHeader,
     StepRecordHeader,
     StepRobotEntry,
@@ -59,6 +59,10 @@ class Poses:
     scenario_hash: int
     t_publish_ns: int
     poses: list[Pose]
+    epoch: int = 0
+    """Membership epoch: +1 whenever the set of robots in the formation changes."""
+    states: list[int] = field(default_factory=list)
+    """Each robot's membership state (``STATE_*`` of messages.py)."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +123,7 @@ class Fleet:
                 .create(iox2.ServiceType.Ipc)
             )
             self._poses_sub = (
-                self._pubsub("poses", iox2.Slice[PoseEntry], PosesHeader)
+                self._pubsub("poses", iox2.Slice[PoseStateEntry], PosesHeader)
                 .subscriber_builder()
                 .buffer_size(poses_buffer)
                 .create()
@@ -152,8 +156,10 @@ class Fleet:
         out = []
         while (s := self._poses_sub.receive()) is not None:
             h = s.user_header().contents
-            poses = [(p.x, p.y, p.theta) for p in _elements(s, PoseEntry)]
-            out.append(Poses(h.k, h.t, h.scenario_hash, h.t_publish_ns, poses))
+            entries = _elements(s, PoseStateEntry)
+            poses = [(e.pose.x, e.pose.y, e.pose.theta) for e in entries]
+            states = [e.state for e in entries]
+            out.append(Poses(h.k, h.t, h.scenario_hash, h.t_publish_ns, poses, h.epoch, states))
             self._learn(h.scenario_hash, h.n)
             del s  # releases the sample back to the plant now, not at garbage collection
         return out

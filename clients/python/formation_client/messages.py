@@ -11,6 +11,7 @@ import ctypes
 
 __all__ = [
     "PoseEntry",
+    "PoseStateEntry",
     "PosesHeader",
     "CommandMsg",
     "PerturbMsg",
@@ -22,6 +23,13 @@ __all__ = [
     "FLAG_CLAMPED_V",
     "FLAG_CLAMPED_W",
     "FLAG_STOPPED",
+    "FLAG_HELD",
+    "FLAG_LEFT",
+    "FLAG_OUT",
+    "STATE_ACTIVE",
+    "STATE_HELD",
+    "STATE_STOPPED",
+    "STATE_LEFT",
 ]
 
 PERTURB_BY = 0
@@ -33,12 +41,24 @@ FLAG_REPOSITIONED = 1
 FLAG_CLAMPED_V = 2
 FLAG_CLAMPED_W = 4
 FLAG_STOPPED = 8
+FLAG_HELD = 16
+FLAG_LEFT = 32
+FLAG_OUT = 64
+
+STATE_ACTIVE = 0
+"""``PoseStateEntry.state``: in the formation, its controller answered."""
+STATE_HELD = 1
+"""``PoseStateEntry.state``: in the formation, keeps its last command after a miss."""
+STATE_STOPPED = 2
+"""``PoseStateEntry.state``: out of the formation, stopped by the plant."""
+STATE_LEFT = 3
+"""``PoseStateEntry.state``: out of the formation, parked by an operator or the scenario."""
 
 _u64, _u32, _f64 = ctypes.c_uint64, ctypes.c_uint32, ctypes.c_double
 
 
 class PoseEntry(ctypes.Structure):
-    """One robot's pose [m, m, rad]; element of the poses slice."""
+    """One robot's pose [m, m, rad]; inside a poses and a telemetry element."""
 
     _fields_ = [("x", _f64), ("y", _f64), ("theta", _f64)]
 
@@ -48,14 +68,27 @@ class PoseEntry(ctypes.Structure):
         return "formation::PoseEntryV1"
 
 
+class PoseStateEntry(ctypes.Structure):
+    """One robot's pose and membership state (``STATE_*``); element of the poses slice."""
+
+    _fields_ = [("pose", PoseEntry), ("state", _u32), ("_reserved", _u32)]
+
+    @staticmethod
+    def type_name() -> str:
+        """iceoryx2 type name."""
+        return "formation::PoseEntryV2"
+
+
 class PosesHeader(ctypes.Structure):
-    """User header of a poses sample: step k, scenario hash, t [s], publish stamp [ns], n."""
+    """User header of a poses sample: step k, scenario hash, t [s], publish stamp [ns],
+    membership epoch, n."""
 
     _fields_ = [
         ("k", _u64),
         ("scenario_hash", _u64),
         ("t", _f64),
         ("t_publish_ns", _u64),
+        ("epoch", _u64),
         ("n", _u32),
         ("_reserved", _u32),
     ]
@@ -63,7 +96,7 @@ class PosesHeader(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """iceoryx2 type name."""
-        return "formation::PosesHeaderV1"
+        return "formation::PosesHeaderV2"
 
 
 class CommandMsg(ctypes.Structure):

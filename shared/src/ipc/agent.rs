@@ -6,7 +6,7 @@ use super::{
     open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
     ServiceKind, ServiceLimits,
 };
-use crate::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
+use crate::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 /// Ports of one agent process.
 pub struct AgentPorts {
     // Ports before the node: fields drop in declaration order.
-    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
+    poses_sub: Subscriber<Service, [PoseStateEntry], PosesHeader>,
     poses_listener: Listener<Service>,
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,

@@ -10,7 +10,7 @@ use super::{
     boxed, config, init_iceoryx2_logging, iox_service_name, port_err, service_err, wait_err,
     Channel, IpcError, Service, ServiceKind,
 };
-use crate::msg::{PoseEntry, PosesHeader};
+use crate::msg::{PoseStateEntry, PosesHeader};
 use iceoryx2::prelude::{CallbackProgression, NodeBuilder, NodeName};
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
 use std::time::{Duration, Instant};
@@ -93,7 +93,7 @@ pub fn probe(prefix: &str, run: &str, timeout: Duration) -> Result<Option<FleetI
     // `open` fails when the service does not exist; that is "no such fleet", not an error.
     let Ok(poses) = node
         .service_builder(&iox_service_name(&data)?)
-        .publish_subscribe::<[PoseEntry]>()
+        .publish_subscribe::<[PoseStateEntry]>()
         .user_header::<PosesHeader>()
         .open()
     else {

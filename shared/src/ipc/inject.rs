@@ -10,7 +10,7 @@ use super::{
     boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses, port_err,
     Channel, FleetSpec, IpcError, Service, ServiceKind, ServiceLimits,
 };
-use crate::msg::{CommandMsg, PerturbMsg, PoseEntry, PosesHeader};
+use crate::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -20,8 +20,8 @@ use std::time::{Duration, Instant};
 /// Raw publishers on a run's channels (see the module documentation).
 pub struct Injector {
     // Ports before the node: fields drop in declaration order.
-    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
-    poses_pub: Publisher<Service, [PoseEntry], PosesHeader>,
+    poses_sub: Subscriber<Service, [PoseStateEntry], PosesHeader>,
+    poses_pub: Publisher<Service, [PoseStateEntry], PosesHeader>,
     poses_notifier: Notifier<Service>,
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,
@@ -110,7 +110,7 @@ impl Injector {
     }
 
     /// Publishes a poses sample as given and wakes the agents.
-    pub fn poses(&mut self, header: PosesHeader, poses: &[PoseEntry]) -> Result<(), IpcError> {
+    pub fn poses(&mut self, header: PosesHeader, poses: &[PoseStateEntry]) -> Result<(), IpcError> {
         let s = self
             .poses_pub
             .loan_slice_uninit(poses.len())

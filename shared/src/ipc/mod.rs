@@ -6,7 +6,7 @@
 //!
 //! | channel   | payload                                   | publishers  | subscribers        |
 //! |-----------|-------------------------------------------|-------------|--------------------|
-//! | poses     | `[PoseEntry]` + `PosesHeader`             | plant       | n agents, monitor  |
+//! | poses     | `[PoseStateEntry]` + `PosesHeader`             | plant       | n agents, monitor  |
 //! | commands  | `CommandMsg`                              | n agents    | plant, monitor     |
 //! | perturb   | `PerturbMsg`                              | monitor     | plant              |
 //! | telemetry | `[StepRobotEntry]` + `StepRecordHeader`   | plant       | monitor            |
@@ -40,7 +40,7 @@ pub use wake::{
     AgentGate, Arrival, GatePayload, PlantGate, Token, Wait, WakeError, GATE_MAX_AGENTS,
 };
 
-use crate::msg::{PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
+use crate::msg::{PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
 use core::fmt::Debug;
 use iceoryx2::config::Config;
 use iceoryx2::node::Node;
@@ -741,7 +741,7 @@ pub fn open_event<S: iceoryx2::service::Service>(
 
 type PosesFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
     Service,
-    [PoseEntry],
+    [PoseStateEntry],
     PosesHeader,
 >;
 type TelemetryFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
@@ -774,7 +774,7 @@ fn open_poses(
 ) -> Result<PosesFactory, IpcError> {
     let b = node
         .service_builder(&iox_service_name(name)?)
-        .publish_subscribe::<[PoseEntry]>()
+        .publish_subscribe::<[PoseStateEntry]>()
         .user_header::<PosesHeader>();
     with_limits(b, &lim.poses, lim.max_nodes)
         .open_or_create()
@@ -872,7 +872,7 @@ pub struct PosesFrame {
     /// Header as published by the plant.
     pub header: PosesHeader,
     /// One pose per robot, index = agent id.
-    pub poses: Vec<PoseEntry>,
+    pub poses: Vec<PoseStateEntry>,
     /// When this process took the sample [ns, CLOCK_MONOTONIC].
     pub t_receive_ns: u64,
 }
@@ -939,7 +939,7 @@ fn accept_pose_values(
     service: &str,
     k: u64,
     last_step: Option<u64>,
-    poses: &[crate::msg::PoseEntry],
+    poses: &[crate::msg::PoseStateEntry],
 ) -> bool {
     if let Some(last) = last_step.filter(|&last| k > last) {
         stats.reject(
@@ -951,6 +951,7 @@ fn accept_pose_values(
     }
     let bad = poses
         .iter()
+        .map(|e| e.pose)
         .position(|p| !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()));
     if let Some(i) = bad {
         stats.reject(
@@ -959,7 +960,19 @@ fn accept_pose_values(
             format_args!(
                 "step {k}: robot {} has a non-finite pose {:?}",
                 i + 1,
-                poses[i]
+                poses[i].pose
+            ),
+        );
+        return false;
+    }
+    if let Some(i) = poses.iter().position(|e| e.state().is_err()) {
+        stats.reject(
+            Reject::Invalid,
+            service,
+            format_args!(
+                "step {k}: robot {} has the unknown membership state {}",
+                i + 1,
+                poses[i].state
             ),
         );
         return false;
@@ -974,20 +987,20 @@ mod tests {
     #[test]
     fn poses_beyond_the_last_step_or_not_finite_are_rejected_and_counted() {
         let mut stats = RejectStats::default();
-        let good = [crate::msg::PoseEntry {
-            x: 0.1,
-            y: 0.2,
-            theta: 0.3,
-        }; 2];
+        let good =
+            [crate::msg::PoseStateEntry::new(0.1, 0.2, 0.3, crate::membership::State::Active); 2];
         assert!(accept_pose_values(&mut stats, "s", 5, Some(10), &good));
         assert!(!accept_pose_values(&mut stats, "s", 11, Some(10), &good));
         let mut nan = good;
-        nan[1].theta = f64::NAN;
+        nan[1].pose.theta = f64::NAN;
         assert!(!accept_pose_values(&mut stats, "s", 5, Some(10), &nan));
         let mut inf = good;
-        inf[0].x = f64::INFINITY;
+        inf[0].pose.x = f64::INFINITY;
         assert!(!accept_pose_values(&mut stats, "s", 5, None, &inf));
-        assert_eq!(stats.invalid, 3);
+        let mut odd = good;
+        odd[0].state = 9;
+        assert!(!accept_pose_values(&mut stats, "s", 5, None, &odd));
+        assert_eq!(stats.invalid, 4);
     }
 
     #[test]

@@ -7,7 +7,8 @@ use super::{
     RejectStats, Service, ServiceKind, ServiceLimits, StepRecordFrame,
 };
 use crate::msg::{
-    monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+    monotonic_ns, CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader, StepRecordHeader,
+    StepRobotEntry,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -30,7 +31,7 @@ struct Names {
 /// loses the oldest samples (visible as gaps in `k`), and the plant never waits for it.
 pub struct MonitorPorts {
     // Ports before the node: fields drop in declaration order.
-    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
+    poses_sub: Subscriber<Service, [PoseStateEntry], PosesHeader>,
     cmd_sub: Subscriber<Service, CommandMsg, ()>,
     telem_sub: Subscriber<Service, [StepRobotEntry], StepRecordHeader>,
     telem_listener: Listener<Service>,

@@ -9,7 +9,8 @@ use super::{
     ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
-    monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+    monotonic_ns, CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader, StepRecordHeader,
+    StepRobotEntry,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -71,7 +72,7 @@ struct Names {
 /// Ports of the plant process.
 pub struct PlantPorts {
     // Ports before the node: fields drop in declaration order, and ports belong to the node.
-    poses_pub: Publisher<Service, [PoseEntry], PosesHeader>,
+    poses_pub: Publisher<Service, [PoseStateEntry], PosesHeader>,
     poses_notifier: Notifier<Service>,
     cmd_sub: Subscriber<Service, CommandMsg, ()>,
     cmd_listener: Listener<Service>,
@@ -241,9 +242,19 @@ impl PlantPorts {
     /// notifier wakes the plant's command listener, so this sleeps on the listener; the 50 ms
     /// re-check only covers an agent that attached before the listener existed.
     pub fn wait_for_agents(&mut self, timeout: Duration) -> Result<bool, IpcError> {
+        self.wait_for_some_agents(self.spec.n as usize, timeout)
+    }
+
+    /// [`Self::wait_for_agents`] for `expected` of the n agents (a fleet started without
+    /// some robots).
+    pub fn wait_for_some_agents(
+        &mut self,
+        expected: usize,
+        timeout: Duration,
+    ) -> Result<bool, IpcError> {
         let end = Instant::now() + timeout;
         loop {
-            if self.agents_connected() >= self.spec.n as usize {
+            if self.agents_connected() >= expected {
                 return Ok(true);
             }
             let now = Instant::now();
@@ -257,10 +268,16 @@ impl PlantPorts {
         }
     }
 
-    /// Publishes the poses of step `k` at simulation time `t` [s] in one sample and wakes every
-    /// agent with one notify. Opens step `k` for [`Self::wait_commands`]. Returns the publish
-    /// timestamp [ns, CLOCK_MONOTONIC].
-    pub fn publish_poses(&mut self, k: u64, t: f64, poses: &[PoseEntry]) -> Result<u64, IpcError> {
+    /// Publishes the poses and membership states of step `k` at simulation time `t` [s], in
+    /// membership epoch `epoch`, in one sample and wakes every agent with one notify. Opens
+    /// step `k` for [`Self::wait_commands`]. Returns the publish timestamp [ns, CLOCK_MONOTONIC].
+    pub fn publish_poses(
+        &mut self,
+        k: u64,
+        t: f64,
+        epoch: u64,
+        poses: &[PoseStateEntry],
+    ) -> Result<u64, IpcError> {
         let n = self.spec.n;
         if poses.len() != n as usize {
             return Err(IpcError::WrongLength {
@@ -279,6 +296,7 @@ impl PlantPorts {
             scenario_hash: self.spec.scenario_hash,
             t,
             t_publish_ns,
+            epoch,
             n,
             _reserved: 0,
         };

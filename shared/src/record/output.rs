@@ -70,6 +70,7 @@ pub fn write_run(
     disturbances: &[AppliedDisturbance],
     clamps_v: Vec<u64>,
     clamps_w: Vec<u64>,
+    time_out: Option<Vec<f64>>,
 ) -> Result<(RunFiles, Summary), RecordError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let csv = write_csv(dir, rows, safety, extras)?;
@@ -77,7 +78,11 @@ pub fn write_run(
     plot::plot_paths(&paths, rows, disturbances)?;
     let errors = dir.join("errors.png");
     plot::plot_errors(&errors, rows, disturbances)?;
-    let summary = Summary::new(rows, disturbances, clamps_v, clamps_w).with_safety(rows, safety);
+    let mut summary =
+        Summary::new(rows, disturbances, clamps_v, clamps_w).with_safety(rows, safety);
+    if let Some(t) = time_out {
+        summary = summary.with_time_out(t);
+    }
     let summary_path = dir.join("summary.txt");
     std::fs::write(&summary_path, summary.to_string()).map_err(io_err(&summary_path))?;
     Ok((

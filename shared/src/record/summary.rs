@@ -66,6 +66,9 @@ pub struct Summary {
     pub clamps_w: Vec<u64>,
     /// Collisions, closest approach and arena exits, once [`Summary::with_safety`] added them.
     pub safety: Option<SafetyReport>,
+    /// Time each robot spent out of the formation (stopped or left), s, once
+    /// [`Summary::with_time_out`] added it.
+    pub time_out: Option<Vec<f64>>,
 }
 
 impl Summary {
@@ -152,7 +155,14 @@ impl Summary {
             clamps_v,
             clamps_w,
             safety: None,
+            time_out: None,
         }
+    }
+
+    /// The summary with each robot's time out of the formation, s.
+    pub fn with_time_out(mut self, time_out: Vec<f64>) -> Self {
+        self.time_out = Some(time_out);
+        self
     }
 
     /// The summary with the safety report of `rows` against `spec` (radii and arena).
@@ -244,6 +254,14 @@ impl fmt::Display for Summary {
                 after(s.formation, s.window),
                 after(s.tracking, s.window)
             )?;
+        }
+        if let Some(out) = &self.time_out {
+            let per: Vec<String> = out
+                .iter()
+                .enumerate()
+                .map(|(i, t)| format!("robot {}: {t:.2} s", i + 1))
+                .collect();
+            writeln!(f, "time out of the formation: {}", per.join(", "))?;
         }
         if let Some(safety) = &self.safety {
             write!(f, "{safety}")?;
