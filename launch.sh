@@ -4,7 +4,8 @@
 #   ./launch.sh [SCENARIO] [--lockstep] [--out DIR] [--rate-hz R] [--run NAME]
 #               [--prefix PREFIX] [--allow-violations] [--no-record] [--plant-timeout S]
 #               [--only PARTS] [--bridge-listen EP]... [--bridge-connect EP]...
-#               [--bridge-export LIST] [--bridge-import LIST] [--verbose]
+#               [--bridge-export LIST] [--bridge-import LIST] [--start-without I]...
+#               [--verbose]
 #
 # Every option is checked before anything is built or started (exit 2, naming the option).
 # --verbose: the plant prints every check of Theorem 1's assumptions with every agent's
@@ -31,6 +32,10 @@
 # robots are held, then stopped, until it is back. The plant waits for a recorder only if
 # this host starts one.
 #
+# --start-without I (repeatable; real time only): starts no agent I and tells the plant not to
+# wait for it: robot I starts stopped, out of the formation, and the others keep the formation
+# among themselves; it joins when `formation-agent --id I --run RUN` is started by hand.
+#
 # Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
 # tracking error, deadline misses); with output to a file or pipe it stays off.
@@ -46,7 +51,7 @@ usage() { sed -n '2,/^[^#]/p' "${BASH_SOURCE[0]}" | sed '$d' | sed 's/^# \{0,1\}
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
 scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout="" verbose=()
-only=() listen=() connect=() export_list="" import_list=""
+only=() listen=() connect=() export_list="" import_list="" without=()
 while (($#)); do
   case $1 in
     -h|--help) usage; exit 0 ;;
@@ -64,6 +69,7 @@ while (($#)); do
     --bridge-connect) [[ $# -ge 2 ]] || die "--bridge-connect needs an endpoint tcp/HOST:PORT"; connect+=("$2"); shift ;;
     --bridge-export) [[ $# -ge 2 ]] || die "--bridge-export needs a list"; export_list=$2; shift ;;
     --bridge-import) [[ $# -ge 2 ]] || die "--bridge-import needs a list"; import_list=$2; shift ;;
+    --start-without) [[ $# -ge 2 && $2 =~ ^[0-9]+$ ]] || die "--start-without needs a robot id I (1..n)"; without+=("$((10#$2))"); shift ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) [[ -z $scenario ]] || die "more than one scenario given: $scenario, $1"; scenario=$1 ;;
   esac
@@ -172,6 +178,22 @@ else
   done
 fi
 
+if ((${#without[@]})); then
+  ((lockstep)) && die "--start-without: lockstep waits for every controller; use real time"
+  kept=()
+  for id in "${without[@]}"; do
+    ((id >= 1 && id <= n)) || die "--start-without: no robot $id in $scenario (robot ids are 1..$n)"
+  done
+  for i in "${ids[@]}"; do
+    skip=0
+    for id in "${without[@]}"; do ((i == id)) && skip=1; done
+    ((skip)) || kept+=("$i")
+  done
+  ids=("${kept[@]}")
+fi
+without_arg=()
+for id in "${without[@]}"; do without_arg+=(--start-without "$id"); done
+
 # A unique run name by default, so that two fleets of one scenario never share a service.
 run=${run:-$name-$(date +%Y%m%d-%H%M%S)-$$}
 out=${out:-$here/runs/$run}
@@ -251,7 +273,7 @@ done
 if ((start_plant)); then
   wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
   spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}"
+    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}"
 fi
 env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
 echo "launch.sh: watch it:     $env_prefix $bin/formation-monitor watch --scenario $scenario --run $run" >&2

@@ -58,6 +58,14 @@ pub enum Command {
     /// Needs no scenario file: the fleet's size and scenario hash are read from its poses.
     /// Nothing is sent if a value is wrong (exit 2); exit 1 if no fleet answers.
     Perturb(PerturbArgs),
+    /// Park one robot of a running fleet: it leaves the formation at the plant's next step
+    /// (the other robots' law no longer sums it in (25), (26)) and stands still (v = ω = 0)
+    /// until `join`. Waits until the plant's telemetry shows it.
+    Leave(MemberArgs),
+    /// Take a parked robot back into the formation at the plant's next step, and wait until
+    /// the plant's telemetry shows it. A robot the plant stopped after missed deadlines joins
+    /// by its controller answering again, not by this.
+    Join(MemberArgs),
     /// Play a recorded run (DIR/run.csv, identity from DIR/run.mcap) back into the live
     /// services, in place of a plant, so that watch, record and clients work on it.
     ///
@@ -187,6 +195,39 @@ pub struct PerturbArgs {
     pub timeout: Duration,
 }
 
+/// Flags of `leave` and `join`.
+#[derive(Debug, Args)]
+pub struct MemberArgs {
+    /// Fleet run name [default: the only fleet running under the prefix].
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// The robot: its id as in the scenario, 1..=n.
+    #[arg(long, value_name = "I", allow_hyphen_values = true)]
+    pub agent: String,
+    /// Seconds to wait for the fleet to answer, and again for the plant to confirm.
+    #[arg(long, value_name = "S", default_value = "3", value_parser = seconds)]
+    pub timeout: Duration,
+}
+
+/// Runs `leave` or `join`.
+fn member(
+    a: MemberArgs,
+    event: formation::membership::Event,
+    prefix: String,
+) -> Result<i32, MonitorError> {
+    let done = crate::membership::run(
+        &a.agent,
+        event,
+        &Target {
+            prefix,
+            run: a.run,
+            timeout: a.timeout,
+        },
+    )?;
+    formation::app::print_line(&done);
+    Ok(0)
+}
+
 /// Parses a non-negative, finite number of seconds.
 fn seconds(text: &str) -> Result<Duration, String> {
     let s: f64 = text
@@ -258,6 +299,8 @@ pub fn run(cli: Cli) -> Result<i32, MonitorError> {
             formation::app::print_line(&applied);
             Ok(0)
         }
+        Command::Leave(a) => member(a, formation::membership::Event::Leave, prefix),
+        Command::Join(a) => member(a, formation::membership::Event::Join, prefix),
         Command::Replay(a) => {
             let report = replay::replay(&ReplayOptions {
                 dir: a.dir,

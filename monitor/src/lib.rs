@@ -21,6 +21,7 @@ pub mod error;
 pub mod fleet;
 pub mod json_msgs;
 pub mod mcap_log;
+pub mod membership;
 pub mod perturb;
 pub mod progress;
 pub mod record;

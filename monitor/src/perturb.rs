@@ -6,7 +6,7 @@
 use crate::error::MonitorError;
 use crate::fleet;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts};
-use formation::msg::{monotonic_ns, PerturbMsg, FLAG_REPOSITIONED};
+use formation::msg::{monotonic_ns, PerturbMsg, StepRobotEntry, FLAG_REPOSITIONED};
 use std::fmt;
 use std::time::{Duration, Instant};
 
@@ -106,18 +106,22 @@ impl Request {
 
     /// The wire message for a fleet of `n` robots (agent id `I-1`), or why robot I is not one.
     pub fn message(&self, n: u32) -> Result<PerturbMsg, MonitorError> {
-        if self.agent < 1 || self.agent > i64::from(n) {
-            return Err(MonitorError::BadInput(format!(
-                "--agent {}: no such robot; the fleet has robots 1..={n}",
-                self.agent
-            )));
-        }
-        let id = (self.agent - 1) as u32;
+        let id = wire_id(self.agent, n)?;
         Ok(match self.how {
             Displacement::By([dx, dy, dth]) => PerturbMsg::by(id, dx, dy, dth),
             Displacement::To([x, y, th]) => PerturbMsg::to(id, x, y, th),
         })
     }
+}
+
+/// The 0-based wire id of robot `agent` (1-based) in a fleet of `n`, or why it is none.
+pub fn wire_id(agent: i64, n: u32) -> Result<u32, MonitorError> {
+    if agent < 1 || agent > i64::from(n) {
+        return Err(MonitorError::BadInput(format!(
+            "--agent {agent}: no such robot; the fleet has robots 1..={n}"
+        )));
+    }
+    Ok((agent - 1) as u32)
 }
 
 /// What the plant reported after applying the request.
@@ -161,9 +165,49 @@ pub struct Target {
 /// The process must stay up until then anyway: a subscriber reads a publisher's samples only
 /// while that publisher is alive, so exiting right after the send could lose the request.
 pub fn run(request: Request, target: &Target) -> Result<Applied, MonitorError> {
+    let done = send_and_confirm(
+        target,
+        request.agent,
+        |n| request.message(n),
+        |r| r.flags & FLAG_REPOSITIONED != 0,
+        "repositioned",
+    )?;
+    let r = done.robot;
+    Ok(Applied {
+        run: done.run,
+        agent: request.agent,
+        k: done.k,
+        t: done.t,
+        pose: [r.pose.x, r.pose.y, r.pose.theta],
+    })
+}
+
+/// The telemetry record in which the plant showed a request done.
+#[derive(Debug, Clone)]
+pub struct Confirmed {
+    /// Run name.
+    pub run: String,
+    /// Step of the record.
+    pub k: u64,
+    /// Its simulated time [s].
+    pub t: f64,
+    /// The robot's entry in it.
+    pub robot: StepRobotEntry,
+}
+
+/// Sends the request `message(n)` about robot `agent` (1-based) on the perturb service and
+/// waits for the first telemetry record published after it in which `done` holds for that
+/// robot; `what` names the awaited outcome in the error.
+pub fn send_and_confirm(
+    target: &Target,
+    agent: i64,
+    message: impl FnOnce(u32) -> Result<PerturbMsg, MonitorError>,
+    done: impl Fn(&StepRobotEntry) -> bool,
+    what: &str,
+) -> Result<Confirmed, MonitorError> {
     let run = fleet::pick_run(&target.prefix, target.run.as_deref())?;
     let info = fleet::probe(&target.prefix, &run, target.timeout)?;
-    let msg = request.message(info.n)?;
+    let msg = message(info.n)?;
     let spec = FleetSpec {
         prefix: target.prefix.clone(),
         run: run.clone(),
@@ -173,31 +217,26 @@ pub fn run(request: Request, target: &Target) -> Result<Applied, MonitorError> {
     let mut ports = MonitorPorts::create(&spec)?;
     let sent_ns = monotonic_ns();
     ports.perturb(msg)?;
-    tracing::info!(
-        "sent the request for robot {} to fleet {run:?}",
-        request.agent
-    );
+    tracing::info!("sent the request for robot {agent} to fleet {run:?}");
     let end = Instant::now() + target.timeout;
     let i = msg.agent_id as usize;
     loop {
         while let Some(f) = ports.try_recv_telemetry()? {
             let Some(r) = f.robots.get(i) else { continue };
-            if f.header.t_publish_ns >= sent_ns && r.flags & FLAG_REPOSITIONED != 0 {
-                return Ok(Applied {
+            if f.header.t_publish_ns >= sent_ns && done(r) {
+                return Ok(Confirmed {
                     run,
-                    agent: request.agent,
                     k: f.header.k,
                     t: f.header.t,
-                    pose: [r.pose.x, r.pose.y, r.pose.theta],
+                    robot: *r,
                 });
             }
         }
         let left = end.saturating_duration_since(Instant::now());
         if left.is_zero() {
             return Err(MonitorError::NoFleet(format!(
-                "sent the request to fleet {run:?}, but its plant did not report robot {} \
-                 repositioned within {:.1} s",
-                request.agent,
+                "sent the request to fleet {run:?}, but its plant did not report robot {agent} \
+                 {what} within {:.1} s",
                 target.timeout.as_secs_f64()
             )));
         }

@@ -13,6 +13,7 @@ use crate::mcap_log::McapLog;
 use crate::topics::StepEncoder;
 use formation::app;
 use formation::ipc::{FleetSpec, IpcError, MonitorPorts, StepRecordFrame};
+use formation::membership::{state_column_names, state_of_flags, TimeOut};
 use formation::record::{plot, CsvWriter, SafetySpec, StepRow, Summary};
 use formation::sim::FleetModel;
 use std::collections::BTreeMap;
@@ -165,6 +166,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordReport, MonitorError> {
         steps,
         out: opts.out.clone(),
         lockstep: opts.lockstep,
+        scripted_membership: !scenario.membership.is_empty(),
         meta,
         run: run.clone(),
         progress: crate::progress::Progress::new(opts.progress, steps),
@@ -279,6 +281,9 @@ struct Writer {
     steps: u64,
     out: PathBuf,
     lockstep: bool,
+    /// Whether the scenario has `[[membership]]` changes: a lockstep run.csv then has the
+    /// `state_i` columns, as the in-process one does.
+    scripted_membership: bool,
     meta: BTreeMap<String, String>,
     run: String,
     progress: crate::progress::Progress,
@@ -327,11 +332,16 @@ impl Writer {
     }
 
     fn run(mut self, rx: crossbeam::channel::Receiver<Msg>) -> Result<RecordReport, MonitorError> {
-        let extra_names = if self.lockstep {
+        let states = !self.lockstep || self.scripted_membership;
+        let mut extra_names = if self.lockstep {
             Vec::new()
         } else {
             convert::extra_names(self.n)
         };
+        if states {
+            extra_names.extend(state_column_names(self.n));
+        }
+        let mut time_out = TimeOut::new(self.n);
         let mut streams: Option<Streams> = None;
         let mut rows: Vec<StepRow> = Vec::new();
         let mut counters = Counters::new(self.n);
@@ -360,11 +370,16 @@ impl Writer {
                 tracing::warn!("telemetry lost: steps {a}..={b} missing before step {k}");
             }
             let row = convert::step_row(&self.model, &frame);
-            let extras = if self.lockstep {
+            let mut extras = if self.lockstep {
                 Vec::new()
             } else {
                 convert::extra_values(&frame)
             };
+            let robot_states = frame.robots.iter().map(|r| state_of_flags(r.flags));
+            if states {
+                extras.extend(robot_states.clone().map(|s| f64::from(s as u32)));
+            }
+            time_out.add(robot_states);
             s.csv
                 .write_row(&row, &extras)
                 .map_err(io_err(&s.csv_partial))?;
@@ -376,7 +391,16 @@ impl Writer {
             latencies_us.push(frame.header.loop_latency_ns as f64 / 1e3);
             rows.push(row);
         }
-        self.finish(streams, rows, counters, gaps, latencies_us, ending)
+        let time_out = states.then(|| time_out.seconds(self.model.h));
+        self.finish(
+            streams,
+            rows,
+            counters,
+            gaps,
+            latencies_us,
+            ending,
+            time_out,
+        )
     }
 
     fn finish(
@@ -387,6 +411,7 @@ impl Writer {
         mut gaps: Gaps,
         mut latencies_us: Vec<f64>,
         ending: Ending,
+        time_out: Option<Vec<f64>>,
     ) -> Result<RecordReport, MonitorError> {
         self.progress.finish();
         let mut files = Vec::new();
@@ -421,13 +446,17 @@ impl Writer {
         let mut summary = if rows.is_empty() {
             String::new()
         } else {
-            Summary::new(
+            let s = Summary::new(
                 &rows,
                 &counters.disturbances,
                 counters.clamps_v.clone(),
                 counters.clamps_w.clone(),
             )
-            .with_safety(&rows, &self.safety)
+            .with_safety(&rows, &self.safety);
+            match time_out {
+                Some(t) => s.with_time_out(t),
+                None => s,
+            }
             .to_string()
         };
         let mut notes = Vec::new();

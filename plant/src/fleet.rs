@@ -70,7 +70,7 @@ fn reposition_of(p: &PerturbMsg) -> Option<Reposition> {
             y: p.y,
             theta: p.theta,
         }),
-        Err(_) => None,
+        Ok(PerturbKind::Leave | PerturbKind::Join) | Err(_) => None,
     }
 }
 
@@ -273,6 +273,9 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             .recv_perturbs(&mut perturbs)
             .context("receiving perturb requests")?;
         for p in &perturbs {
+            if crate::members::apply_request(&mut members, p, k) {
+                continue;
+            }
             match refuse(p, n, &plant.poses, opts.max_perturb) {
                 Ok(r) => {
                     let i = p.agent_id as usize;

@@ -1,8 +1,34 @@
 //! The fleet plant's side of [`Membership`]: scripted changes at their step, and the log line
 //! of every new epoch.
 
-use formation::membership::{Change, Membership};
+use formation::membership::{Change, Event, Membership};
+use formation::msg::{PerturbKind, PerturbMsg};
 use formation::scenario::MembershipChange;
+
+/// Applies an operator's `leave` or `join` request (`formation-monitor leave|join`, a perturb
+/// request of kind 2 or 3) at the boundary before step `k`; false if `p` is none (a
+/// repositioning, handled by the caller). A request for a robot the fleet does not have is
+/// refused and logged.
+pub fn apply_request(members: &mut Membership, p: &PerturbMsg, k: u64) -> bool {
+    let event = match p.kind() {
+        Ok(PerturbKind::Leave) => Event::Leave,
+        Ok(PerturbKind::Join) => Event::Join,
+        _ => return false,
+    };
+    let i = p.agent_id as usize;
+    if i >= members.n() {
+        tracing::warn!(
+            "step {k}: refused a {} request: robot {} does not exist (the fleet has 1..={})",
+            event.name(),
+            i + 1,
+            members.n()
+        );
+        return true;
+    }
+    let change = members.apply(i, event);
+    log_request(k, i + 1, event.name(), "operator request", change);
+    true
+}
 
 /// Applies the scenario's membership changes of step `k` (`changes` sorted by step; `next`
 /// is the first not yet applied).

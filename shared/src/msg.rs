@@ -134,6 +134,10 @@ pub enum PerturbKind {
     By = 0,
     /// Replace the pose with `(x, y, theta)`.
     To = 1,
+    /// Park the robot: it leaves the formation (x, y, theta are ignored, send 0).
+    Leave = 2,
+    /// Take a parked robot back into the formation (x, y, theta are ignored, send 0).
+    Join = 3,
 }
 
 impl TryFrom<u32> for PerturbKind {
@@ -143,6 +147,8 @@ impl TryFrom<u32> for PerturbKind {
         match value {
             0 => Ok(Self::By),
             1 => Ok(Self::To),
+            2 => Ok(Self::Leave),
+            3 => Ok(Self::Join),
             other => Err(other),
         }
     }
@@ -165,7 +171,8 @@ pub struct PerturbMsg {
     pub t_publish_ns: u64,
     /// Target robot, `0..n`.
     pub agent_id: u32,
-    /// [`PerturbKind`] as `u32` (an enum field would make every foreign bit pattern UB).
+    /// [`PerturbKind`] as `u32` (an enum field would make every foreign bit pattern UB):
+    /// 0 by, 1 to, 2 leave, 3 join.
     pub kind: u32,
 }
 
@@ -178,6 +185,16 @@ impl PerturbMsg {
     /// An absolute disturbance: pose = (x, y, θ).
     pub fn to(agent_id: u32, x: f64, y: f64, theta: f64) -> Self {
         Self::new(agent_id, PerturbKind::To, x, y, theta)
+    }
+
+    /// A request that robot `agent_id` leave the formation (an operator parking it).
+    pub fn leave(agent_id: u32) -> Self {
+        Self::new(agent_id, PerturbKind::Leave, 0.0, 0.0, 0.0)
+    }
+
+    /// A request that parked robot `agent_id` join the formation again.
+    pub fn join(agent_id: u32) -> Self {
+        Self::new(agent_id, PerturbKind::Join, 0.0, 0.0, 0.0)
     }
 
     fn new(agent_id: u32, kind: PerturbKind, x: f64, y: f64, theta: f64) -> Self {
@@ -380,6 +397,8 @@ mod tests {
     fn perturb_kind_round_trips_and_rejects_unknown() {
         assert_eq!(PerturbMsg::by(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::By));
         assert_eq!(PerturbMsg::to(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::To));
+        assert_eq!(PerturbMsg::leave(1).kind(), Ok(PerturbKind::Leave));
+        assert_eq!(PerturbMsg::join(1).kind(), Ok(PerturbKind::Join));
         let bad = PerturbMsg {
             kind: 7,
             ..PerturbMsg::default()
