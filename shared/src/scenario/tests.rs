@@ -489,3 +489,51 @@ fn safety_defaults_to_e_pucks_without_an_arena_and_reads_radii_and_the_arena() {
         "{e}"
     );
 }
+
+#[test]
+fn membership_events_are_parsed_sorted_and_every_bad_field_is_named() {
+    let with = |m: &str| format!("{BASE}\n{m}");
+    let ok = with(
+        "[[membership]]\nt = 0.8\nagent = 1\nevent = \"join\"\n\n\
+         [[membership]]\nt = 0.2\nagent = 1\nevent = \"leave\"\n",
+    );
+    let s = Scenario::parse(&ok, "m.toml").expect("valid");
+    let got: Vec<(u64, usize, Event)> = s
+        .membership
+        .iter()
+        .map(|m| (m.step, m.agent, m.event))
+        .collect();
+    assert_eq!(got, [(20, 1, Event::Leave), (80, 1, Event::Join)]);
+    for (m, field, says) in [
+        (
+            "[[membership]]\nt = 0.2\nagent = 1\nevent = \"jion\"\n",
+            "membership[0].event",
+            "must be \"leave\" or \"join\", got \"jion\"",
+        ),
+        (
+            "[[membership]]\nt = 0.2\nagent = 3\nevent = \"leave\"\n",
+            "membership[0].agent",
+            "no agent with id 3",
+        ),
+        (
+            "[[membership]]\nt = 0.205\nagent = 1\nevent = \"leave\"\n",
+            "membership[0].t",
+            "step grid",
+        ),
+        (
+            "[[membership]]\nt = 5.0\nagent = 1\nevent = \"leave\"\n",
+            "membership[0].t",
+            "must be in [0, duration",
+        ),
+        (
+            "[[membership]]\nt = 0.2\nagent = 1\nevent = \"leave\"\nwho = 2\n",
+            "membership[0]",
+            "who",
+        ),
+    ] {
+        let e = Scenario::parse(&with(m), "m.toml")
+            .expect_err(m)
+            .to_string();
+        assert!(e.contains(field) && e.contains(says), "{m}: {e}");
+    }
+}
