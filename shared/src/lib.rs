@@ -8,7 +8,6 @@
 
 pub mod app;
 pub mod control;
-pub mod hold;
 pub mod ipc;
 pub mod jet;
 pub mod kinematics;
