@@ -298,10 +298,7 @@ fn states(rec: &Record) -> Option<Vec<Vec<f64>>> {
     (1..=n)
         .map(|i| {
             let name = format!("state_{i}");
-            rec.header
-                .iter()
-                .any(|h| *h == name)
-                .then(|| rec.col(&name))
+            rec.header.contains(&name).then(|| rec.col(&name))
         })
         .collect()
 }
