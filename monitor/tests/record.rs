@@ -405,19 +405,20 @@ fn lost_telemetry_and_a_vanished_plant_are_reported_with_exit_1() {
     );
     assert!(stdout.contains("the plant went silent"), "{stdout}");
 
-    // Real-time columns after the schema's; every row that arrived is there, in order.
+    // Real-time columns after the schema's, then each robot's membership state; every row
+    // that arrived is there, in order.
     let csv = std::fs::read_to_string(out.join("run.csv")).expect("run.csv");
     let mut lines = csv.lines();
     let header = lines.next().expect("header");
     assert!(
-        header.ends_with(",missed_1,missed_2,missed_3,loop_latency_us,cmd_latency_us_1,cmd_latency_us_2,cmd_latency_us_3"),
+        header.ends_with(",missed_1,missed_2,missed_3,loop_latency_us,cmd_latency_us_1,cmd_latency_us_2,cmd_latency_us_3,state_1,state_2,state_3"),
         "{header}"
     );
     let kept: Vec<&StepRow> = fx.rows.iter().filter(|r| keep(r.k)).collect();
     let data: Vec<&str> = lines.collect();
     assert_eq!(data.len(), kept.len());
     for (line, row) in data.iter().zip(kept) {
-        let extras = [0.0, 0.0, 0.0, 120.0, 40.0, 40.0, 40.0];
+        let extras = [0.0, 0.0, 0.0, 120.0, 40.0, 40.0, 40.0, 0.0, 0.0, 0.0];
         assert_eq!(
             format!("{line}\n"),
             format_row(row, &fx.scenario.safety, &extras),
