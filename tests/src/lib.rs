@@ -403,6 +403,22 @@ pub struct Record {
     pub rows: Vec<formation::record::StepRow>,
 }
 
+/// Largest |e_i − e_j| over the robots in `which` (ids 1..=n) at one step.
+pub fn formation_error_among(row: &formation::record::StepRow, which: &[usize]) -> f64 {
+    let e = |i: usize| {
+        let (p, r) = (row.poses[i - 1], &row.refs[i - 1]);
+        (r.x - p.x, r.y - p.y)
+    };
+    let mut worst: f64 = 0.0;
+    for &i in which {
+        for &j in which {
+            let (a, b) = (e(i), e(j));
+            worst = worst.max((a.0 - b.0).hypot(a.1 - b.1));
+        }
+    }
+    worst
+}
+
 /// Reads `out/run.csv`.
 pub fn record(out: &Path) -> Record {
     let (header, raw) = read_run(&out.join("run.csv"));

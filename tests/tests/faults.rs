@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 use formation::ipc::{probe, FleetSpec, Injector};
 use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use formation::record::errors::max_formation_error;
-use formation::record::StepRow;
 use formation_tests::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -122,22 +121,6 @@ impl Fleet {
         assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
         (out, log, self.out)
     }
-}
-
-/// Largest |e_i − e_j| over the robots in `which` (ids 1..=n) at one step.
-fn formation_error_among(row: &StepRow, which: &[usize]) -> f64 {
-    let e = |i: usize| {
-        let (p, r) = (row.poses[i - 1], &row.refs[i - 1]);
-        (r.x - p.x, r.y - p.y)
-    };
-    let mut worst: f64 = 0.0;
-    for &i in which {
-        for &j in which {
-            let (a, b) = (e(i), e(j));
-            worst = worst.max((a.0 - b.0).hypot(a.1 - b.1));
-        }
-    }
-    worst
 }
 
 fn every_step_recorded_and_finite(rec: &Record) {

@@ -32,22 +32,6 @@ fn serial() -> MutexGuard<'static, ()> {
 /// The robots that stay: 1, 3 and 4.
 const KEPT: [usize; 3] = [1, 3, 4];
 
-/// Largest |e_i − e_j| over the robots in `which` (ids 1..=n).
-fn formation_among(row: &StepRow, which: &[usize]) -> f64 {
-    let e = |i: usize| {
-        let (p, r) = (row.poses[i - 1], &row.refs[i - 1]);
-        (r.x - p.x, r.y - p.y)
-    };
-    let mut worst: f64 = 0.0;
-    for &i in which {
-        for &j in which {
-            let (a, b) = (e(i), e(j));
-            worst = worst.max((a.0 - b.0).hypot(a.1 - b.1));
-        }
-    }
-    worst
-}
-
 /// Largest |e_i| over the robots in `which`.
 fn tracking_among(row: &StepRow, which: &[usize]) -> f64 {
     which
@@ -133,7 +117,7 @@ fn outage_among(
             lyapunov_bound(&rows[k], &KEPT, g)
         });
         let (f, t) = (
-            formation_among(&rows[k], &KEPT),
+            formation_error_among(&rows[k], &KEPT),
             tracking_among(&rows[k], &KEPT),
         );
         o.formation = o.formation.max(f);
