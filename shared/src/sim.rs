@@ -222,7 +222,7 @@ pub fn run_in_process_members(
     // Every controller answers in process, so no robot is ever held or stopped.
     let mut members = Membership::new(model.n(), u32::MAX);
     let mut active = Vec::with_capacity(model.n());
-    let mut states = Vec::with_capacity(model.n());
+    let mut states = vec![State::Active; model.n()];
     for k in 0..=steps {
         while next < disturbances.len() && disturbances[next].step <= k {
             let d = &disturbances[next];
@@ -238,19 +238,27 @@ pub fn run_in_process_members(
             }
             next_member += 1;
         }
-        members.announce();
-        members.active_into(&mut active);
-        states.clear();
-        states.extend((0..model.n()).map(|i| members.state(i)));
         model.references_into(k, &mut refs);
-        let raw = model.commands_over(&plant.poses, &refs, &active);
-        let settled: Vec<Command> = raw
-            .iter()
-            .enumerate()
-            .map(|(i, c)| members.settle(i, Some(*c)).0)
-            .collect();
-        members.end_step();
-        let applied = plant.clamp(&settled, &model.limits);
+        let (raw, applied) = if membership.is_empty() {
+            // Nobody ever leaves: the plain law, without the bookkeeping (a study's hot loop).
+            let raw = model.commands(&plant.poses, &refs);
+            let applied = plant.clamp(&raw, &model.limits);
+            (raw, applied)
+        } else {
+            members.announce();
+            members.active_into(&mut active);
+            states.clear();
+            states.extend((0..model.n()).map(|i| members.state(i)));
+            let raw = model.commands_over(&plant.poses, &refs, &active);
+            let settled: Vec<Command> = raw
+                .iter()
+                .enumerate()
+                .map(|(i, c)| members.settle(i, Some(*c)).0)
+                .collect();
+            members.end_step();
+            let applied = plant.clamp(&settled, &model.limits);
+            (raw, applied)
+        };
         sink(
             StepRow {
                 k,
