@@ -8,10 +8,10 @@
 
 pub mod app;
 pub mod control;
-pub mod hold;
 pub mod ipc;
 pub mod jet;
 pub mod kinematics;
+pub mod membership;
 pub mod msg;
 pub mod record;
 pub mod reference;

@@ -50,9 +50,40 @@ pub struct PoseEntry {
     pub theta: f64,
 }
 
-/// User header of the poses sample; the payload is a slice of `n` [`PoseEntry`], index = agent id.
+/// One robot in the poses sample: its pose and its membership state.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PosesHeaderV1")]
+#[type_name("formation::PoseEntryV2")]
+#[repr(C)]
+pub struct PoseStateEntry {
+    /// Pose [m, m, rad].
+    pub pose: PoseEntry,
+    /// [`crate::membership::State`] as `u32`: 0 active, 1 held, 2 stopped, 3 left (an enum
+    /// field would make every foreign bit pattern UB).
+    pub state: u32,
+    /// Zero; explicit padding.
+    pub _reserved: u32,
+}
+
+impl PoseStateEntry {
+    /// An entry for a robot at `(x, y, θ)` in `state`.
+    pub fn new(x: f64, y: f64, theta: f64, state: crate::membership::State) -> Self {
+        Self {
+            pose: PoseEntry { x, y, theta },
+            state: state as u32,
+            _reserved: 0,
+        }
+    }
+
+    /// The decoded state, or the raw value when it is none of the known ones.
+    pub fn state(&self) -> Result<crate::membership::State, u32> {
+        crate::membership::State::from_wire(self.state).ok_or(self.state)
+    }
+}
+
+/// User header of the poses sample; the payload is a slice of `n` [`PoseStateEntry`], index =
+/// agent id.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PosesHeaderV2")]
 #[repr(C)]
 pub struct PosesHeader {
     /// Step index.
@@ -63,6 +94,9 @@ pub struct PosesHeader {
     pub t: f64,
     /// When the plant published the sample [ns, CLOCK_MONOTONIC].
     pub t_publish_ns: u64,
+    /// Membership epoch: grows by one whenever the set of robots in the formation changes, so
+    /// that two samples with one epoch name the same set.
+    pub epoch: u64,
     /// Number of robots, equal to the slice length.
     pub n: u32,
     /// Zero; keeps the size a multiple of 8 without implicit padding.
@@ -100,6 +134,10 @@ pub enum PerturbKind {
     By = 0,
     /// Replace the pose with `(x, y, theta)`.
     To = 1,
+    /// Park the robot: it leaves the formation (x, y, theta are ignored, send 0).
+    Leave = 2,
+    /// Take a parked robot back into the formation (x, y, theta are ignored, send 0).
+    Join = 3,
 }
 
 impl TryFrom<u32> for PerturbKind {
@@ -109,6 +147,8 @@ impl TryFrom<u32> for PerturbKind {
         match value {
             0 => Ok(Self::By),
             1 => Ok(Self::To),
+            2 => Ok(Self::Leave),
+            3 => Ok(Self::Join),
             other => Err(other),
         }
     }
@@ -131,7 +171,8 @@ pub struct PerturbMsg {
     pub t_publish_ns: u64,
     /// Target robot, `0..n`.
     pub agent_id: u32,
-    /// [`PerturbKind`] as `u32` (an enum field would make every foreign bit pattern UB).
+    /// [`PerturbKind`] as `u32` (an enum field would make every foreign bit pattern UB):
+    /// 0 by, 1 to, 2 leave, 3 join.
     pub kind: u32,
 }
 
@@ -144,6 +185,16 @@ impl PerturbMsg {
     /// An absolute disturbance: pose = (x, y, θ).
     pub fn to(agent_id: u32, x: f64, y: f64, theta: f64) -> Self {
         Self::new(agent_id, PerturbKind::To, x, y, theta)
+    }
+
+    /// A request that robot `agent_id` leave the formation (an operator parking it).
+    pub fn leave(agent_id: u32) -> Self {
+        Self::new(agent_id, PerturbKind::Leave, 0.0, 0.0, 0.0)
+    }
+
+    /// A request that parked robot `agent_id` join the formation again.
+    pub fn join(agent_id: u32) -> Self {
+        Self::new(agent_id, PerturbKind::Join, 0.0, 0.0, 0.0)
     }
 
     fn new(agent_id: u32, kind: PerturbKind, x: f64, y: f64, theta: f64) -> Self {
@@ -231,6 +282,14 @@ pub const FLAG_CLAMPED_V: u32 = 2;
 pub const FLAG_CLAMPED_W: u32 = 4;
 /// The robot is stopped (v = ω = 0) after too many consecutive deadline misses.
 pub const FLAG_STOPPED: u32 = 8;
+/// The robot was held in this step's poses: its controller missed the previous deadline and
+/// the robot kept its last command (zero-order hold), still in the formation.
+pub const FLAG_HELD: u32 = 16;
+/// The robot was parked (`leave`): out of the formation, v = ω = 0.
+pub const FLAG_LEFT: u32 = 32;
+/// The robot was out of the formation in this step's poses (stopped or left): no agent
+/// summed it in (25), (26).
+pub const FLAG_OUT: u32 = 64;
 
 #[cfg(test)]
 mod tests {
@@ -243,14 +302,22 @@ mod tests {
         assert_eq!(offset_of!(PoseEntry, theta), 16);
 
         assert_eq!(
+            (size_of::<PoseStateEntry>(), align_of::<PoseStateEntry>()),
+            (32, 8)
+        );
+        assert_eq!(offset_of!(PoseStateEntry, state), 24);
+        assert_eq!(offset_of!(PoseStateEntry, _reserved), 28);
+
+        assert_eq!(
             (size_of::<PosesHeader>(), align_of::<PosesHeader>()),
-            (40, 8)
+            (48, 8)
         );
         assert_eq!(offset_of!(PosesHeader, scenario_hash), 8);
         assert_eq!(offset_of!(PosesHeader, t), 16);
         assert_eq!(offset_of!(PosesHeader, t_publish_ns), 24);
-        assert_eq!(offset_of!(PosesHeader, n), 32);
-        assert_eq!(offset_of!(PosesHeader, _reserved), 36);
+        assert_eq!(offset_of!(PosesHeader, epoch), 32);
+        assert_eq!(offset_of!(PosesHeader, n), 40);
+        assert_eq!(offset_of!(PosesHeader, _reserved), 44);
 
         assert_eq!((size_of::<CommandMsg>(), align_of::<CommandMsg>()), (56, 8));
         assert_eq!(offset_of!(CommandMsg, v), 16);
@@ -302,6 +369,7 @@ mod tests {
         let names = unsafe {
             [
                 <PoseEntry as ZeroCopySend>::type_name(),
+                <PoseStateEntry as ZeroCopySend>::type_name(),
                 <PosesHeader as ZeroCopySend>::type_name(),
                 <CommandMsg as ZeroCopySend>::type_name(),
                 <PerturbMsg as ZeroCopySend>::type_name(),
@@ -314,7 +382,8 @@ mod tests {
             names,
             [
                 "formation::PoseEntryV1",
-                "formation::PosesHeaderV1",
+                "formation::PoseEntryV2",
+                "formation::PosesHeaderV2",
                 "formation::CommandMsgV1",
                 "formation::PerturbMsgV1",
                 "formation::StepRecordHeaderV1",
@@ -328,6 +397,8 @@ mod tests {
     fn perturb_kind_round_trips_and_rejects_unknown() {
         assert_eq!(PerturbMsg::by(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::By));
         assert_eq!(PerturbMsg::to(3, 1.0, 2.0, 0.5).kind(), Ok(PerturbKind::To));
+        assert_eq!(PerturbMsg::leave(1).kind(), Ok(PerturbKind::Leave));
+        assert_eq!(PerturbMsg::join(1).kind(), Ok(PerturbKind::Join));
         let bad = PerturbMsg {
             kind: 7,
             ..PerturbMsg::default()

@@ -7,9 +7,10 @@
 
 use crate::control::{self, FleetErrors, Gains};
 use crate::kinematics::{clamp, step_exact, Clamped, Command, Limits, Pose, Reposition};
+use crate::membership::{Membership, State};
 use crate::record::StepRow;
 use crate::reference::{RefSample, Trajectory};
-use crate::scenario::{Disturbance, Scenario, ScenarioError};
+use crate::scenario::{Disturbance, MembershipChange, Scenario, ScenarioError};
 
 /// The controllers' side: references, gains and limits of every agent.
 #[derive(Debug)]
@@ -85,28 +86,51 @@ impl FleetModel {
         }));
     }
 
-    /// The command (24) of agent `i` from the poses of the whole fleet: what one agent process
-    /// computes. `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
+    /// The command (24) of agent `i` from the poses of the whole fleet, every agent active.
+    /// `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
     pub fn command_for(&self, i: usize, poses: &[Pose], refs: &[RefSample]) -> Command {
-        self.command_for_with(i, poses, refs, &mut FleetErrors::default())
+        self.command_over(i, poses, refs, &vec![true; poses.len()])
     }
 
-    /// [`Self::command_for`] with the caller's `errors` buffer: no allocation once the buffer
-    /// has held n agents (the agent process keeps one across steps).
-    pub fn command_for_with(
+    /// [`Self::command_for`] over the active set `active` of the step (0 if `i` is not in it).
+    pub fn command_over(
         &self,
         i: usize,
         poses: &[Pose],
         refs: &[RefSample],
+        active: &[bool],
+    ) -> Command {
+        self.command_over_with(i, poses, refs, active, &mut FleetErrors::default())
+    }
+
+    /// [`Self::command_over`] with the caller's `errors` buffer: no allocation once the
+    /// buffer has held n agents (the agent process keeps one across steps). What one agent
+    /// process computes.
+    pub fn command_over_with(
+        &self,
+        i: usize,
+        poses: &[Pose],
+        refs: &[RefSample],
+        active: &[bool],
         errors: &mut FleetErrors,
     ) -> Command {
-        errors.update(poses, refs, &self.gains);
+        errors.update_over(poses, refs, &self.gains, active);
         control::command(i, &poses[i], &refs[i], errors, &self.gains, &self.limits)
     }
 
     /// The commands (24) of every agent: the in-process fleet step, O(n).
     pub fn commands(&self, poses: &[Pose], refs: &[RefSample]) -> Vec<Command> {
         control::commands(poses, refs, &self.gains, &self.limits)
+    }
+
+    /// The commands (24) of every agent over the active set `active`.
+    pub fn commands_over(
+        &self,
+        poses: &[Pose],
+        refs: &[RefSample],
+        active: &[bool],
+    ) -> Vec<Command> {
+        control::commands_over(poses, refs, &self.gains, &self.limits, active)
     }
 }
 
@@ -184,13 +208,34 @@ pub fn run_in_process(
 /// clamp: what a study compares with ω_max.
 pub fn run_in_process_raw(
     model: &FleetModel,
-    mut plant: PlantState,
+    plant: PlantState,
     disturbances: &[Disturbance],
     steps: u64,
     mut sink: impl FnMut(StepRow, &[Command]),
 ) -> PlantState {
+    run_in_process_members(model, plant, disturbances, &[], steps, |row, raw, _| {
+        sink(row, raw)
+    })
+}
+
+/// [`run_in_process_raw`] with the scenario's membership changes (sorted by step), applied at
+/// the step boundary exactly as the fleet plant applies them; `sink` also gets every robot's
+/// state in the step.
+pub fn run_in_process_members(
+    model: &FleetModel,
+    mut plant: PlantState,
+    disturbances: &[Disturbance],
+    membership: &[MembershipChange],
+    steps: u64,
+    mut sink: impl FnMut(StepRow, &[Command], &[State]),
+) -> PlantState {
     let mut next = 0;
+    let mut next_member = 0;
     let mut refs = Vec::with_capacity(model.n());
+    // Every controller answers in process, so no robot is ever held or stopped.
+    let mut members = Membership::new(model.n(), u32::MAX);
+    let mut active = Vec::with_capacity(model.n());
+    let mut states = vec![State::Active; model.n()];
     for k in 0..=steps {
         while next < disturbances.len() && disturbances[next].step <= k {
             let d = &disturbances[next];
@@ -199,9 +244,34 @@ pub fn run_in_process_raw(
             }
             next += 1;
         }
+        while next_member < membership.len() && membership[next_member].step <= k {
+            let m = &membership[next_member];
+            if m.step == k {
+                members.apply(m.agent - 1, m.event);
+            }
+            next_member += 1;
+        }
         model.references_into(k, &mut refs);
-        let raw = model.commands(&plant.poses, &refs);
-        let applied = plant.clamp(&raw, &model.limits);
+        let (raw, applied) = if membership.is_empty() {
+            // Nobody ever leaves: the plain law, without the bookkeeping (a study's hot loop).
+            let raw = model.commands(&plant.poses, &refs);
+            let applied = plant.clamp(&raw, &model.limits);
+            (raw, applied)
+        } else {
+            members.announce();
+            members.active_into(&mut active);
+            states.clear();
+            states.extend((0..model.n()).map(|i| members.state(i)));
+            let raw = model.commands_over(&plant.poses, &refs, &active);
+            let settled: Vec<Command> = raw
+                .iter()
+                .enumerate()
+                .map(|(i, c)| members.settle(i, Some(*c)).0)
+                .collect();
+            members.end_step();
+            let applied = plant.clamp(&settled, &model.limits);
+            (raw, applied)
+        };
         sink(
             StepRow {
                 k,
@@ -211,6 +281,7 @@ pub fn run_in_process_raw(
                 refs: refs.clone(),
             },
             &raw,
+            &states,
         );
         if k < steps {
             plant.integrate(&applied, model.h);

@@ -12,9 +12,8 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use formation::ipc::{probe, FleetSpec, Injector};
-use formation::msg::{CommandMsg, PerturbMsg, PoseEntry, PosesHeader};
+use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use formation::record::errors::max_formation_error;
-use formation::record::StepRow;
 use formation_tests::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -122,22 +121,6 @@ impl Fleet {
         assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
         (out, log, self.out)
     }
-}
-
-/// Largest |e_i − e_j| over the robots in `which` (ids 1..=n) at one step.
-fn formation_error_among(row: &StepRow, which: &[usize]) -> f64 {
-    let e = |i: usize| {
-        let (p, r) = (row.poses[i - 1], &row.refs[i - 1]);
-        (r.x - p.x, r.y - p.y)
-    };
-    let mut worst: f64 = 0.0;
-    for &i in which {
-        for &j in which {
-            let (a, b) = (e(i), e(j));
-            worst = worst.max((a.0 - b.0).hypot(a.1 - b.1));
-        }
-    }
-    worst
 }
 
 fn every_step_recorded_and_finite(rec: &Record) {
@@ -579,21 +562,15 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         scenario_hash: spec.scenario_hash,
         t: 0.0,
         t_publish_ns: 0,
+        epoch: 0,
         n: spec.n,
         _reserved: 0,
     };
-    let good = vec![
-        PoseEntry {
-            x: 0.0,
-            y: 0.0,
-            theta: 0.0
-        };
-        spec.n as usize
-    ];
+    let good = vec![PoseStateEntry::default(); spec.n as usize];
     let mut nan = good.clone();
-    nan[1].x = f64::NAN;
+    nan[1].pose.x = f64::NAN;
     let mut inf = good.clone();
-    inf[0].theta = f64::INFINITY;
+    inf[0].pose.theta = f64::INFINITY;
     inj.poses(header(k + 30), &nan).expect("poses sent");
     inj.poses(header(k + 31), &inf).expect("poses sent");
     // A step far beyond the scenario's last: accepting it would make every later real step

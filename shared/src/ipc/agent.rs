@@ -7,7 +7,7 @@ use super::{
     open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
     ServiceKind, ServiceLimits,
 };
-use crate::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
+use crate::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -28,7 +28,7 @@ const NO_PLANT_POLL: Duration = Duration::from_millis(10);
 /// Ports of one agent process.
 pub struct AgentPorts {
     // Ports before the node: fields drop in declaration order.
-    poses_sub: Subscriber<Service, [PoseEntry], PosesHeader>,
+    poses_sub: Subscriber<Service, [PoseStateEntry], PosesHeader>,
     // Only while the plant is not on this host's step gate (it is remote, behind the
     // bridge): a listener here costs the plant one `sendto` per step.
     poses_listener: Option<Listener<Service>>,
