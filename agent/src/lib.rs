@@ -193,7 +193,7 @@ fn wait_step(
             Err(e) => return Err(e).context("waiting for poses"),
         }
         let stats = ports.stats();
-        if stats.foreign_scenario > 0 {
+        if stats.count(formation::ipc::Reason::ForeignScenario) > 0 {
             let now = std::time::Instant::now();
             if now - *foreign_since.get_or_insert(now) >= FOREIGN_GRACE {
                 anyhow::bail!(

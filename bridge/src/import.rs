@@ -26,6 +26,7 @@ pub fn t_publish_offset(c: Channel) -> usize {
         Channel::Perturb => offset_of!(PerturbMsg, t_publish_ns),
         Channel::Telemetry => offset_of!(StepRecordHeader, t_publish_ns),
         Channel::Progress => offset_of!(formation::msg::ProgressMsg, t_publish_ns),
+        Channel::PerturbReply => offset_of!(formation::msg::PerturbReply, t_publish_ns),
     }
 }
 

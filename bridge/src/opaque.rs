@@ -92,10 +92,10 @@ twin!(
     "formation::CommandMsgV1"
 );
 twin!(
-    /// Twin of [`PerturbMsg`] (`formation::PerturbMsgV1`).
+    /// Twin of [`PerturbMsg`] (`formation::PerturbMsgV2`).
     PerturbBytes,
     PerturbMsg,
-    "formation::PerturbMsgV1"
+    "formation::PerturbMsgV2"
 );
 twin!(
     /// Twin of [`StepRecordHeader`] (`formation::StepRecordHeaderV1`).

@@ -202,7 +202,9 @@ impl Services {
                     .create()
                     .map_err(e)?,
             ),
-            Channel::Progress => return Err(not_bridged("subscriber", c.as_str())),
+            Channel::Progress | Channel::PerturbReply => {
+                return Err(not_bridged("subscriber", c.as_str()))
+            }
         })
     }
 
@@ -231,7 +233,9 @@ impl Services {
                     .create()
                     .map_err(e)?,
             ),
-            Channel::Progress => return Err(not_bridged("publisher", c.as_str())),
+            Channel::Progress | Channel::PerturbReply => {
+                return Err(not_bridged("publisher", c.as_str()))
+            }
         })
     }
 

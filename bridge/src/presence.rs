@@ -90,7 +90,7 @@ pub fn has_local_consumer(node: &Node<Svc>, services: &Services, c: Channel) -> 
             .telemetry
             .dynamic_config()
             .list_subscribers(&mut visit),
-        Channel::Progress => {}
+        Channel::Progress | Channel::PerturbReply => {}
     }
     found
 }

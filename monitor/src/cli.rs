@@ -182,7 +182,8 @@ pub struct PerturbArgs {
     /// Move to X,Y [m] with heading THETA [rad].
     #[arg(long, value_name = "X,Y,THETA", allow_hyphen_values = true)]
     pub to: Option<String>,
-    /// Seconds to wait for the fleet to answer, and again for the plant to confirm.
+    /// Seconds to wait for the fleet to answer, and again for the plant's reply (accepted at
+    /// step k: exit 0; refused, with the reason: exit 3; no reply: exit 1).
     #[arg(long, value_name = "S", default_value = "3", value_parser = seconds)]
     pub timeout: Duration,
 }

@@ -8,6 +8,9 @@ use std::path::PathBuf;
 /// Exit code for a run that failed: no fleet, a transport fault, an incomplete recording.
 pub const EXIT_FAILED: i32 = 1;
 
+/// Exit code of `perturb` when the plant refused the request (its reply names the reason).
+pub const EXIT_REFUSED: i32 = 3;
+
 /// Everything a subcommand can fail with.
 #[derive(Debug, thiserror::Error)]
 pub enum MonitorError {
@@ -31,6 +34,9 @@ pub enum MonitorError {
         /// Its hash.
         ours: u64,
     },
+    /// The plant refused a perturb request; the message gives its reason (exit code 3).
+    #[error("{0}")]
+    Refused(String),
     /// No fleet to talk to (exit code 1).
     #[error("{0}")]
     NoFleet(String),
@@ -64,9 +70,11 @@ pub enum MonitorError {
 }
 
 impl MonitorError {
-    /// The process exit code for this error: 2 for wrong input, 1 for a failed run.
+    /// The process exit code for this error: 2 for wrong input, 1 for a failed run, 3 for a
+    /// request the plant refused.
     pub fn exit_code(&self) -> i32 {
         match self {
+            MonitorError::Refused(_) => EXIT_REFUSED,
             MonitorError::BadInput(_)
             | MonitorError::App(_)
             | MonitorError::ForeignScenario { .. } => EXIT_BAD_INPUT,

@@ -1,14 +1,15 @@
 //! `perturb`: reposition one robot of a running fleet at its next step, like a hand moving it.
 //!
 //! Every value is checked before anything is sent; the robot id against the fleet's n, which
-//! is read from a live poses sample, so the scenario file is not needed.
+//! is read from a live poses sample, so the scenario file is not needed. The plant's reply
+//! (`perturb_reply`) says whether it applied the request, at which step, or why not.
 
 use crate::error::MonitorError;
 use crate::fleet;
-use formation::ipc::{FleetSpec, IpcError, MonitorPorts};
-use formation::msg::{monotonic_ns, PerturbMsg, FLAG_REPOSITIONED};
+use formation::ipc::{FleetSpec, IpcError, PerturbClient};
+use formation::msg::{PerturbMsg, PerturbReply, PerturbStatus};
 use std::fmt;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// How the robot is moved.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,13 +121,15 @@ impl Request {
     }
 }
 
-/// What the plant reported after applying the request.
+/// What the plant replied (`formation/{run}/perturb_reply`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Applied {
     /// Run name.
     pub run: String,
     /// Robot id, 1-based.
     pub agent: i64,
+    /// The request's id, as the plant echoed it.
+    pub request_id: u64,
     /// Step at which the robot was repositioned.
     pub k: u64,
     /// Its simulated time [s].
@@ -139,8 +142,8 @@ impl fmt::Display for Applied {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "fleet {:?}: robot {} repositioned at step {} (t = {:.3} s) to x = {:.4} m, y = {:.4} m, θ = {:.4} rad",
-            self.run, self.agent, self.k, self.t, self.pose[0], self.pose[1], self.pose[2]
+            "fleet {:?}: request {} accepted: robot {} repositioned at step {} (t = {:.3} s) to x = {:.4} m, y = {:.4} m, θ = {:.4} rad",
+            self.run, self.request_id, self.agent, self.k, self.t, self.pose[0], self.pose[1], self.pose[2]
         )
     }
 }
@@ -152,11 +155,24 @@ pub struct Target {
     pub prefix: String,
     /// Run name; `None`: the only one running.
     pub run: Option<String>,
-    /// How long to wait for the fleet to answer, and then for the plant to confirm.
+    /// How long to wait for the fleet to answer, and then for the plant's reply.
     pub timeout: Duration,
 }
 
-/// Sends `request` to the fleet and waits until the plant's telemetry shows it applied.
+/// The refusal of a request as a person reads it.
+fn refusal(run: &str, agent: i64, reply: &PerturbReply) -> String {
+    let why = match PerturbStatus::from_wire(reply.status) {
+        Ok(s) => s.label().to_owned(),
+        Err(raw) => format!("status {raw}"),
+    };
+    format!(
+        "fleet {run:?} refused request {} for robot {agent} at step {} (t = {:.3} s): {why}",
+        reply.request_id, reply.k, reply.t
+    )
+}
+
+/// Sends `request` to the fleet and waits for the plant's reply to it: accepted at step k,
+/// or refused with its reason ([`MonitorError::Refused`], exit code 3).
 ///
 /// The process must stay up until then anyway: a subscriber reads a publisher's samples only
 /// while that publisher is alive, so exiting right after the send could lose the request.
@@ -170,47 +186,45 @@ pub fn run(request: Request, target: &Target) -> Result<Applied, MonitorError> {
         n: info.n,
         scenario_hash: info.scenario_hash,
     };
-    let mut ports = MonitorPorts::create(&spec)?;
-    let sent_ns = monotonic_ns();
-    ports.perturb(msg)?;
+    let mut client = PerturbClient::create(&spec)?;
+    let id = client.send(msg, false)?;
     tracing::info!(
-        "sent the request for robot {} to fleet {run:?}",
+        "sent request {id} for robot {} to fleet {run:?}",
         request.agent
     );
-    let end = Instant::now() + target.timeout;
-    let i = msg.agent_id as usize;
-    loop {
-        while let Some(f) = ports.try_recv_telemetry()? {
-            let Some(r) = f.robots.get(i) else { continue };
-            if f.header.t_publish_ns >= sent_ns && r.flags & FLAG_REPOSITIONED != 0 {
-                return Ok(Applied {
-                    run,
-                    agent: request.agent,
-                    k: f.header.k,
-                    t: f.header.t,
-                    pose: [r.pose.x, r.pose.y, r.pose.theta],
-                });
-            }
-        }
-        let left = end.saturating_duration_since(Instant::now());
-        if left.is_zero() {
+    let reply = match client.wait_reply(id, target.timeout) {
+        Ok(Some(r)) => r,
+        Ok(None) => {
+            let why = if client.has_replier()? {
+                "its plant did not reply"
+            } else {
+                "nothing publishes perturb replies on this host (a remote plant behind \
+                 formation-bridge, or an older plant); the request may still have been applied"
+            };
             return Err(MonitorError::NoFleet(format!(
-                "sent the request to fleet {run:?}, but its plant did not report robot {} \
-                 repositioned within {:.1} s",
+                "sent request {id} for robot {} to fleet {run:?}, but {why} within {:.1} s",
                 request.agent,
                 target.timeout.as_secs_f64()
             )));
         }
-        match ports.wait(left.min(Duration::from_millis(100))) {
-            Ok(_) => {}
-            Err(IpcError::Interrupted { .. }) => {
-                return Err(MonitorError::NoFleet(
-                    "interrupted before the plant confirmed the request".to_owned(),
-                ))
-            }
-            Err(e) => return Err(e.into()),
+        Err(IpcError::Interrupted { .. }) => {
+            return Err(MonitorError::NoFleet(
+                "interrupted before the plant replied to the request".to_owned(),
+            ))
         }
+        Err(e) => return Err(e.into()),
+    };
+    if reply.status != PerturbStatus::Accepted as u32 {
+        return Err(MonitorError::Refused(refusal(&run, request.agent, &reply)));
     }
+    Ok(Applied {
+        run,
+        agent: request.agent,
+        request_id: reply.request_id,
+        k: reply.k,
+        t: reply.t,
+        pose: [reply.pose.x, reply.pose.y, reply.pose.theta],
+    })
 }
 
 #[cfg(test)]

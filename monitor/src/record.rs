@@ -259,7 +259,7 @@ fn receive(
         }
         let now = Instant::now();
         let stats = ports.stats();
-        if !got_one && stats.foreign_scenario > 0 {
+        if !got_one && stats.count(formation::ipc::Reason::ForeignScenario) > 0 {
             let since = *foreign_since.get_or_insert(now);
             if now - since >= FOREIGN_GRACE {
                 return Err(stats.last_foreign_hash.unwrap_or(0));

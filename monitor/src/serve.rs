@@ -324,7 +324,10 @@ fn receive(
             return Ok("interrupted".to_owned());
         }
         let stats = ports.stats();
-        if report.received == 0 && stats.foreign_scenario > 0 && !warned_foreign {
+        if report.received == 0
+            && stats.count(formation::ipc::Reason::ForeignScenario) > 0
+            && !warned_foreign
+        {
             warned_foreign = true;
             tracing::error!(
                 "fleet runs another scenario file (hash {:#018x}): nothing to serve",

@@ -219,7 +219,10 @@ pub fn watch(opts: &WatchOptions) -> Result<WatchEnd, MonitorError> {
             break WatchEnd::Interrupted;
         }
         let stats = ports.stats();
-        if !view.started() && stats.foreign_scenario > 0 && !warned_foreign {
+        if !view.started()
+            && stats.count(formation::ipc::Reason::ForeignScenario) > 0
+            && !warned_foreign
+        {
             warned_foreign = true;
             tracing::error!(
                 "fleet {run:?} runs another scenario file (hash {:#018x}); {} has hash {:#018x}",

@@ -6,7 +6,9 @@
 //! hard timeout, so a hang fails the test instead of blocking the suite.
 
 use formation::ipc::{FleetSpec, PlantPorts, StepRecordFrame};
-use formation::msg::{PoseEntry, StepRecordHeader, StepRobotEntry, FLAG_REPOSITIONED};
+use formation::msg::{
+    PerturbStatus, PoseEntry, StepRecordHeader, StepRobotEntry, FLAG_REPOSITIONED,
+};
 use formation::record::csv::format_row;
 use formation::record::output::{write_csv, Extras};
 use formation::record::StepRow;
@@ -481,17 +483,24 @@ fn serve(prefix: String, n: usize, hash: u64, stop: Arc<AtomicBool>) -> Vec<(u32
     let mut k = 0u64;
     while !stop.load(Ordering::Relaxed) {
         requests.clear();
-        plant.recv_perturbs(&mut requests).expect("perturbs");
         let poses = vec![PoseEntry::default(); n];
+        let t = k as f64 * 0.01;
+        plant
+            .recv_perturbs((k, t), &poses, &mut requests)
+            .expect("perturbs");
         let mut robots = vec![StepRobotEntry::default(); n];
         for p in &requests {
             received.push((p.agent_id, k));
-            robots[p.agent_id as usize].flags |= FLAG_REPOSITIONED;
-            robots[p.agent_id as usize].pose = PoseEntry {
+            let pose = PoseEntry {
                 x: p.x,
                 y: p.y,
                 theta: p.theta,
             };
+            robots[p.agent_id as usize].flags |= FLAG_REPOSITIONED;
+            robots[p.agent_id as usize].pose = pose;
+            plant
+                .answer_perturb(p, (k, t), pose, PerturbStatus::Accepted, "")
+                .expect("reply");
         }
         plant
             .publish_poses(k, k as f64 * 0.01, &poses)

@@ -5,11 +5,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use formation::app::Loaded;
-use formation::ipc::{FleetSpec, Gate, IpcError, PlantPorts};
+use formation::ipc::{service_name, Channel, FleetSpec, Gate, IpcError, PlantPorts, ServiceKind};
 use formation::kinematics::{Command, Pose, Reposition};
 use formation::msg::{
-    PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V, FLAG_CLAMPED_W,
-    FLAG_REPOSITIONED, FLAG_STOPPED,
+    PerturbKind, PerturbMsg, PerturbStatus, PoseEntry, StepRobotEntry, FLAG_CLAMPED_V,
+    FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED,
 };
 use formation::stats::{LatencyHistogram, LoopStats};
 
@@ -60,7 +60,6 @@ struct Stats {
     steps: u64,
     overruns: u64,
     perturbs_applied: u64,
-    perturbs_refused: u64,
 }
 
 fn reposition_of(p: &PerturbMsg) -> Option<Reposition> {
@@ -79,36 +78,47 @@ fn reposition_of(p: &PerturbMsg) -> Option<Reposition> {
     }
 }
 
-/// Why a repositioning request is refused, if it is.
+/// Why a well-formed repositioning request (see [`formation::ipc::wire_refusal`]) is refused,
+/// if it is: a move beyond the bound `max` (m, rad) from the robot's `current` pose.
 fn refuse(
     p: &PerturbMsg,
-    n: usize,
     current: &[Pose],
     max: (f64, f64),
-) -> Result<Reposition, String> {
+) -> Result<Reposition, (PerturbStatus, String)> {
     let i = p.agent_id as usize;
-    if i >= n {
-        return Err(format!(
-            "robot {} does not exist (the fleet has 1..={n})",
-            i + 1
+    let (Some(r), Some(&now)) = (reposition_of(p), current.get(i)) else {
+        // recv_perturbs answers these itself; kept so that no path applies them.
+        return Err((PerturbStatus::UnknownKind, format!("request {p:?}")));
+    };
+    if !r.is_finite() {
+        return Err((
+            PerturbStatus::NonFinite,
+            format!("robot {}: non-finite values ({r})", i + 1),
         ));
     }
-    let r = reposition_of(p).ok_or_else(|| format!("unknown kind {}", p.kind))?;
-    if !r.is_finite() {
-        return Err(format!("robot {}: non-finite values ({r})", i + 1));
-    }
-    let after = r.apply(current[i]);
-    let dist = (after.x - current[i].x).hypot(after.y - current[i].y);
-    let turn = (after.theta - current[i].theta).abs();
+    let after = r.apply(now);
+    let dist = (after.x - now.x).hypot(after.y - now.y);
+    let turn = (after.theta - now.theta).abs();
     if dist > max.0 || turn > max.1 {
-        return Err(format!(
-            "robot {}: moves {dist:.3} m and turns {turn:.3} rad, beyond the bound of {} m, {} rad",
-            i + 1,
-            max.0,
-            max.1
+        return Err((
+            PerturbStatus::OverTheBound,
+            format!(
+                "robot {}: moves {dist:.3} m and turns {turn:.3} rad, beyond the bound of {} m, {} rad",
+                i + 1,
+                max.0,
+                max.1
+            ),
         ));
     }
     Ok(r)
+}
+
+fn entry(p: &Pose) -> PoseEntry {
+    PoseEntry {
+        x: p.x,
+        y: p.y,
+        theta: p.theta,
+    }
 }
 
 /// Asks iceoryx2 whether robot `i`'s controller process is dead (a crash or SIGKILL, as
@@ -268,23 +278,39 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
             next_disturbance += 1;
         }
         perturbs.clear();
+        for (e, p) in entries.iter_mut().zip(&plant.poses) {
+            *e = entry(p);
+        }
+        let step = (k, model.t(k));
         ports
-            .recv_perturbs(&mut perturbs)
+            .recv_perturbs(step, &entries, &mut perturbs)
             .context("receiving perturb requests")?;
         for p in &perturbs {
-            match refuse(p, n, &plant.poses, opts.max_perturb) {
+            let i = p.agent_id as usize;
+            let answer = match refuse(p, &plant.poses, opts.max_perturb) {
                 Ok(r) => {
-                    let i = p.agent_id as usize;
                     plant.reposition(i, &r);
                     flags[i] |= FLAG_REPOSITIONED;
                     stats.perturbs_applied += 1;
-                    tracing::info!("step {k}: robot {} repositioned by request ({r})", i + 1);
+                    tracing::info!(
+                        "step {k}: robot {} repositioned by request {} ({r})",
+                        i + 1,
+                        p.request_id
+                    );
+                    (PerturbStatus::Accepted, String::new())
                 }
-                Err(why) => {
-                    stats.perturbs_refused += 1;
-                    tracing::warn!("step {k}: refused a perturb request: {why}");
+                Err((status, why)) => {
+                    tracing::warn!(
+                        "step {k}: refused a perturb request ({}): {why}",
+                        status.label()
+                    );
+                    (status, why)
                 }
-            }
+            };
+            let pose = entry(&plant.poses[i]);
+            ports
+                .answer_perturb(p, step, pose, answer.0, &answer.1)
+                .context("answering a perturb request")?;
         }
 
         let tick = t0 + opts.period.mul_f64(k as f64);
@@ -301,11 +327,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         }
 
         for (e, p) in entries.iter_mut().zip(&plant.poses) {
-            *e = PoseEntry {
-                x: p.x,
-                y: p.y,
-                theta: p.theta,
-            };
+            *e = entry(p);
         }
         let t_pub = ports
             .publish_poses(k, model.t(k), &entries)
@@ -486,15 +508,22 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         );
     }
     let rejects = ports.stats();
-    if rejects != Default::default() {
+    if rejects.is_empty() {
+        tracing::info!("rejected samples: none");
+    } else {
         tracing::warn!("rejected samples: {rejects}");
     }
+    let perturb = service_name(&opts.spec.run, Channel::Perturb, ServiceKind::Data);
+    let refused: u64 = rejects
+        .iter()
+        .filter(|(s, _, _)| *s == perturb)
+        .map(|(_, _, c)| c)
+        .sum();
     tracing::info!(
-        "clamps: {} v, {} ω; perturb requests: {} applied, {} refused",
+        "clamps: {} v, {} ω; perturb requests: {} applied, {refused} refused",
         plant.clamps_v.iter().sum::<u64>(),
         plant.clamps_w.iter().sum::<u64>(),
         stats.perturbs_applied,
-        stats.perturbs_refused
     );
     Ok(())
 }

@@ -349,15 +349,33 @@ fn serve(
     let t0 = Instant::now();
     for k in 0..=steps {
         perturbs.clear();
-        if ports
-            .recv_perturbs(&mut perturbs)
-            .context("receiving perturb requests")?
-            > 0
-        {
-            tracing::warn!(
-                "step {k}: refused {} perturb request(s): software cannot move a real robot",
-                perturbs.len()
-            );
+        let poses_now: Vec<PoseEntry> = plant
+            .poses
+            .iter()
+            .map(|p| PoseEntry {
+                x: p.x,
+                y: p.y,
+                theta: p.theta,
+            })
+            .collect();
+        ports
+            .recv_perturbs((k, model.t(k)), &poses_now, &mut perturbs)
+            .context("receiving perturb requests")?;
+        for p in &perturbs {
+            let i = p.agent_id as usize;
+            ports
+                .answer_perturb(
+                    p,
+                    (k, model.t(k)),
+                    poses_now[i],
+                    formation::msg::PerturbStatus::NotSupported,
+                    &format!(
+                        "step {k}: request {} for robot {}: software cannot move a real robot",
+                        p.request_id,
+                        i + 1
+                    ),
+                )
+                .context("answering a perturb request")?;
         }
         let tick = t0 + opts.period.mul_f64(k as f64);
         if let Some(left) = tick.checked_duration_since(Instant::now()) {

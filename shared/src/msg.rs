@@ -115,12 +115,17 @@ impl TryFrom<u32> for PerturbKind {
 }
 
 /// A disturbance request from the monitor, applied by the plant at the start of its next step.
+///
+/// V2 added `request_id`: the plant answers every request with a [`PerturbReply`] carrying
+/// it, so a client can match the answer to its request.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PerturbMsgV1")]
+#[type_name("formation::PerturbMsgV2")]
 #[repr(C)]
 pub struct PerturbMsg {
     /// Scenario hash of the sender.
     pub scenario_hash: u64,
+    /// Chosen by the client; echoed in the plant's [`PerturbReply`].
+    pub request_id: u64,
     /// `dx` for [`PerturbKind::By`], `x` for [`PerturbKind::To`] [m].
     pub x: f64,
     /// `dy` for [`PerturbKind::By`], `y` for [`PerturbKind::To`] [m].
@@ -149,6 +154,7 @@ impl PerturbMsg {
     fn new(agent_id: u32, kind: PerturbKind, x: f64, y: f64, theta: f64) -> Self {
         Self {
             scenario_hash: 0,
+            request_id: 0,
             x,
             y,
             theta,
@@ -161,6 +167,84 @@ impl PerturbMsg {
     /// The decoded kind, or the raw value when it is none of the known ones.
     pub fn kind(&self) -> Result<PerturbKind, u32> {
         PerturbKind::try_from(self.kind)
+    }
+}
+
+/// The plant's answer to one [`PerturbMsg`], published on `perturb_reply`.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PerturbReplyV1")]
+#[repr(C)]
+pub struct PerturbReply {
+    /// The request's `request_id`.
+    pub request_id: u64,
+    /// Scenario hash of the plant (a refused foreign request learns the fleet's).
+    pub scenario_hash: u64,
+    /// Step at whose start the robot was repositioned, or during which the request was refused.
+    pub k: u64,
+    /// Simulated time of step `k` [s].
+    pub t: f64,
+    /// Accepted: the robot's pose after the move; refused: its unchanged pose (0 for an
+    /// unknown robot) [m, m, rad].
+    pub pose: PoseEntry,
+    /// When the plant published this reply [ns, CLOCK_MONOTONIC].
+    pub t_publish_ns: u64,
+    /// The request's target robot, as received (0-based).
+    pub agent_id: u32,
+    /// [`PerturbStatus`] as `u32`.
+    pub status: u32,
+}
+
+/// Why a perturb request was accepted or refused ([`PerturbReply::status`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PerturbStatus {
+    /// Applied at the start of step `k`.
+    Accepted = 0,
+    /// The request's scenario hash is not the fleet's.
+    ForeignScenario = 1,
+    /// `agent_id` is not below the fleet's n.
+    UnknownAgent = 2,
+    /// `kind` is neither by (0) nor to (1).
+    UnknownKind = 3,
+    /// A value is NaN or infinite.
+    NonFinite = 4,
+    /// The move is larger than the plant's bound (1 m, π rad by default).
+    OverTheBound = 5,
+    /// This plant repositions nothing (real robots behind `formation-ros2 robots`).
+    NotSupported = 6,
+}
+
+impl PerturbStatus {
+    /// Every status, in wire order.
+    pub const ALL: [PerturbStatus; 7] = [
+        Self::Accepted,
+        Self::ForeignScenario,
+        Self::UnknownAgent,
+        Self::UnknownKind,
+        Self::NonFinite,
+        Self::OverTheBound,
+        Self::NotSupported,
+    ];
+
+    /// The status of a wire value, or the value when it is none of the known ones.
+    pub fn from_wire(value: u32) -> Result<Self, u32> {
+        Self::ALL
+            .into_iter()
+            .find(|s| *s as u32 == value)
+            .ok_or(value)
+    }
+
+    /// How a person reads it: `accepted`, `over the bound`, ...
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Accepted => "accepted",
+            Self::ForeignScenario => "foreign scenario",
+            Self::UnknownAgent => "unknown robot",
+            Self::UnknownKind => "unknown kind",
+            Self::NonFinite => "non-finite value",
+            Self::OverTheBound => "over the bound",
+            Self::NotSupported => "not supported by this plant",
+        }
     }
 }
 
@@ -260,11 +344,22 @@ mod tests {
         assert_eq!(offset_of!(CommandMsg, agent_id), 48);
         assert_eq!(offset_of!(CommandMsg, _reserved), 52);
 
-        assert_eq!((size_of::<PerturbMsg>(), align_of::<PerturbMsg>()), (48, 8));
-        assert_eq!(offset_of!(PerturbMsg, x), 8);
-        assert_eq!(offset_of!(PerturbMsg, t_publish_ns), 32);
-        assert_eq!(offset_of!(PerturbMsg, agent_id), 40);
-        assert_eq!(offset_of!(PerturbMsg, kind), 44);
+        assert_eq!((size_of::<PerturbMsg>(), align_of::<PerturbMsg>()), (56, 8));
+        assert_eq!(offset_of!(PerturbMsg, request_id), 8);
+        assert_eq!(offset_of!(PerturbMsg, x), 16);
+        assert_eq!(offset_of!(PerturbMsg, t_publish_ns), 40);
+        assert_eq!(offset_of!(PerturbMsg, agent_id), 48);
+        assert_eq!(offset_of!(PerturbMsg, kind), 52);
+
+        assert_eq!(
+            (size_of::<PerturbReply>(), align_of::<PerturbReply>()),
+            (72, 8)
+        );
+        assert_eq!(offset_of!(PerturbReply, k), 16);
+        assert_eq!(offset_of!(PerturbReply, pose), 32);
+        assert_eq!(offset_of!(PerturbReply, t_publish_ns), 56);
+        assert_eq!(offset_of!(PerturbReply, agent_id), 64);
+        assert_eq!(offset_of!(PerturbReply, status), 68);
 
         assert_eq!(
             (
@@ -305,6 +400,7 @@ mod tests {
                 <PosesHeader as ZeroCopySend>::type_name(),
                 <CommandMsg as ZeroCopySend>::type_name(),
                 <PerturbMsg as ZeroCopySend>::type_name(),
+                <PerturbReply as ZeroCopySend>::type_name(),
                 <StepRecordHeader as ZeroCopySend>::type_name(),
                 <StepRobotEntry as ZeroCopySend>::type_name(),
                 <ProgressMsg as ZeroCopySend>::type_name(),
@@ -316,7 +412,8 @@ mod tests {
                 "formation::PoseEntryV1",
                 "formation::PosesHeaderV1",
                 "formation::CommandMsgV1",
-                "formation::PerturbMsgV1",
+                "formation::PerturbMsgV2",
+                "formation::PerturbReplyV1",
                 "formation::StepRecordHeaderV1",
                 "formation::StepRobotEntryV1",
                 "formation::ProgressMsgV1",
@@ -333,6 +430,10 @@ mod tests {
             ..PerturbMsg::default()
         };
         assert_eq!(bad.kind(), Err(7));
+        for s in PerturbStatus::ALL {
+            assert_eq!(PerturbStatus::from_wire(s as u32), Ok(s));
+        }
+        assert_eq!(PerturbStatus::from_wire(99), Err(99));
     }
 
     #[test]

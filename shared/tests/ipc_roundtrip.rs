@@ -4,8 +4,10 @@
 //! the same machine) never see each other, and checks at the end that nothing with that prefix
 //! is left in `/dev/shm` or `/tmp/iceoryx2`.
 
-use formation::ipc::{AgentPorts, FleetSpec, IpcError, MonitorPorts, PlantPorts};
-use formation::msg::{PerturbKind, PerturbMsg, PoseEntry, StepRobotEntry};
+use formation::ipc::{
+    AgentPorts, FleetSpec, IpcError, MonitorPorts, PerturbClient, PlantPorts, Reason,
+};
+use formation::msg::{PerturbKind, PerturbMsg, PerturbStatus, PoseEntry, StepRobotEntry};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::thread;
@@ -109,7 +111,7 @@ fn run_agent(spec: FleetSpec, id: u32, steps: u64) -> Result<AgentReport, IpcErr
     // one run in three of the foreign-scenario test). The agent binary lingers the same way.
     std::thread::sleep(Duration::from_millis(300));
     let stats = agent.stats();
-    assert_eq!(stats, Default::default(), "agent {id} rejected samples");
+    assert!(stats.is_empty(), "agent {id} rejected samples: {stats}");
     Ok(AgentReport {
         steps,
         wakeups: agent.wakeups(),
@@ -164,7 +166,11 @@ fn lockstep(n: u32) {
                 latency_sum += latency;
                 plant.publish_telemetry(k, k as f64 * 0.01, latency, &robots)?;
             }
-            assert_eq!(plant.stats(), Default::default(), "plant rejected samples");
+            assert!(
+                plant.stats().is_empty(),
+                "plant rejected samples: {}",
+                plant.stats()
+            );
             let _ = done_tx.send(());
             let _ = read_rx.recv_timeout(STEP_TIMEOUT);
             Ok((latency_sum / STEPS, plant.wakeups()))
@@ -212,7 +218,7 @@ fn lockstep(n: u32) {
             last_poses = Some(p.header.k);
         }
         assert_eq!(last_poses, Some(STEPS - 1));
-        assert_eq!(monitor.stats(), Default::default());
+        assert!(monitor.stats().is_empty(), "{}", monitor.stats());
         let _ = read_tx.send(());
 
         let (mean_latency, plant_wakeups) = plant
@@ -274,7 +280,7 @@ fn foreign_scenario_is_rejected_and_counted() {
                 assert!(!got, "foreign agent accepted poses of another scenario");
                 // Answer anyway, as a stale process of another run would.
                 agent.publish_command(0, 1.0, 1.0)?;
-                Ok(agent.stats().foreign_scenario)
+                Ok(agent.stats().count(Reason::ForeignScenario))
             })
         };
         assert!(plant.wait_for_agents(STEP_TIMEOUT).expect("wait"));
@@ -289,7 +295,7 @@ fn foreign_scenario_is_rejected_and_counted() {
         let agent_rejections = foreign.join().expect("thread").expect("ipc");
         assert!(agent_rejections >= 1);
         good.join().expect("thread").expect("ipc");
-        assert_eq!(plant.stats().foreign_scenario, 1);
+        assert_eq!(plant.stats().count(Reason::ForeignScenario), 1);
     }
     assert_clean(&prefix);
 }
@@ -368,12 +374,55 @@ fn monitor_perturbs_reach_the_plant_and_monitor_sees_commands() {
             })
             .expect("send");
         let mut got = Vec::new();
-        assert_eq!(plant.recv_perturbs(&mut got).expect("recv"), 2);
+        let mut client = PerturbClient::create(&spec).expect("perturb client");
+        let poses = [PoseEntry::default(); 3];
+        let answered = client
+            .send(PerturbMsg::by(1, 0.0, f64::NAN, 0.0), false)
+            .expect("send");
+        assert_eq!(
+            plant
+                .recv_perturbs((7, 0.07), &poses, &mut got)
+                .expect("recv"),
+            2
+        );
+        // Refusals are answered by the transport itself, each with its reason.
+        let reply = client
+            .wait_reply(answered, Duration::from_secs(5))
+            .expect("wait")
+            .expect("a reply to the NaN request");
+        assert_eq!(
+            (reply.k, reply.status, reply.agent_id),
+            (7, PerturbStatus::NonFinite as u32, 1)
+        );
         assert_eq!((got[0].agent_id, got[0].kind()), (1, Ok(PerturbKind::By)));
         assert_eq!(got[0].scenario_hash, HASH);
         assert_eq!((got[1].agent_id, got[1].kind()), (2, Ok(PerturbKind::To)));
         assert_eq!((got[1].x, got[1].y, got[1].theta), (1.0, 2.0, 3.0));
-        assert_eq!(plant.stats().invalid, 2);
+        assert_eq!(plant.stats().count(Reason::UnknownAgent), 1);
+        assert_eq!(plant.stats().count(Reason::UnknownKind), 1);
+        assert_eq!(plant.stats().count(Reason::NonFinite), 1);
+        // The well-formed ones are answered by the caller, here accepted at step 7.
+        let accepted = client
+            .send(PerturbMsg::by(2, 0.1, 0.0, 0.0), false)
+            .expect("send");
+        got.clear();
+        assert_eq!(
+            plant
+                .recv_perturbs((8, 0.08), &poses, &mut got)
+                .expect("recv"),
+            1
+        );
+        plant
+            .answer_perturb(&got[0], (8, 0.08), poses[2], PerturbStatus::Accepted, "")
+            .expect("answer");
+        let reply = client
+            .wait_reply(accepted, Duration::from_secs(5))
+            .expect("wait")
+            .expect("a reply");
+        assert_eq!(
+            (reply.request_id, reply.k, reply.status),
+            (accepted, 8, PerturbStatus::Accepted as u32)
+        );
 
         // The monitor sees commands in order per agent and drops a repeated step.
         let mut agent = AgentPorts::create(&spec, 1).expect("agent");
@@ -385,7 +434,7 @@ fn monitor_perturbs_reach_the_plant_and_monitor_sees_commands() {
             seen.push((c.agent_id, c.k));
         }
         assert_eq!(seen, vec![(1, 0), (1, 1)]);
-        assert_eq!(monitor.stats().stale_step, 1);
+        assert_eq!(monitor.stats().count(Reason::StaleStep), 1);
     }
     assert_clean(&prefix);
 }

@@ -1,10 +1,11 @@
 //! One agent's side: wait for the poses of a new step, answer with a command.
 
+use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
-    open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFrame, RejectStats, Service,
-    ServiceKind, ServiceLimits,
+    open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFactory, PosesFrame, Reason,
+    RejectStats, Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{monotonic_ns, CommandMsg, PoseEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
@@ -21,9 +22,11 @@ pub struct AgentPorts {
     poses_listener: Listener<Service>,
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,
+    poses_service: PosesFactory,
     node: Node<Service>,
     spec: FleetSpec,
     agent_id: u32,
+    plant: Senders,
     poses_name: String,
     poses_event_name: String,
     commands_name: String,
@@ -56,7 +59,8 @@ impl AgentPorts {
         let commands_name = spec.name(Channel::Commands, ServiceKind::Data);
         let commands_event = spec.name(Channel::Commands, ServiceKind::Event);
 
-        let poses_sub = open_poses(&node, &poses_name, &lim)?
+        let poses_service = open_poses(&node, &poses_name, &lim)?;
+        let poses_sub = poses_service
             .subscriber_builder()
             .buffer_size(lim.agent_poses_buffer)
             .create()
@@ -79,9 +83,11 @@ impl AgentPorts {
             poses_listener,
             cmd_pub,
             cmd_notifier,
+            poses_service,
             node,
             spec: spec.clone(),
             agent_id,
+            plant: Senders::new(1),
             poses_name,
             poses_event_name,
             commands_name,
@@ -203,7 +209,17 @@ impl AgentPorts {
         {
             let h = *sample.user_header();
             let poses = sample.payload();
-            if !accept_step(
+            let from = (
+                sample.header().publisher_id(),
+                iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
+            );
+            if !from_the_plant(
+                (&mut self.plant, &mut self.stats),
+                (&self.poses_service, &self.node, &self.spec.run),
+                &self.poses_name,
+                h.k,
+                from,
+            ) || !accept_step(
                 &mut self.stats,
                 &self.poses_name,
                 self.last_k,
@@ -280,8 +296,8 @@ impl AgentPorts {
     }
 
     /// Rejections so far.
-    pub fn stats(&self) -> RejectStats {
-        self.stats
+    pub fn stats(&self) -> &RejectStats {
+        &self.stats
     }
 
     /// How often the poses wait was woken by a notification (≈ one per step when healthy);
@@ -304,5 +320,47 @@ impl AgentPorts {
     /// The iceoryx2 node.
     pub fn node(&self) -> &Node<Service> {
         &self.node
+    }
+}
+
+/// Whether a poses sample of step `k` from `from` (publisher, node) comes from the fleet's
+/// plant (see [`Senders`]: the first publisher of a node named `{run}/plant` or `{run}/bridge`
+/// binds, a successor only once it is gone); counts and logs it if not.
+fn from_the_plant(
+    (plant, stats): (&mut Senders, &mut RejectStats),
+    (service, node, run): (&PosesFactory, &Node<Service>, &str),
+    poses_name: &str,
+    k: u64,
+    (publisher, from_node): (
+        iceoryx2::identifiers::UniquePublisherId,
+        iceoryx2::identifiers::UniqueNodeId,
+    ),
+) -> bool {
+    use iceoryx2::prelude::PortFactory;
+    let connected = |p| {
+        let mut found = false;
+        service.dynamic_config().list_publishers(|d| {
+            found |= d.publisher_id == p;
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
+        found
+    };
+    let may_hold = |role: &str| role == "plant" || role == "bridge";
+    match plant.check(0, publisher, from_node, node, run, may_hold, connected) {
+        Verdict::Accept => true,
+        Verdict::Bound => {
+            let origin = plant.origin(publisher, from_node, node);
+            tracing::info!("step {k}: poses come from {origin}");
+            true
+        }
+        Verdict::Refuse => {
+            let origin = plant.origin(publisher, from_node, node);
+            stats.reject(
+                Reason::NotFromPlant,
+                poses_name,
+                format_args!("step {k} from {origin}, not from the fleet's plant"),
+            );
+            false
+        }
     }
 }

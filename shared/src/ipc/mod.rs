@@ -24,8 +24,11 @@ mod agent;
 mod discover;
 mod inject;
 mod monitor;
+mod perturb_reply;
 mod plant;
 mod progress;
+mod reject;
+mod sender;
 pub mod trace;
 mod wake;
 
@@ -33,8 +36,11 @@ pub use agent::AgentPorts;
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use inject::Injector;
 pub use monitor::MonitorPorts;
+pub use perturb_reply::{reason_of, reply as perturb_reply, wire_refusal, PerturbClient};
 pub use plant::{CommandSet, PlantPorts};
 pub use progress::{Gate, ProgressPublisher, RecorderGate, ACK_EVERY, RECORDER_WINDOW};
+pub use reject::{Reason, RejectStats};
+pub use sender::Origin;
 pub use trace::{StepTrace, TraceEvent};
 pub use wake::{
     AgentGate, Arrival, GatePayload, PlantGate, Token, Wait, WakeError, GATE_MAX_AGENTS,
@@ -177,6 +183,8 @@ pub enum Channel {
     Commands,
     /// Monitor → plant: disturbance requests.
     Perturb,
+    /// Plant → the requesting client: the answer to each disturbance request.
+    PerturbReply,
     /// Plant → monitor: the plant's record of step k.
     Telemetry,
     /// Recorders → plant: how far each recorder has got (lockstep back-pressure).
@@ -185,16 +193,18 @@ pub enum Channel {
 
 impl Channel {
     /// All channels, for tools that list or clean a run.
-    pub const ALL: [Channel; 5] = [
+    pub const ALL: [Channel; 6] = [
         Channel::Poses,
         Channel::Commands,
         Channel::Perturb,
+        Channel::PerturbReply,
         Channel::Telemetry,
         Channel::Progress,
     ];
 
     /// The channels `formation-bridge` carries between hosts. A recorder's progress stays on
-    /// its host: the plant holds back only for recorders it can see.
+    /// its host: the plant holds back only for recorders it can see; perturb replies are not
+    /// carried (a client on another host than the plant gets none).
     pub const BRIDGED: [Channel; 4] = [
         Channel::Poses,
         Channel::Commands,
@@ -202,13 +212,14 @@ impl Channel {
         Channel::Telemetry,
     ];
 
-    /// The channel's name in service names: `poses`, `commands`, `perturb`, `telemetry`,
-    /// `progress`.
+    /// The channel's name in service names: `poses`, `commands`, `perturb`, `perturb_reply`,
+    /// `telemetry`, `progress`.
     pub fn as_str(self) -> &'static str {
         match self {
             Channel::Poses => "poses",
             Channel::Commands => "commands",
             Channel::Perturb => "perturb",
+            Channel::PerturbReply => "perturb_reply",
             Channel::Telemetry => "telemetry",
             Channel::Progress => "progress",
         }
@@ -298,6 +309,8 @@ pub struct ServiceLimits {
     pub commands: ChannelLimits,
     /// Perturb channel.
     pub perturb: ChannelLimits,
+    /// Perturb reply channel.
+    pub perturb_reply: ChannelLimits,
     /// Telemetry channel.
     pub telemetry: ChannelLimits,
     /// Progress channel (recorders → plant).
@@ -329,9 +342,14 @@ pub const AGENT_WAIT_SLICE: Duration = Duration::from_millis(20);
 /// Telemetry samples a recorder may lag behind the plant before it loses one.
 pub const TELEMETRY_BUFFER: usize = 4096;
 
-/// Room beyond the roles we know of: a second monitor, a plant restarting while its dead
-/// predecessor's ports are not yet reclaimed, a debugging tool.
+/// Room beyond the roles we know of: a second monitor, a debugging tool. Only on the sides a
+/// client may take (subscribers everywhere, publishers on perturb and progress).
 const SPARE: usize = 2;
+
+/// One publisher more than a channel's owners: a process replacing one of them (a restarted
+/// agent or plant) while its dead predecessor's port is not yet reclaimed. A sample from it
+/// is applied only once the predecessor is gone (see `sender.rs`).
+const REPLACING: usize = 1;
 
 impl ServiceLimits {
     /// Limits for a fleet of `n` robots, one plant, one monitor and [`SPARE`] extra participants
@@ -348,26 +366,36 @@ impl ServiceLimits {
         Self {
             n,
             max_nodes: n_us + 3 + SPARE,
+            // The plant, or in its place a replay or a bridge importing a remote plant's poses.
             poses: ChannelLimits {
-                max_publishers: 2 + SPARE,
+                max_publishers: 1 + REPLACING,
                 max_subscribers: n_us + 2 + SPARE,
                 max_buffer: monitor_buffer,
                 history: 1,
             },
+            // One controller per robot (an agent, or a bridge's stand-in for a remote one).
             commands: ChannelLimits {
-                max_publishers: n_us + 1 + SPARE,
+                max_publishers: n_us + REPLACING,
                 max_subscribers: 3 + SPARE,
                 max_buffer: monitor_buffer,
                 history: 0,
             },
+            // Every monitor (record, watch, serve) and perturb client has a publisher here.
             perturb: ChannelLimits {
                 max_publishers: 2 + SPARE,
                 max_subscribers: 2 + SPARE,
                 max_buffer: 64,
                 history: 0,
             },
+            // The plant answers; every perturb client may wait for its answer.
+            perturb_reply: ChannelLimits {
+                max_publishers: 1 + REPLACING,
+                max_subscribers: 2 + SPARE,
+                max_buffer: 64,
+                history: 0,
+            },
             telemetry: ChannelLimits {
-                max_publishers: 2 + SPARE,
+                max_publishers: 1 + REPLACING,
                 max_subscribers: 2 + SPARE,
                 // The recorder must keep every step of a lockstep run, which goes as fast as
                 // the fleet allows; 4096 steps of slack (272 B per sample at n = 4, 3.6 kB at
@@ -419,83 +447,6 @@ impl FleetSpec {
 
     fn name(&self, channel: Channel, kind: ServiceKind) -> String {
         service_name(&self.run, channel, kind)
-    }
-}
-
-/// Why samples were dropped by a port; each counter only grows.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RejectStats {
-    /// Carried another scenario hash: a stale or foreign fleet on the same services.
-    pub foreign_scenario: u64,
-    /// Step k not newer than the last accepted one (duplicate or out of order).
-    pub stale_step: u64,
-    /// A command for an earlier step that arrived after its step was closed (plant only).
-    pub late: u64,
-    /// Malformed: agent id out of range, wrong slice length, unknown perturb kind, non-finite.
-    pub invalid: u64,
-    /// Newer samples skipped because an even newer one was already buffered.
-    pub superseded: u64,
-    /// Scenario hash of the last poses or telemetry sample rejected as foreign, so a tool can
-    /// name the scenario the other fleet runs.
-    pub last_foreign_hash: Option<u64>,
-}
-
-#[derive(Debug, Clone, Copy)]
-enum Reject {
-    Foreign,
-    Stale,
-    Late,
-    Invalid,
-}
-
-impl std::fmt::Display for RejectStats {
-    /// `none`, or the non-zero counters by reason: `3 foreign scenario (last hash 0x…), 1 late`.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let parts = [
-            (self.foreign_scenario, "foreign scenario"),
-            (self.stale_step, "stale or duplicate step"),
-            (self.late, "late"),
-            (self.invalid, "invalid"),
-            (self.superseded, "superseded by a newer step"),
-        ];
-        let mut any = false;
-        for (count, label) in parts.into_iter().filter(|(c, _)| *c > 0) {
-            if any {
-                f.write_str(", ")?;
-            }
-            any = true;
-            write!(f, "{count} {label}")?;
-            if label == "foreign scenario" {
-                if let Some(h) = self.last_foreign_hash {
-                    write!(f, " (last hash {h:#018x})")?;
-                }
-            }
-        }
-        if !any {
-            f.write_str("none")?;
-        }
-        Ok(())
-    }
-}
-
-impl RejectStats {
-    /// Counts a rejection and logs it. Logs at `warn` on the 1st, 2nd, 4th, 8th, … occurrence of
-    /// a reason, so a misconfigured peer publishing at 1 kHz cannot flood the log, yet every
-    /// reason is visible.
-    fn reject(&mut self, reason: Reject, service: &str, detail: core::fmt::Arguments) {
-        let (counter, label) = match reason {
-            Reject::Foreign => (&mut self.foreign_scenario, "foreign scenario"),
-            Reject::Stale => (&mut self.stale_step, "stale or duplicate step"),
-            Reject::Late => (&mut self.late, "late command"),
-            Reject::Invalid => (&mut self.invalid, "invalid sample"),
-        };
-        *counter += 1;
-        let count = *counter;
-        if count.is_power_of_two() {
-            tracing::warn!(service, count, "rejected sample ({label}): {detail}");
-        } else {
-            tracing::debug!(service, count, "rejected sample ({label}): {detail}");
-        }
     }
 }
 
@@ -898,7 +849,7 @@ fn accept_step(
     if hash != spec.scenario_hash {
         stats.last_foreign_hash = Some(hash);
         stats.reject(
-            Reject::Foreign,
+            Reason::ForeignScenario,
             service,
             format_args!(
                 "step {k} has scenario hash {hash:#018x}, expected {:#018x}",
@@ -909,7 +860,7 @@ fn accept_step(
     }
     if n_header != spec.n || len != spec.n as usize {
         stats.reject(
-            Reject::Invalid,
+            Reason::WrongLength,
             service,
             format_args!(
                 "step {k} has n = {n_header} and {len} entries, expected {}",
@@ -921,7 +872,7 @@ fn accept_step(
     if let Some(last) = last_k {
         if k <= last {
             stats.reject(
-                Reject::Stale,
+                Reason::StaleStep,
                 service,
                 format_args!("step {k} is not newer than step {last}"),
             );
@@ -943,7 +894,7 @@ fn accept_pose_values(
 ) -> bool {
     if let Some(last) = last_step.filter(|&last| k > last) {
         stats.reject(
-            Reject::Invalid,
+            Reason::BeyondLastStep,
             service,
             format_args!("step {k} is beyond the scenario's last step {last}"),
         );
@@ -954,7 +905,7 @@ fn accept_pose_values(
         .position(|p| !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()));
     if let Some(i) = bad {
         stats.reject(
-            Reject::Invalid,
+            Reason::NonFinite,
             service,
             format_args!(
                 "step {k}: robot {} has a non-finite pose {:?}",
@@ -987,22 +938,12 @@ mod tests {
         let mut inf = good;
         inf[0].x = f64::INFINITY;
         assert!(!accept_pose_values(&mut stats, "s", 5, None, &inf));
-        assert_eq!(stats.invalid, 3);
+        assert_eq!(stats.count(Reason::BeyondLastStep), 1);
+        assert_eq!(stats.count(Reason::NonFinite), 2);
     }
 
     #[test]
-    fn reject_stats_read_as_counts_by_reason() {
-        assert_eq!(RejectStats::default().to_string(), "none");
-        let s = RejectStats {
-            foreign_scenario: 3,
-            late: 1,
-            last_foreign_hash: Some(0xab),
-            ..Default::default()
-        };
-        assert_eq!(
-            s.to_string(),
-            "3 foreign scenario (last hash 0x00000000000000ab), 1 late"
-        );
+    fn robot_numbers_are_widened() {
         assert_eq!(robot(u32::MAX), 4_294_967_296);
     }
 

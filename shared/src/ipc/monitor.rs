@@ -3,7 +3,7 @@
 use super::progress::ProgressPublisher;
 use super::{
     accept_step, boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses,
-    open_telemetry, port_err, robot, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reject,
+    open_telemetry, port_err, robot, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reason,
     RejectStats, Service, ServiceKind, ServiceLimits, StepRecordFrame,
 };
 use crate::msg::{
@@ -215,7 +215,7 @@ impl MonitorPorts {
             drop(sample);
             if c.scenario_hash != self.spec.scenario_hash {
                 self.stats.reject(
-                    Reject::Foreign,
+                    Reason::ForeignScenario,
                     service,
                     format_args!(
                         "robot {} step {} has scenario hash {:#018x}",
@@ -228,7 +228,7 @@ impl MonitorPorts {
             }
             let Some(last) = self.last_cmd_k.get_mut(c.agent_id as usize) else {
                 self.stats.reject(
-                    Reject::Invalid,
+                    Reason::UnknownAgent,
                     service,
                     format_args!("robot {} (robots 1..={})", robot(c.agent_id), self.spec.n),
                 );
@@ -236,7 +236,7 @@ impl MonitorPorts {
             };
             if last.is_some_and(|l| c.k <= l) {
                 self.stats.reject(
-                    Reject::Stale,
+                    Reason::StaleStep,
                     service,
                     format_args!(
                         "robot {} step {} after step {last:?}",
@@ -267,8 +267,8 @@ impl MonitorPorts {
     }
 
     /// Rejections so far.
-    pub fn stats(&self) -> RejectStats {
-        self.stats
+    pub fn stats(&self) -> &RejectStats {
+        &self.stats
     }
 
     /// The iceoryx2 node.

@@ -1,15 +1,18 @@
 //! The plant's side: owns time, publishes poses, collects commands, serves the monitor.
 
+use super::perturb_reply::PerturbReplies;
 use super::progress::{Gate, RecorderGate};
+use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::{
     boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
     open_poses, open_telemetry, port_err, robot, wait_err, Channel, CommandsFactory,
-    DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reject, RejectStats, Service, ServiceKind,
+    DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats, Service, ServiceKind,
     ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
-    monotonic_ns, CommandMsg, PerturbMsg, PoseEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
+    monotonic_ns, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry, PosesHeader, StepRecordHeader,
+    StepRobotEntry,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -83,11 +86,13 @@ pub struct PlantPorts {
     commands_service: CommandsFactory,
     telemetry_service: TelemetryFactory,
     gate: RecorderGate,
+    replies: PerturbReplies,
     node: Node<Service>,
     spec: FleetSpec,
     names: Names,
     set: CommandSet,
     stats: RejectStats,
+    controllers: Senders,
     wakeups: u64,
     sleeps_ran_out: u64,
     late_wakeups: u64,
@@ -159,6 +164,7 @@ impl PlantPorts {
             .map_err(|e| port_err("notifier", &telem_event)(boxed(e)))?;
 
         let gate = RecorderGate::create(&node, spec)?;
+        let replies = PerturbReplies::create(&node, spec)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
         Ok(Self {
@@ -174,11 +180,13 @@ impl PlantPorts {
             commands_service,
             telemetry_service,
             gate,
+            replies,
             node,
             spec: spec.clone(),
             names,
             set,
             stats: RejectStats::default(),
+            controllers: Senders::new(n),
             wakeups: 0,
             sleeps_ran_out: 0,
             late_wakeups: 0,
@@ -402,8 +410,12 @@ impl PlantPorts {
             .map_err(|e| io_err("receive", &self.names.commands)(boxed(e)))?
         {
             let cmd = *sample.payload();
+            let from = (
+                sample.header().publisher_id(),
+                iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
+            );
             drop(sample);
-            let accepted = self.accept_command(&cmd);
+            let accepted = self.accept_command(&cmd, from);
             self.trace.record(if accepted {
                 TraceEvent::CommandAccepted {
                     k: cmd.k,
@@ -420,113 +432,168 @@ impl PlantPorts {
     }
 
     /// Files `cmd` into the open step's set, or counts and logs why not; returns which.
-    fn accept_command(&mut self, cmd: &CommandMsg) -> bool {
+    /// `from` is the sample's publisher and node (see [`Senders`]).
+    fn accept_command(
+        &mut self,
+        cmd: &CommandMsg,
+        from: (
+            iceoryx2::identifiers::UniquePublisherId,
+            iceoryx2::identifiers::UniqueNodeId,
+        ),
+    ) -> bool {
         let service = self.names.commands.as_str();
         let set = &mut self.set;
-        if cmd.scenario_hash != self.spec.scenario_hash {
-            self.stats.reject(
-                Reject::Foreign,
-                service,
+        let who = robot(cmd.agent_id);
+        let reject = |reason, detail: std::fmt::Arguments| (reason, detail.to_string());
+        let refused = if cmd.scenario_hash != self.spec.scenario_hash {
+            self.stats.last_foreign_hash = Some(cmd.scenario_hash);
+            Some(reject(
+                Reason::ForeignScenario,
                 format_args!(
-                    "robot {} step {} has scenario hash {:#018x}, expected {:#018x}",
-                    robot(cmd.agent_id),
-                    cmd.k,
-                    cmd.scenario_hash,
-                    self.spec.scenario_hash
+                    "robot {who} step {} has scenario hash {:#018x}, expected {:#018x}",
+                    cmd.k, cmd.scenario_hash, self.spec.scenario_hash
                 ),
-            );
+            ))
+        } else if cmd.agent_id >= self.spec.n {
+            Some(reject(
+                Reason::UnknownAgent,
+                format_args!("robot {who} step {} (robots 1..={})", cmd.k, self.spec.n),
+            ))
+        } else if !cmd.v.is_finite() || !cmd.w.is_finite() {
+            Some(reject(
+                Reason::NonFinite,
+                format_args!("robot {who} step {}: v = {}, w = {}", cmd.k, cmd.v, cmd.w),
+            ))
+        } else if cmd.k < set.k {
+            Some(reject(
+                Reason::Late,
+                format_args!("robot {who} step {} arrived during step {}", cmd.k, set.k),
+            ))
+        } else if cmd.k > set.k {
+            Some(reject(
+                Reason::FutureStep,
+                format_args!("robot {who} step {} during step {}", cmd.k, set.k),
+            ))
+        } else {
+            None
+        };
+        if let Some((reason, detail)) = refused {
+            self.stats.reject(reason, service, format_args!("{detail}"));
             return false;
         }
-        if cmd.agent_id >= self.spec.n || !cmd.v.is_finite() || !cmd.w.is_finite() {
-            self.stats.reject(
-                Reject::Invalid,
-                service,
-                format_args!(
-                    "robot {} step {}: v = {}, w = {} (robots 1..={})",
-                    robot(cmd.agent_id),
-                    cmd.k,
-                    cmd.v,
-                    cmd.w,
-                    self.spec.n
-                ),
-            );
-            return false;
+        let i = cmd.agent_id as usize;
+        let commands = &self.commands_service;
+        let connected = |p| {
+            let mut found = false;
+            commands.dynamic_config().list_publishers(|d| {
+                found |= d.publisher_id == p;
+                iceoryx2::prelude::CallbackProgression::Continue
+            });
+            found
+        };
+        let role = format!("agent-{i}");
+        let may_hold = |r: &str| r == role || r == "bridge";
+        match self.controllers.check(
+            i,
+            from.0,
+            from.1,
+            &self.node,
+            &self.spec.run,
+            may_hold,
+            connected,
+        ) {
+            Verdict::Accept => {}
+            Verdict::Bound => {
+                let origin = self.controllers.origin(from.0, from.1, &self.node);
+                tracing::info!("step {}: robot {who}'s controller is {origin}", set.k);
+            }
+            Verdict::Refuse => {
+                let origin = self.controllers.origin(from.0, from.1, &self.node);
+                self.stats.reject(
+                    Reason::NotFromController,
+                    service,
+                    format_args!(
+                        "robot {who} step {} from {origin}, not from robot {who}'s controller",
+                        cmd.k
+                    ),
+                );
+                return false;
+            }
         }
-        if cmd.k < set.k {
+        let slot = &mut set.commands[i];
+        if slot.is_some() {
             self.stats.reject(
-                Reject::Late,
+                Reason::Duplicate,
                 service,
-                format_args!(
-                    "robot {} step {} arrived during step {}",
-                    robot(cmd.agent_id),
-                    cmd.k,
-                    set.k
-                ),
-            );
-            return false;
-        }
-        let slot = &mut set.commands[cmd.agent_id as usize];
-        if cmd.k > set.k || slot.is_some() {
-            self.stats.reject(
-                Reject::Stale,
-                service,
-                format_args!(
-                    "robot {} step {} during step {} (duplicate or from the future)",
-                    robot(cmd.agent_id),
-                    cmd.k,
-                    set.k
-                ),
+                format_args!("robot {who} step {} twice", cmd.k),
             );
             return false;
         }
         *slot = Some(*cmd);
-        set.t_receive_ns[cmd.agent_id as usize] = monotonic_ns();
+        set.t_receive_ns[i] = monotonic_ns();
         set.received += 1;
         true
     }
 
-    /// Moves every pending, valid perturb request into `out`; returns how many were added.
-    pub fn recv_perturbs(&mut self, out: &mut Vec<PerturbMsg>) -> Result<usize, IpcError> {
-        let service = self.names.perturb.as_str();
+    /// Moves every pending, well-formed perturb request into `out`; returns how many were
+    /// added. A request no plant could apply (another scenario, no such robot, unknown kind,
+    /// non-finite values) is answered at once on `perturb_reply` as refused at step `k`
+    /// (time `t`, the robots' `poses`) and counted; the caller answers the others with
+    /// [`Self::answer_perturb`].
+    pub fn recv_perturbs(
+        &mut self,
+        (k, t): (u64, f64),
+        poses: &[PoseEntry],
+        out: &mut Vec<PerturbMsg>,
+    ) -> Result<usize, IpcError> {
         let before = out.len();
+        let mut received = 0;
         while let Some(sample) = self
             .perturb_sub
             .receive()
-            .map_err(|e| io_err("receive", service)(boxed(e)))?
+            .map_err(|e| io_err("receive", &self.names.perturb)(boxed(e)))?
         {
             let p = *sample.payload();
             drop(sample);
-            if p.scenario_hash != self.spec.scenario_hash {
-                self.stats.reject(
-                    Reject::Foreign,
-                    service,
-                    format_args!(
-                        "perturb of robot {} has scenario hash {:#018x}",
-                        robot(p.agent_id),
-                        p.scenario_hash
-                    ),
-                );
-                continue;
+            received += 1;
+            match super::wire_refusal(&p, &self.spec) {
+                None => out.push(p),
+                Some((status, detail)) => {
+                    if status == PerturbStatus::ForeignScenario {
+                        self.stats.last_foreign_hash = Some(p.scenario_hash);
+                    }
+                    let pose = poses.get(p.agent_id as usize).copied().unwrap_or_default();
+                    self.answer_perturb(&p, (k, t), pose, status, &detail)?;
+                }
             }
-            let finite = p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
-            if p.agent_id >= self.spec.n || p.kind().is_err() || !finite {
-                self.stats.reject(
-                    Reject::Invalid,
-                    service,
-                    format_args!("perturb {p:?} (n = {})", self.spec.n),
-                );
-                continue;
-            }
-            out.push(p);
         }
         // The samples are the truth; their wake-ups are only cleared (so the socket never
         // fills) when a request came, which spares the loop a system call on every step.
-        if out.len() > before {
+        if received > 0 {
             self.perturb_listener
                 .try_wait(|_| {})
-                .map_err(|e| wait_err(service, e))?;
+                .map_err(|e| wait_err(&self.names.perturb, e))?;
         }
         Ok(out.len() - before)
+    }
+
+    /// Answers `request` on `perturb_reply`: accepted at step `k` (time `t`) with the robot's
+    /// new `pose`, or refused with `status` (its unchanged pose), counted under the refusal's
+    /// reason with `detail`.
+    pub fn answer_perturb(
+        &mut self,
+        request: &PerturbMsg,
+        (k, t): (u64, f64),
+        pose: PoseEntry,
+        status: PerturbStatus,
+        detail: &str,
+    ) -> Result<(), IpcError> {
+        if let Some(reason) = super::reason_of(status) {
+            self.stats
+                .reject(reason, &self.names.perturb, format_args!("{detail}"));
+        }
+        let reply = super::perturb_reply(request, self.spec.scenario_hash, (k, t), pose, status);
+        self.replies.send(reply)
     }
 
     /// Publishes the plant's record of step `k` (one entry per robot) and wakes the monitor.
@@ -619,8 +686,8 @@ impl PlantPorts {
     }
 
     /// Rejections so far.
-    pub fn stats(&self) -> RejectStats {
-        self.stats
+    pub fn stats(&self) -> &RejectStats {
+        &self.stats
     }
 
     /// How often the command wait was woken by a notification (for checking that the plant

@@ -16,7 +16,7 @@ use super::{
     boxed, io_err, iox_service_name, open_event, port_err, wait_err, with_limits, FleetSpec,
     IpcError, Service, ServiceKind, ServiceLimits,
 };
-use super::{Channel, Reject, RejectStats};
+use super::{Channel, Reason, RejectStats};
 use crate::msg::{monotonic_ns, ProgressMsg};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -208,7 +208,7 @@ impl RecorderGate {
             drop(sample);
             if msg.scenario_hash != self.spec.scenario_hash {
                 stats.reject(
-                    Reject::Foreign,
+                    Reason::ForeignScenario,
                     &self.name,
                     format_args!("progress with scenario hash {:#018x}", msg.scenario_hash),
                 );

@@ -1,0 +1,168 @@
+//! Who may publish what: a robot's commands come only from its controller, poses only from
+//! the fleet's plant.
+//!
+//! iceoryx2 0.10 stamps every sample with its publisher's port id and node id
+//! (`sample.header()`), and the node's name is in the node directory. A slot (robot i's
+//! commands, the poses) binds to the first publisher whose node holds the slot's role (the
+//! agent's node `{run}/agent-{i-1}`, the plant's `{run}/plant`, or `{run}/bridge` standing in
+//! for either). While that publisher is connected every other one is refused, even one whose
+//! node carries the same name; once it is gone (its process left or died and was cleaned), the
+//! next publisher of the role binds: a restarted agent takes its robot back.
+
+use super::Service;
+use iceoryx2::identifiers::{UniqueNodeId, UniquePublisherId};
+use iceoryx2::node::{Node, NodeState, NodeView};
+use iceoryx2::prelude::CallbackProgression;
+use std::fmt;
+
+/// Who published a sample: its port, its node and, when the node directory tells, the node's
+/// name and process id.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Origin {
+    /// The publishing port.
+    pub publisher: UniquePublisherId,
+    /// Its node.
+    pub node: UniqueNodeId,
+    /// The node's name (`{run}/{role}` for the fleet's own processes).
+    pub name: Option<String>,
+    /// The node's process.
+    pub pid: Option<i32>,
+    /// Whether the node was alive when it was looked up.
+    pub alive: bool,
+}
+
+impl fmt::Display for Origin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "publisher {} of node {}", self.publisher, self.node)?;
+        match &self.name {
+            Some(name) => write!(f, " {name:?}")?,
+            None => f.write_str(" (not in the node directory)")?,
+        }
+        if let Some(pid) = self.pid {
+            write!(f, ", pid {pid}")?;
+        }
+        Ok(())
+    }
+}
+
+/// What [`Senders::check`] decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Verdict {
+    /// From the slot's bound publisher.
+    Accept,
+    /// From a new publisher of the slot's role, now bound (its first sample is accepted).
+    Bound,
+    /// From anyone else.
+    Refuse,
+}
+
+/// The binding of each slot to one publisher (see the module documentation).
+#[derive(Debug, Default)]
+pub(crate) struct Senders {
+    bound: Vec<Option<UniquePublisherId>>,
+    // Every publisher seen so far, looked up once: the node directory is a directory read.
+    seen: Vec<Origin>,
+}
+
+impl Senders {
+    pub(crate) fn new(slots: usize) -> Self {
+        Self {
+            bound: vec![None; slots],
+            seen: Vec::new(),
+        }
+    }
+
+    /// Checks a sample of `publisher` (node `node`) for `slot`. `may_hold(role)` says whether a
+    /// node of role `role` (its name without the `{run}/` prefix) may bind the slot;
+    /// `connected(p)` whether publisher `p` is still a port of the service.
+    pub(crate) fn check(
+        &mut self,
+        slot: usize,
+        publisher: UniquePublisherId,
+        node: UniqueNodeId,
+        me: &Node<Service>,
+        run: &str,
+        may_hold: impl Fn(&str) -> bool,
+        connected: impl Fn(UniquePublisherId) -> bool,
+    ) -> Verdict {
+        let Some(bound) = self.bound.get(slot).copied() else {
+            return Verdict::Refuse;
+        };
+        if bound == Some(publisher) {
+            return Verdict::Accept;
+        }
+        let origin = self.origin(publisher, node, me);
+        let prefix = format!("{run}/");
+        let role = origin.name.as_deref().and_then(|n| n.strip_prefix(&prefix));
+        if !origin.alive || !role.is_some_and(&may_hold) {
+            return Verdict::Refuse;
+        }
+        if let Some(old) = bound {
+            let old_alive = self
+                .seen
+                .iter()
+                .find(|o| o.publisher == old)
+                .is_some_and(|o| node_alive(me, o.node));
+            if connected(old) && old_alive {
+                return Verdict::Refuse;
+            }
+        }
+        self.bound[slot] = Some(publisher);
+        Verdict::Bound
+    }
+
+    /// The origin of `publisher`, looked up in the node directory on first sight.
+    pub(crate) fn origin(
+        &mut self,
+        publisher: UniquePublisherId,
+        node: UniqueNodeId,
+        me: &Node<Service>,
+    ) -> &Origin {
+        if let Some(i) = self.seen.iter().position(|o| o.publisher == publisher) {
+            return &self.seen[i];
+        }
+        let mut origin = Origin {
+            publisher,
+            node,
+            name: None,
+            pid: node.pid::<Service>().ok().map(|p| p.value()),
+            alive: false,
+        };
+        let listed = Node::<Service>::list(me.config(), |state| {
+            if state.node_id() == &node {
+                if let NodeState::Alive(view) = &state {
+                    origin.alive = true;
+                    origin.name = view
+                        .details()
+                        .as_ref()
+                        .map(|d| d.name().as_str().to_owned());
+                }
+                if let NodeState::Dead(view) = &state {
+                    origin.name = view
+                        .details()
+                        .as_ref()
+                        .map(|d| d.name().as_str().to_owned());
+                }
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        if let Err(e) = listed {
+            tracing::warn!("cannot list the iceoryx2 nodes to identify a publisher: {e:?}");
+        }
+        self.seen.push(origin);
+        self.seen.last().expect("just pushed")
+    }
+}
+
+fn node_alive(me: &Node<Service>, node: UniqueNodeId) -> bool {
+    let mut alive = false;
+    let _ = Node::<Service>::list(me.config(), |state| {
+        if state.node_id() == &node {
+            alive = matches!(state, NodeState::Alive(_));
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
