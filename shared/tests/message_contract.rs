@@ -4,7 +4,8 @@
 use core::mem::{align_of, offset_of, size_of};
 use formation::ipc::{service_name, Channel, ServiceKind};
 use formation::msg::{
-    CommandMsg, PerturbMsg, PoseEntry, PosesHeader, ProgressMsg, StepRecordHeader, StepRobotEntry,
+    CommandMsg, PerturbMsg, PerturbReply, PerturbStatus, PoseEntry, PosesHeader, ProgressMsg,
+    StepRecordHeader, StepRobotEntry,
 };
 use iceoryx2::prelude::ZeroCopySend;
 use std::collections::BTreeMap;
@@ -43,7 +44,12 @@ fn cells(line: &str) -> Vec<String> {
 fn parse_types(text: &str) -> BTreeMap<String, Doc> {
     let mut out = BTreeMap::new();
     let mut current: Option<String> = None;
+    // Only a table whose header starts with `field` lists fields (a type may have others).
+    let mut field_table = false;
     for line in text.lines() {
+        if !line.starts_with('|') {
+            field_table = false;
+        }
         if let Some(h) = line.strip_prefix("### ") {
             let name = h.trim().trim_matches('`').to_owned();
             out.insert(name.clone(), Doc::default());
@@ -66,6 +72,10 @@ fn parse_types(text: &str) -> BTreeMap<String, Doc> {
         } else if line.starts_with('|') && !line.starts_with("|---") {
             let c = cells(line);
             if c[0] == "field" {
+                field_table = true;
+                continue;
+            }
+            if !field_table {
                 continue;
             }
             let num = |s: &str| {
@@ -114,7 +124,8 @@ fn the_page_states_every_wire_type_exactly() {
         layout!(PoseEntry; x, y, theta),
         layout!(PosesHeader; k, scenario_hash, t, t_publish_ns, n, _reserved),
         layout!(CommandMsg; k, scenario_hash, v, w, t_wake_ns, t_publish_ns, agent_id, _reserved),
-        layout!(PerturbMsg; scenario_hash, x, y, theta, t_publish_ns, agent_id, kind),
+        layout!(PerturbMsg; scenario_hash, request_id, x, y, theta, t_publish_ns, agent_id, kind),
+        layout!(PerturbReply; request_id, scenario_hash, k, t, pose, t_publish_ns, agent_id, status),
         layout!(StepRecordHeader; k, scenario_hash, t, t_publish_ns, loop_latency_ns, n, misses),
         layout!(StepRobotEntry; pose, v, w, cmd_latency_ns, missed, flags),
         layout!(ProgressMsg; k_next, scenario_hash, t_publish_ns),
@@ -176,7 +187,11 @@ fn the_page_lists_every_service_with_its_types() {
     );
     assert_eq!(
         payload("formation/{run}/perturb"),
-        (ps.clone(), "formation::PerturbMsgV1".into(), "()".into())
+        (ps.clone(), "formation::PerturbMsgV2".into(), "()".into())
+    );
+    assert_eq!(
+        payload("formation/{run}/perturb_reply"),
+        (ps.clone(), "formation::PerturbReplyV1".into(), "()".into())
     );
     assert_eq!(
         payload("formation/{run}/telemetry"),
@@ -193,4 +208,22 @@ fn the_page_lists_every_service_with_its_types() {
     for r in rows.iter().filter(|r| r[0].ends_with(".event")) {
         assert_eq!(r[1], "event", "{}", r[0]);
     }
+}
+
+#[test]
+fn the_page_lists_every_perturb_reply_status() {
+    let text = page();
+    let rows: Vec<Vec<String>> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("| status | label |"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(cells)
+        .collect();
+    let got: Vec<(String, String)> = rows.iter().map(|r| (r[0].clone(), r[1].clone())).collect();
+    let want: Vec<(String, String)> = PerturbStatus::ALL
+        .iter()
+        .map(|s| ((*s as u32).to_string(), s.label().to_owned()))
+        .collect();
+    assert_eq!(got, want, "status table: value and label of every PerturbStatus");
 }
