@@ -128,6 +128,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .context("publishing the command")?;
         if k >= last_step {
             tracing::info!("agent {}: last step {k} done", cli.id);
+            let rejects = ports.stats();
+            if !rejects.is_empty() {
+                tracing::warn!("agent {}: rejected samples: {rejects}", cli.id);
+            }
             if ports.late_wakeups() > 0 {
                 tracing::warn!(
                     "agent {}: {} poses sample(s) found only when a bounded wait ran out (wake-up \

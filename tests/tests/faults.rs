@@ -622,35 +622,51 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
     drop(inj);
     let (out, log, dir) = fleet.finish();
     assert!(out.status.success(), "the fleet ran to the end:\n{log}");
-    assert!(
-        log.contains("rejected samples:") && log.contains(" invalid"),
-        "the plant counts the rejected commands:\n{log}"
-    );
     assert_eq!(
         log.matches("refused a perturb request").count(),
         2,
         "the plant refuses the 2 m and the 4 rad request:\n{log}"
     );
-    // The plant's line reads "rejected samples: 5 invalid, 1 stale or duplicate step, 1 late".
-    let count = |label: &str| -> u64 {
-        let line = log
-            .lines()
-            .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
-            .unwrap_or_default();
-        line.split_once("rejected samples: ")
+    // The plant's line reads "rejected samples: formation/R/commands: 3 non-finite, 1 unknown
+    // agent, 1 future step, 1 late; formation/R/perturb: 1 non-finite, 2 over the bound".
+    let plant = log
+        .lines()
+        .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
+        .unwrap_or_default();
+    let count = |service: &str, label: &str| -> u64 {
+        plant
+            .split_once("rejected samples: ")
             .map_or("", |(_, r)| r)
-            .split(", ")
+            .split("; ")
+            .filter_map(|part| part.split_once(": "))
+            .filter(|(svc, _)| svc.ends_with(service))
+            .flat_map(|(_, reasons)| reasons.split(", "))
             .filter_map(|part| part.split_once(' '))
-            .find(|(_, what)| what.starts_with(label))
-            .and_then(|(n, _)| n.parse().ok())
-            .unwrap_or(0)
+            .filter(|(_, what)| what.starts_with(label))
+            .filter_map(|(n, _)| n.parse::<u64>().ok())
+            .sum()
     };
-    // 4 commands (NaN, inf, -inf/NaN, agent 99) and the NaN perturb, which the transport
-    // drops before the bound check; the future step is stale, step 0 late.
-    assert!(count("invalid") >= 5, "invalid samples counted:\n{log}");
-    assert!(count("stale") >= 1 && count("late") >= 1, "{log}");
+    // Each reason of each service has its own count: 3 non-finite commands (NaN, inf,
+    // -inf/NaN), agent 99, one far in the future, one for step 0 (late); the NaN perturb, which
+    // the transport refuses before the bound check, and the two beyond the bound.
+    assert!(count("/commands", "non-finite") >= 3, "{plant}\n{log}");
+    assert!(count("/commands", "unknown agent") >= 1, "{plant}\n{log}");
+    assert!(count("/commands", "future step") >= 1, "{plant}\n{log}");
+    assert!(count("/commands", "late") >= 1, "{plant}\n{log}");
+    assert_eq!(count("/perturb", "non-finite"), 1, "{plant}\n{log}");
+    assert_eq!(count("/perturb", "over the bound"), 2, "{plant}\n{log}");
+    // The first of each reason is logged with its detail, whatever came before it.
+    for first in [
+        "rejected sample (non-finite)",
+        "rejected sample (unknown agent)",
+        "rejected sample (future step)",
+        "rejected sample (late)",
+        "rejected sample (over the bound)",
+    ] {
+        assert!(log.contains(first), "{first} logged:\n{log}");
+    }
     assert!(
-        log.contains("rejected sample (invalid sample)") && log.contains("/poses"),
+        log.contains("rejected sample (beyond the last step)") && log.contains("/poses"),
         "agents reject the non-finite and out-of-range poses:\n{log}"
     );
     eprintln!("measured: injected {sent_commands} bad commands, 3 bad poses, 3 bad perturbs");

@@ -18,16 +18,23 @@ fn assert_clean(prefix: &str, run: &str) {
     assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
 }
 
-/// What collect.py wrote: (k, flattened poses) per sample, and the step after which it
-/// perturbed.
-fn read_collected(path: &Path) -> (Vec<(usize, Vec<f64>)>, Option<usize>) {
+/// What collect.py wrote: (k, flattened poses) per sample, the step after which it perturbed,
+/// and the plant's reply (status, step).
+type Collected = (Vec<(usize, Vec<f64>)>, Option<usize>, Option<(u32, usize)>);
+
+fn read_collected(path: &Path) -> Collected {
     let text = std::fs::read_to_string(path).expect("collect.py output");
     let mut samples = Vec::new();
     let mut perturb = None;
+    let mut reply = None;
     for line in text.lines() {
         let mut it = line.split(' ');
         match it.next() {
             Some("perturb") => perturb = it.next().and_then(|k| k.parse().ok()),
+            Some("reply") => {
+                let mut num = || it.next().and_then(|v| v.parse::<usize>().ok());
+                reply = num().zip(num()).map(|(s, k)| (s as u32, k));
+            }
             Some(k) => samples.push((
                 k.parse().expect("step"),
                 it.map(|v| v.parse().expect("float")).collect(),
@@ -35,7 +42,7 @@ fn read_collected(path: &Path) -> (Vec<(usize, Vec<f64>)>, Option<usize>) {
             None => {}
         }
     }
-    (samples, perturb)
+    (samples, perturb, reply)
 }
 
 /// Asserts every collected sample equals run.csv's poses of its step, bit for bit.
@@ -116,7 +123,7 @@ fn python_client_receives_the_recorded_poses_its_disturbance_is_applied_and_mcap
     let c = client.wait_output(Duration::from_secs(30));
     assert!(c.status.success(), "collect.py failed:\n{}", text(&c));
 
-    let (samples, perturbed_after) = read_collected(&collected);
+    let (samples, perturbed_after, reply) = read_collected(&collected);
     // Real time at 100 Hz with a 16-sample buffer: the client keeps up with almost every step.
     assert!(
         samples.len() > 800,
@@ -140,6 +147,11 @@ fn python_client_receives_the_recorded_poses_its_disturbance_is_applied_and_mcap
     assert!(
         jump > k_sent && jump <= k_sent + 20,
         "sent after step {k_sent}, applied at step {jump}"
+    );
+    assert_eq!(
+        reply,
+        Some((0, jump)),
+        "the plant's reply: accepted (status 0) at the step run.csv shows the jump"
     );
 
     let (channels, meta) = mcap_channels(&py, &out.join("run.mcap"));
@@ -228,7 +240,7 @@ fn a_replayed_recording_reaches_python_record_and_watch_as_a_live_fleet_does() {
     let c = client.wait_output(Duration::from_secs(30));
     assert!(c.status.success(), "collect.py failed:\n{}", text(&c));
 
-    let (samples, _) = read_collected(&collected);
+    let (samples, _, _) = read_collected(&collected);
     let ks: Vec<usize> = samples.iter().map(|s| s.0).collect();
     assert_eq!(ks, (0..=1000).collect::<Vec<_>>(), "every step, in order");
     assert_matches_run_csv(&samples, &orig.join("run.csv"), 4);

@@ -7,12 +7,13 @@
 See docs/messages.md for the wire contract the ctypes structures in ``messages`` mirror.
 """
 
-from .client import Fleet, FleetError, Poses, Telemetry, formation_errors, tracking_errors
+from .client import Fleet, FleetError, Poses, Reply, Telemetry, formation_errors, tracking_errors
 from .messages import (
     PERTURB_BY,
     PERTURB_TO,
     CommandMsg,
     PerturbMsg,
+    PerturbReply,
     PoseEntry,
     PosesHeader,
     StepRecordHeader,
@@ -30,6 +31,8 @@ __all__ = [
     "PERTURB_TO",
     "CommandMsg",
     "PerturbMsg",
+    "PerturbReply",
+    "Reply",
     "PoseEntry",
     "PosesHeader",
     "StepRecordHeader",

@@ -27,8 +27,10 @@ import iceoryx2 as iox2
 
 from .messages import (
     PERTURB_BY,
+    PERTURB_STATUS,
     PERTURB_TO,
     PerturbMsg,
+    PerturbReply,
     PoseEntry,
     PosesHeader,
     StepRecordHeader,
@@ -39,7 +41,7 @@ DEFAULT_PREFIX = "formation_"
 """The prefix the fleet uses when neither ``--prefix`` nor ``FORMATION_PREFIX`` is set."""
 
 # The plant refuses larger moves (see docs/messages.md); checking here gives a clear error
-# instead of a request the plant silently counts as invalid.
+# before the request is sent (the plant's reply would say "over the bound").
 MAX_PERTURB_M = 1.0
 MAX_PERTURB_RAD = math.pi
 
@@ -59,6 +61,28 @@ class Poses:
     scenario_hash: int
     t_publish_ns: int
     poses: list[Pose]
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The plant's answer to one perturb request."""
+
+    request_id: int
+    k: int
+    t: float
+    agent_id: int
+    status: int
+    pose: Pose
+
+    @property
+    def accepted(self) -> bool:
+        """Whether the plant applied the request (at the start of step ``k``)."""
+        return self.status == 0
+
+    @property
+    def reason(self) -> str:
+        """``accepted`` or why the plant refused it."""
+        return PERTURB_STATUS.get(self.status, f"status {self.status}")
 
 
 @dataclass(frozen=True)
@@ -131,6 +155,10 @@ class Fleet:
         self._telem_listener: Optional[iox2.Listener] = None
         self._perturb_pub: Optional[iox2.Publisher] = None
         self._perturb_notifier: Optional[iox2.Notifier] = None
+        self._reply_sub: Optional[iox2.Subscriber] = None
+        self._reply_listener: Optional[iox2.Listener] = None
+        self._replies: dict[int, Reply] = {}
+        self._next_request = 1
 
     def _name(self, channel: str) -> iox2.ServiceName:
         return iox2.ServiceName.new(f"formation/{self.run}/{channel}")
@@ -212,10 +240,11 @@ class Fleet:
             got = self.receive_telemetry()
         return got
 
-    def perturb(self, agent_id: int, x: float, y: float, theta: float, kind: int) -> None:
+    def perturb(self, agent_id: int, x: float, y: float, theta: float, kind: int) -> int:
         """Ask the plant to move robot ``agent_id`` (0-based) at its next step.
 
-        Needs the scenario hash and n, learnt from a poses or telemetry sample first.
+        Needs the scenario hash and n, learnt from a poses or telemetry sample first. Returns
+        the request id; the plant's answer comes with :meth:`wait_reply`.
         """
         if self.scenario_hash is None or self.n is None:
             raise FleetError("no sample received yet: the scenario hash is unknown")
@@ -225,26 +254,60 @@ class Fleet:
             raise ValueError("x, y and theta must be finite")
         if kind == PERTURB_BY and (math.hypot(x, y) > MAX_PERTURB_M or abs(theta) > MAX_PERTURB_RAD):
             raise ValueError(f"the plant refuses moves beyond {MAX_PERTURB_M} m / pi rad")
+        return self.send_perturb(PerturbMsg(self.scenario_hash, 0, x, y, theta, 0, agent_id, kind))
+
+    def send_perturb(self, msg: PerturbMsg) -> int:
+        """Send ``msg`` as it is, but for a fresh ``request_id`` and the time; return the id.
+
+        No checks: the plant's reply says what it made of the request.
+        """
         if self._perturb_pub is None:
+            # The reply subscriber exists before the first request, so no reply is missed.
+            self._reply_sub = self._pubsub("perturb_reply", PerturbReply).subscriber_builder().create()
+            self._reply_listener = self._event("perturb_reply").listener_builder().create()
             self._perturb_pub = self._pubsub("perturb", PerturbMsg).publisher_builder().create()
             self._perturb_notifier = self._event("perturb").notifier_builder().create()
-        msg = PerturbMsg(self.scenario_hash, x, y, theta, _monotonic_ns(), agent_id, kind)
+        msg.request_id = (os.getpid() << 32) | self._next_request
+        self._next_request += 1
+        msg.t_publish_ns = _monotonic_ns()
         self._perturb_pub.send_copy(msg)
         assert self._perturb_notifier is not None
         self._perturb_notifier.notify()
+        return msg.request_id
 
-    def perturb_by(self, agent_id: int, dx: float, dy: float, dtheta: float = 0.0) -> None:
+    def receive_replies(self) -> dict[int, Reply]:
+        """Every reply to this client's requests received so far, by request id."""
+        while self._reply_sub is not None and (s := self._reply_sub.receive()) is not None:
+            r = s.payload().contents
+            self._replies[r.request_id] = Reply(
+                r.request_id, r.k, r.t, r.agent_id, r.status, (r.pose.x, r.pose.y, r.pose.theta)
+            )
+            del s
+        return self._replies
+
+    def wait_reply(self, request_id: int, timeout: float) -> Optional[Reply]:
+        """The plant's reply to ``request_id``, waiting up to ``timeout`` s; None if none came."""
+        end = time.monotonic() + timeout
+        while True:
+            reply = self.receive_replies().get(request_id)
+            left = end - time.monotonic()
+            if reply is not None or left <= 0 or self._reply_listener is None:
+                return reply
+            # Bounded: a wake-up can be lost; the samples are the truth.
+            self._reply_listener.timed_wait(iox2.Duration.from_secs_f64(min(left, 0.05)))
+
+    def perturb_by(self, agent_id: int, dx: float, dy: float, dtheta: float = 0.0) -> int:
         """Move robot ``agent_id`` (0-based) by (dx [m], dy [m], dtheta [rad])."""
-        self.perturb(agent_id, dx, dy, dtheta, PERTURB_BY)
+        return self.perturb(agent_id, dx, dy, dtheta, PERTURB_BY)
 
-    def perturb_to(self, agent_id: int, x: float, y: float, theta: float) -> None:
+    def perturb_to(self, agent_id: int, x: float, y: float, theta: float) -> int:
         """Move robot ``agent_id`` (0-based) to (x [m], y [m], theta [rad])."""
-        self.perturb(agent_id, x, y, theta, PERTURB_TO)
+        return self.perturb(agent_id, x, y, theta, PERTURB_TO)
 
     def close(self) -> None:
         """Release the ports and the node (ports first: they belong to the node)."""
-        for port in ("_perturb_notifier", "_perturb_pub", "_telem_listener", "_telem_sub",
-                     "_poses_listener", "_poses_sub"):
+        for port in ("_perturb_notifier", "_perturb_pub", "_reply_listener", "_reply_sub",
+                     "_telem_listener", "_telem_sub", "_poses_listener", "_poses_sub"):
             p = getattr(self, port, None)
             if p is not None:
                 p.delete()

@@ -87,10 +87,14 @@ class CommandMsg(ctypes.Structure):
 
 
 class PerturbMsg(ctypes.Structure):
-    """A disturbance request; ``agent_id`` is 0-based, ``kind`` is PERTURB_BY or PERTURB_TO."""
+    """A disturbance request; ``agent_id`` is 0-based, ``kind`` is PERTURB_BY or PERTURB_TO.
+
+    ``request_id`` is the client's: the plant echoes it in its PerturbReply.
+    """
 
     _fields_ = [
         ("scenario_hash", _u64),
+        ("request_id", _u64),
         ("x", _f64),
         ("y", _f64),
         ("theta", _f64),
@@ -102,7 +106,41 @@ class PerturbMsg(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """iceoryx2 type name."""
-        return "formation::PerturbMsgV1"
+        return "formation::PerturbMsgV2"
+
+
+PERTURB_STATUS = {
+    0: "accepted",
+    1: "foreign scenario",
+    2: "unknown robot",
+    3: "unknown kind",
+    4: "non-finite value",
+    5: "over the bound",
+    6: "not supported by this plant",
+}
+"""PerturbReply.status values and their labels (docs/messages.md)."""
+
+PERTURB_ACCEPTED = 0
+
+
+class PerturbReply(ctypes.Structure):
+    """The plant's answer to one PerturbMsg: accepted at step k, or refused (``status``)."""
+
+    _fields_ = [
+        ("request_id", _u64),
+        ("scenario_hash", _u64),
+        ("k", _u64),
+        ("t", _f64),
+        ("pose", PoseEntry),
+        ("t_publish_ns", _u64),
+        ("agent_id", _u32),
+        ("status", _u32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """iceoryx2 type name."""
+        return "formation::PerturbReplyV1"
 
 
 class StepRecordHeader(ctypes.Structure):

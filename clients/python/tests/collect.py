@@ -42,6 +42,7 @@ def main() -> None:
     # exists, so what the subscribing call already drains is kept, not dropped.
     pending = fleet.receive_telemetry() if args.channel == "telemetry" else []
     last = time.monotonic()
+    request = None
     with open(args.out, "w", encoding="utf-8") as out:
         done = False
         while not done and time.monotonic() - last < args.idle:
@@ -50,10 +51,19 @@ def main() -> None:
                 last = time.monotonic()
                 out.write(" ".join([str(s.k)] + [repr(v) for p in s.poses for v in p]) + "\n")
                 if plan and s.k >= int(plan[0]):
-                    fleet.perturb_by(int(plan[1]), float(plan[2]), float(plan[3]))
+                    request = fleet.perturb_by(int(plan[1]), float(plan[2]), float(plan[3]))
                     out.write(f"perturb {s.k}\n")
                     plan = None
                 done = done or s.k >= args.until_k
+            reply = fleet.receive_replies().get(request) if request is not None else None
+            if reply is not None:
+                # The plant's answer: status (0 = accepted) and the step it was applied at.
+                out.write(f"reply {reply.status} {reply.k}\n")
+                request = None
+        if request is not None:
+            reply = fleet.wait_reply(request, timeout=2.0)
+            if reply is not None:
+                out.write(f"reply {reply.status} {reply.k}\n")
     fleet.close()
 
 

@@ -213,13 +213,7 @@ impl AgentPorts {
                 sample.header().publisher_id(),
                 iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
             );
-            if !from_the_plant(
-                (&mut self.plant, &mut self.stats),
-                (&self.poses_service, &self.node, &self.spec.run),
-                &self.poses_name,
-                h.k,
-                from,
-            ) || !accept_step(
+            if !accept_step(
                 &mut self.stats,
                 &self.poses_name,
                 self.last_k,
@@ -231,6 +225,12 @@ impl AgentPorts {
                 h.k,
                 self.last_step,
                 poses,
+            ) || !from_the_plant(
+                (&mut self.plant, &mut self.stats),
+                (&self.poses_service, &self.node, &self.spec.run),
+                &self.poses_name,
+                h.k,
+                from,
             ) {
                 self.trace.record(TraceEvent::PosesRejected { k: h.k });
                 continue;

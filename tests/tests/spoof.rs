@@ -1,0 +1,150 @@
+//! A process that is neither robot 3's controller nor the plant publishes well-formed commands
+//! for robot 3 (right hash, current k) and poses during a live lockstep fleet: nothing it sends
+//! is applied, it is counted under its own reason, and agent 3 is not blamed.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use formation::ipc::{probe, FleetSpec, Injector};
+use formation::msg::{CommandMsg, PoseEntry, PosesHeader};
+use formation_tests::*;
+
+/// The count before `label` in the `[plant]` (or `[agent I]`) line "rejected samples: …".
+fn count_in(line: &str, service_suffix: &str, label: &str) -> u64 {
+    let Some((_, report)) = line.split_once("rejected samples: ") else {
+        return 0;
+    };
+    report
+        .split("; ")
+        .filter(|s| {
+            s.split_once(": ")
+                .is_some_and(|(svc, _)| svc.ends_with(service_suffix))
+        })
+        .flat_map(|s| s.split_once(": ").map(|(_, r)| r).unwrap_or("").split(", "))
+        .filter_map(|part| part.split_once(' '))
+        .filter(|(_, what)| what.starts_with(label))
+        .filter_map(|(n, _)| n.parse::<u64>().ok())
+        .sum()
+}
+
+#[test]
+fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
+    watchdog(Duration::from_secs(300));
+    let prefix = unique_prefix("spoof");
+    let dir = temp_dir("spoof");
+    let s = scenario("spoof-lockstep.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let run = format!("spoof-{}", std::process::id());
+    let out = dir.join("fleet");
+    let fleet = Proc::spawn(
+        "launch.sh --lockstep",
+        launch(
+            &prefix,
+            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
+        )
+        .arg("--out")
+        .arg(&out),
+    );
+    let info = loop {
+        if let Ok(Some(info)) = probe(&prefix, &run, Duration::from_millis(200)) {
+            break info;
+        }
+    };
+    let spec = FleetSpec {
+        prefix: prefix.clone(),
+        run: run.clone(),
+        n: info.n,
+        scenario_hash: info.scenario_hash,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let spoofer = {
+        let (stop, sent, spec) = (stop.clone(), sent.clone(), spec.clone());
+        std::thread::spawn(move || {
+            let mut inj = Injector::create(&spec).expect("the spoofer joins");
+            let far = vec![
+                PoseEntry {
+                    x: 5.0,
+                    y: -5.0,
+                    theta: 1.0
+                };
+                spec.n as usize
+            ];
+            while !stop.load(Ordering::Relaxed) {
+                let Ok(Some(k)) = inj.current_step(Duration::from_millis(50)) else {
+                    continue;
+                };
+                // What agent 3 would send, but with another command: the right hash, the
+                // open step k, robot 3.
+                let spoof = CommandMsg {
+                    k,
+                    scenario_hash: spec.scenario_hash,
+                    v: 0.1,
+                    w: 1.7,
+                    agent_id: 2,
+                    ..Default::default()
+                };
+                let poses = PosesHeader {
+                    k: k + 1,
+                    scenario_hash: spec.scenario_hash,
+                    t: 0.0,
+                    t_publish_ns: 0,
+                    n: spec.n,
+                    _reserved: 0,
+                };
+                if inj.command(spoof).is_ok() && inj.poses(poses, &far).is_ok() {
+                    sent.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        })
+    };
+    let res = fleet.wait_output(Duration::from_secs(240));
+    stop.store(true, Ordering::Relaxed);
+    spoofer.join().expect("spoofer thread");
+    let log = text(&res);
+    assert!(res.status.success(), "launch.sh failed:\n{log}");
+    let sent = sent.load(Ordering::Relaxed);
+    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    assert!(
+        got == expected,
+        "run.csv differs from the in-process run: a spoofed sample was applied"
+    );
+
+    let plant = log
+        .lines()
+        .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
+        .unwrap_or_default();
+    let spoofed = count_in(plant, "/commands", "not from the robot's controller");
+    let duplicates = count_in(plant, "/commands", "duplicate");
+    let agents: u64 = log
+        .lines()
+        .filter(|l| l.contains("rejected samples:") && !l.contains("[plant]"))
+        .map(|l| count_in(l, "/poses", "not from the plant"))
+        .sum();
+    eprintln!(
+        "measured: spoofer sent {sent} command+poses pairs; plant rejected {spoofed} commands as \
+         not from robot 3's controller ({duplicates} duplicates); agents rejected {agents} poses \
+         as not from the plant"
+    );
+    assert!(sent > 0, "the spoofer sent nothing:\n{log}");
+    assert!(spoofed > 0, "the plant counts the spoofed commands:\n{log}");
+    assert_eq!(duplicates, 0, "agent 3 was blamed for a duplicate:\n{log}");
+    assert!(agents > 0, "agents count the spoofed poses:\n{log}");
+    // The first rejection of each kind names the sender: our node and our pid.
+    let me = format!("pid {}", std::process::id());
+    let named = |what: &str| {
+        log.lines()
+            .any(|l| l.contains(what) && l.contains(&format!("{run}/injector")) && l.contains(&me))
+    };
+    assert!(
+        named("not from robot 3's controller"),
+        "the plant names the spoofer:\n{log}"
+    );
+    assert!(
+        named("not from the fleet's plant"),
+        "an agent names the spoofer:\n{log}"
+    );
+    let leaks = remove_prefix_files(&prefix);
+    assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
+}
