@@ -225,5 +225,8 @@ fn the_page_lists_every_perturb_reply_status() {
         .iter()
         .map(|s| ((*s as u32).to_string(), s.label().to_owned()))
         .collect();
-    assert_eq!(got, want, "status table: value and label of every PerturbStatus");
+    assert_eq!(
+        got, want,
+        "status table: value and label of every PerturbStatus"
+    );
 }

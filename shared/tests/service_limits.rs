@@ -50,11 +50,7 @@ macro_rules! room {
             .user_header::<$header>()
             .open()
             .expect("open");
-        let pubs = until_refused(|| {
-            svc.publisher_builder()
-                .initial_max_slice_len(1)
-                .create()
-        });
+        let pubs = until_refused(|| svc.publisher_builder().initial_max_slice_len(1).create());
         let subs = until_refused(|| svc.subscriber_builder().create());
         (pubs, subs)
     }};
@@ -128,20 +124,15 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
                 room!(node, name(Channel::Progress), ProgressMsg),
             ),
         ];
-        let measured: Vec<(String, usize, usize)> = measured
-            .into_iter()
-            .map(|(s, (p, q))| (s, p, q))
-            .collect();
+        let measured: Vec<(String, usize, usize)> =
+            measured.into_iter().map(|(s, (p, q))| (s, p, q)).collect();
         eprintln!("measured: n = {n}, room (service, publishers, subscribers): {measured:?}");
         assert_eq!(measured, documented(), "n = {n}: the page's room table");
 
         // Nodes: the fleet's n + 2 and our client node are there; count how many more open
         // the poses service (iceoryx2 admits one more than the configured n + 5).
         let extra_nodes = until_refused(|| -> Result<(Node, _), ()> {
-            let node: Node = NodeBuilder::new()
-                .config(&cfg)
-                .create()
-                .map_err(|_| ())?;
+            let node: Node = NodeBuilder::new().config(&cfg).create().map_err(|_| ())?;
             let svc = node
                 .service_builder(&ServiceName::new(&name(Channel::Poses)).expect("name"))
                 .publish_subscribe::<[PoseEntry]>()

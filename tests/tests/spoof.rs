@@ -96,6 +96,9 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
                 if inj.command(spoof).is_ok() && inj.poses(poses, &far).is_ok() {
                     sent.fetch_add(1, Ordering::Relaxed);
                 }
+                // A spoofer, not a flood: unthrottled, its wake-ups slowed the 2-core
+                // machine's fleet more than tenfold.
+                std::thread::sleep(Duration::from_millis(2));
             }
         })
     };

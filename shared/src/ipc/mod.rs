@@ -9,6 +9,7 @@
 //! | poses     | `[PoseEntry]` + `PosesHeader`             | plant       | n agents, monitor  |
 //! | commands  | `CommandMsg`                              | n agents    | plant, monitor     |
 //! | perturb   | `PerturbMsg`                              | monitor     | plant              |
+//! | perturb_reply | `PerturbReply`                        | plant       | perturb clients    |
 //! | telemetry | `[StepRobotEntry]` + `StepRecordHeader`   | plant       | monitor            |
 //!
 //! Data moves on the pub-sub service; the paired `.event` service only wakes the receiver, so
@@ -352,8 +353,10 @@ const SPARE: usize = 2;
 const REPLACING: usize = 1;
 
 impl ServiceLimits {
-    /// Limits for a fleet of `n` robots, one plant, one monitor and [`SPARE`] extra participants
-    /// per role.
+    /// Limits for a fleet of `n` robots, one plant and one monitor: [`SPARE`] extra
+    /// subscribers everywhere and publishers where a client may publish (perturb, progress),
+    /// [`REPLACING`] extra publishers where only the fleet publishes (docs/messages.md has the
+    /// room this leaves, measured by `shared/tests/service_limits.rs`).
     pub fn for_fleet(n: u32) -> Self {
         let n_us = n as usize;
         // The monitor's buffer bounds how many steps it may lag before it loses data; the data
