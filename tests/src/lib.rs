@@ -475,3 +475,19 @@ pub fn python() -> Option<PathBuf> {
 pub fn helper(name: &str) -> PathBuf {
     repo_root().join("clients/python/tests").join(name)
 }
+
+/// The count of rejections for `label` (a reason, e.g. `non-finite`) on services ending in
+/// `service` (e.g. `/commands`) in an end-report line "… rejected samples: formation/R/commands:
+/// 3 non-finite, 1 late; formation/R/perturb: 2 over the bound"; 0 if none.
+pub fn rejected_count(line: &str, service: &str, label: &str) -> u64 {
+    line.split_once("rejected samples: ")
+        .map_or("", |(_, r)| r)
+        .split("; ")
+        .filter_map(|part| part.split_once(": "))
+        .filter(|(svc, _)| svc.ends_with(service))
+        .flat_map(|(_, reasons)| reasons.split(", "))
+        .filter_map(|part| part.split_once(' '))
+        .filter(|(_, what)| what.starts_with(label))
+        .filter_map(|(n, _)| n.parse::<u64>().ok())
+        .sum()
+}

@@ -633,19 +633,7 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         .lines()
         .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
         .unwrap_or_default();
-    let count = |service: &str, label: &str| -> u64 {
-        plant
-            .split_once("rejected samples: ")
-            .map_or("", |(_, r)| r)
-            .split("; ")
-            .filter_map(|part| part.split_once(": "))
-            .filter(|(svc, _)| svc.ends_with(service))
-            .flat_map(|(_, reasons)| reasons.split(", "))
-            .filter_map(|part| part.split_once(' '))
-            .filter(|(_, what)| what.starts_with(label))
-            .filter_map(|(n, _)| n.parse::<u64>().ok())
-            .sum()
-    };
+    let count = |service: &str, label: &str| rejected_count(plant, service, label);
     // Each reason of each service has its own count: 3 non-finite commands (NaN, inf,
     // -inf/NaN), agent 99, one far in the future, one for step 0 (late); the NaN perturb, which
     // the transport refuses before the bound check, and the two beyond the bound.

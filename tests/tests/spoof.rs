@@ -10,24 +10,6 @@ use formation::ipc::{probe, FleetSpec, Injector};
 use formation::msg::{CommandMsg, PoseEntry, PosesHeader};
 use formation_tests::*;
 
-/// The count before `label` in the `[plant]` (or `[agent I]`) line "rejected samples: …".
-fn count_in(line: &str, service_suffix: &str, label: &str) -> u64 {
-    let Some((_, report)) = line.split_once("rejected samples: ") else {
-        return 0;
-    };
-    report
-        .split("; ")
-        .filter(|s| {
-            s.split_once(": ")
-                .is_some_and(|(svc, _)| svc.ends_with(service_suffix))
-        })
-        .flat_map(|s| s.split_once(": ").map(|(_, r)| r).unwrap_or("").split(", "))
-        .filter_map(|part| part.split_once(' '))
-        .filter(|(_, what)| what.starts_with(label))
-        .filter_map(|(n, _)| n.parse::<u64>().ok())
-        .sum()
-}
-
 #[test]
 fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
     watchdog(Duration::from_secs(300));
@@ -118,12 +100,12 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
         .lines()
         .find(|l| l.contains("[plant]") && l.contains("rejected samples:"))
         .unwrap_or_default();
-    let spoofed = count_in(plant, "/commands", "not from the robot's controller");
-    let duplicates = count_in(plant, "/commands", "duplicate");
+    let spoofed = rejected_count(plant, "/commands", "not from the robot's controller");
+    let duplicates = rejected_count(plant, "/commands", "duplicate");
     let agents: u64 = log
         .lines()
         .filter(|l| l.contains("rejected samples:") && !l.contains("[plant]"))
-        .map(|l| count_in(l, "/poses", "not from the plant"))
+        .map(|l| rejected_count(l, "/poses", "not from the plant"))
         .sum();
     eprintln!(
         "measured: spoofer sent {sent} command+poses pairs; plant rejected {spoofed} commands as \

@@ -336,15 +336,7 @@ fn from_the_plant(
         iceoryx2::identifiers::UniqueNodeId,
     ),
 ) -> bool {
-    use iceoryx2::prelude::PortFactory;
-    let connected = |p| {
-        let mut found = false;
-        service.dynamic_config().list_publishers(|d| {
-            found |= d.publisher_id == p;
-            iceoryx2::prelude::CallbackProgression::Continue
-        });
-        found
-    };
+    let connected = |p| super::sender::publishes(service, p);
     let may_hold = |role: &str| role == "plant" || role == "bridge";
     match plant.check(0, publisher, from_node, node, run, may_hold, connected) {
         Verdict::Accept => true,

@@ -483,14 +483,7 @@ impl PlantPorts {
         }
         let i = cmd.agent_id as usize;
         let commands = &self.commands_service;
-        let connected = |p| {
-            let mut found = false;
-            commands.dynamic_config().list_publishers(|d| {
-                found |= d.publisher_id == p;
-                iceoryx2::prelude::CallbackProgression::Continue
-            });
-            found
-        };
+        let connected = |p| super::sender::publishes(commands, p);
         let role = format!("agent-{i}");
         let may_hold = |r: &str| r == role || r == "bridge";
         match self.controllers.check(

@@ -155,6 +155,24 @@ impl Senders {
     }
 }
 
+/// Whether `p` is still a publisher of `service`.
+pub(crate) fn publishes<P, H>(
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, P, H>,
+    p: UniquePublisherId,
+) -> bool
+where
+    P: fmt::Debug + iceoryx2::prelude::IceoryxSend + ?Sized,
+    H: fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+{
+    use iceoryx2::prelude::PortFactory;
+    let mut found = false;
+    service.dynamic_config().list_publishers(|d| {
+        found |= d.publisher_id == p;
+        CallbackProgression::Continue
+    });
+    found
+}
+
 fn node_alive(me: &Node<Service>, node: UniqueNodeId) -> bool {
     let mut alive = false;
     let _ = Node::<Service>::list(me.config(), |state| {
