@@ -491,6 +491,13 @@ fn serve(prefix: String, n: usize, hash: u64, stop: Arc<AtomicBool>) -> Vec<(u32
         let mut robots = vec![StepRobotEntry::default(); n];
         for p in &requests {
             received.push((p.agent_id, k));
+            if p.agent_id == 1 {
+                // Robot 2 stands for a refusal: the plant's reply, not a local check.
+                plant
+                    .answer_perturb(p, (k, t), poses[1], PerturbStatus::OverTheBound, "test")
+                    .expect("reply");
+                continue;
+            }
             let pose = PoseEntry {
                 x: p.x,
                 y: p.y,
@@ -582,15 +589,36 @@ fn perturb_finds_the_only_fleet_and_reports_the_applied_pose() {
     assert_eq!(received.len(), 1, "{received:?}");
     assert_eq!(received[0].0, 3, "robot 4 is agent id 3 on the wire");
     assert!(
-        stdout.contains(&format!(
-            "fleet \"{RUN}\": robot 4 repositioned at step {}",
-            received[0].1
-        )),
+        stdout.contains("accepted: robot 4 repositioned at step")
+            && stdout.contains(&format!("repositioned at step {} ", received[0].1)),
         "{stdout}"
     );
     assert!(
         stdout.contains("x = -0.5000 m, y = 0.2500 m, θ = 1.5000 rad"),
         "{stdout}"
+    );
+    assert_clean(&prefix);
+}
+
+#[test]
+fn perturb_prints_the_plants_refusal_and_exits_3() {
+    let prefix = unique("pno");
+    let stop = Arc::new(AtomicBool::new(false));
+    let plant = {
+        let (p, s) = (prefix.clone(), stop.clone());
+        thread::spawn(move || serve(p, 4, 0x1234, s))
+    };
+    wait_for_fleet(&prefix);
+    let out = ChildGuard::spawn(&prefix, &["perturb", "--agent", "2", "--by", "0.5,0"]).finish();
+    stop.store(true, Ordering::Relaxed);
+    let received = plant.join().expect("plant");
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert_eq!(received.len(), 1, "{received:?}");
+    assert!(
+        stderr.contains("refused request") && stderr.contains("for robot 2 at step")
+            && stderr.contains("over the bound"),
+        "{stderr}"
     );
     assert_clean(&prefix);
 }

@@ -508,9 +508,7 @@ pub fn run(loaded: Loaded, opts: FleetOptions) -> anyhow::Result<()> {
         );
     }
     let rejects = ports.stats();
-    if rejects.is_empty() {
-        tracing::info!("rejected samples: none");
-    } else {
+    if !rejects.is_empty() {
         tracing::warn!("rejected samples: {rejects}");
     }
     let perturb = service_name(&opts.spec.run, Channel::Perturb, ServiceKind::Data);

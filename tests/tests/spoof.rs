@@ -78,9 +78,11 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
                 if inj.command(spoof).is_ok() && inj.poses(poses, &far).is_ok() {
                     sent.fetch_add(1, Ordering::Relaxed);
                 }
-                // A spoofer, not a flood: unthrottled, its wake-ups slowed the 2-core
-                // machine's fleet more than tenfold.
-                std::thread::sleep(Duration::from_millis(2));
+                // A spoofer, not a flood: its notifications add notifiers to the agents' and
+                // the plant's listeners, and iceoryx2 0.10 loses wake-ups when notifiers race
+                // (docs/iceoryx2-notes.md), so each costs a bounded-wait slice. Unthrottled
+                // the run took 272 s, at one pair per 2 ms 3.6 s and 232 s (loaded machine).
+                std::thread::sleep(Duration::from_millis(20));
             }
         })
     };
