@@ -616,7 +616,8 @@ fn perturb_prints_the_plants_refusal_and_exits_3() {
     assert_eq!(out.status.code(), Some(3), "{stderr}");
     assert_eq!(received.len(), 1, "{received:?}");
     assert!(
-        stderr.contains("refused request") && stderr.contains("for robot 2 at step")
+        stderr.contains("refused request")
+            && stderr.contains("for robot 2 at step")
             && stderr.contains("over the bound"),
         "{stderr}"
     );

@@ -476,7 +476,9 @@ fn a_command_whose_wake_up_is_lost_still_completes_a_lockstep_step() {
             let prefix = prefix.clone();
             thread::spawn(move || {
                 let lim = ServiceLimits::for_fleet(1);
+                // Named as agent 1's node: the plant takes robot 1's commands only from it.
                 let node = NodeBuilder::new()
+                    .name(&NodeName::new("roundtrip/agent-0").expect("node name"))
                     .config(&formation::ipc::config(&prefix).expect("config"))
                     .create::<formation::ipc::Service>()
                     .expect("node");
