@@ -190,6 +190,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .context("publishing the command")?;
         if k >= last_step {
             tracing::info!("agent {}: last step {k} done", cli.id);
+            let rejects = ports.stats();
+            if !rejects.is_empty() {
+                tracing::warn!("agent {}: rejected samples: {rejects}", cli.id);
+            }
             if ports.late_wakeups() > 0 {
                 tracing::warn!(
                     "agent {}: {} poses sample(s) found only when a bounded wait ran out (wake-up \
@@ -269,7 +273,7 @@ fn wait_step(
             Err(e) => return Err(e).context("waiting for poses"),
         }
         let stats = ports.stats();
-        if stats.foreign_scenario > 0 {
+        if stats.count(formation::ipc::Reason::ForeignScenario) > 0 {
             let now = std::time::Instant::now();
             if now - *foreign_since.get_or_insert(now) >= FOREIGN_GRACE {
                 anyhow::bail!(

@@ -80,7 +80,9 @@ use iceoryx2_cal::dynamic_storage::posix_shared_memory::{Builder, Configuration,
 use iceoryx2_cal::dynamic_storage::{
     DynamicStorage, DynamicStorageBuilder, DynamicStorageOpenOrCreateError,
 };
-use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt};
+use iceoryx2_cal::named_concept::{
+    NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt,
+};
 use rustix::io::Errno;
 use rustix::thread::futex;
 
