@@ -120,6 +120,11 @@ struct Cli {
     /// the futex, µs.
     #[arg(long, value_name = "US", default_value_t = 0)]
     gate_spin_us: u64,
+
+    /// Pass `--yield-poll-us US` to the fleet's plant (sched_yield polling before it sleeps on
+    /// the step gate) [default: not passed, the plant's own default].
+    #[arg(long, value_name = "US")]
+    plant_yield_poll_us: Option<u64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -336,6 +341,7 @@ struct Env {
     rt_priority: Option<i32>,
     quick: bool,
     gate_spin_us: u64,
+    plant_yield_poll_us: Option<u64>,
 }
 
 /// Removes the bench's scratch directory on every exit path.
@@ -384,6 +390,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         rt_priority: cli.rt_priority,
         quick: cli.quick,
         gate_spin_us: cli.gate_spin_us,
+        plant_yield_poll_us: cli.plant_yield_poll_us,
     };
     let configs = configs(cli);
     if cli.bridged && configs.is_empty() {
@@ -528,6 +535,9 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
             };
             if let Some(cpu) = pin(0) {
                 c.args(["--pin-cpu", &cpu.to_string()]);
+            }
+            if let Some(us) = env.plant_yield_poll_us {
+                c.args(["--yield-poll-us", &us.to_string()]);
             }
             kids.spawn("plant", c, &log("plant"))?;
         }

@@ -89,9 +89,11 @@ pub struct Cli {
     pub spin: bool,
 
     /// Poll with sched_yield for up to US microseconds before sleeping on the step gate while
-    /// the commands of a step are outstanding (0: sleep at once). See docs/benchmarks.md.
-    #[arg(long, value_name = "US", default_value_t = 0)]
-    pub yield_poll_us: u64,
+    /// the commands of a step are outstanding (0: sleep at once) [default: 50 in lockstep, 0
+    /// in real time]. In lockstep the poll keeps this vCPU from idling between a step's send
+    /// and its last answer: n = 4 p50 92–99 → 39–41 µs, CPU per step lower (docs/benchmarks.md).
+    #[arg(long, value_name = "US")]
+    pub yield_poll_us: Option<u64>,
 
     /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
     #[arg(long, value_name = "C")]

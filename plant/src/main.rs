@@ -16,6 +16,9 @@ fn main() {
     }
 }
 
+/// The lockstep plant's default `--yield-poll-us` (measured in docs/benchmarks.md).
+const LOCKSTEP_YIELD_POLL_US: u64 = 50;
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
     app::vet(&loaded, cli.allow_violations, cli.verbose)?;
@@ -80,7 +83,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         max_perturb: (1.0, std::f64::consts::PI),
         stats_json: cli.stats_json.clone(),
         spin: cli.spin,
-        yield_poll: Duration::from_micros(cli.yield_poll_us),
+        yield_poll: Duration::from_micros(cli.yield_poll_us.unwrap_or(if cli.lockstep {
+            LOCKSTEP_YIELD_POLL_US
+        } else {
+            0
+        })),
         start_without,
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);

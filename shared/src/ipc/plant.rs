@@ -401,8 +401,7 @@ impl PlantPorts {
                 let started = Instant::now();
                 let res = self.cmd_listener.timed_wait(|_| {}, slice);
                 events = super::not_a_termination(res, &self.node)
-                    .map_err(|e| wait_err(&self.names.commands_event, e))?
-                    as u64;
+                    .map_err(|e| wait_err(&self.names.commands_event, e))?;
                 slept_out = events == 0 && started.elapsed() >= slice;
             }
             if slept_out {
