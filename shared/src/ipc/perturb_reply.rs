@@ -298,7 +298,7 @@ mod tests {
             Some(PerturbStatus::UnknownAgent)
         );
         assert_eq!(
-            status(PerturbMsg { kind: 2, ..ok }),
+            status(PerturbMsg { kind: 7, ..ok }),
             Some(PerturbStatus::UnknownKind)
         );
         assert_eq!(
