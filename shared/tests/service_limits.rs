@@ -5,8 +5,8 @@ use formation::ipc::{
     config, service_name, AgentPorts, Channel, FleetSpec, MonitorPorts, PlantPorts, ServiceKind,
 };
 use formation::msg::{
-    CommandMsg, PerturbMsg, PerturbReply, PoseEntry, PosesHeader, ProgressMsg, StepRecordHeader,
-    StepRobotEntry,
+    CommandMsg, PerturbMsg, PerturbReply, PoseStateEntry, PosesHeader, ProgressMsg,
+    StepRecordHeader, StepRobotEntry,
 };
 use iceoryx2::prelude::{NodeBuilder, NodeName, ServiceName};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -95,7 +95,13 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
         let measured = vec![
             (
                 "poses".to_owned(),
-                room!(node, name(Channel::Poses), PoseEntry, PosesHeader, slice),
+                room!(
+                    node,
+                    name(Channel::Poses),
+                    PoseStateEntry,
+                    PosesHeader,
+                    slice
+                ),
             ),
             (
                 "commands".to_owned(),
@@ -135,7 +141,7 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
             let node: Node = NodeBuilder::new().config(&cfg).create().map_err(|_| ())?;
             let svc = node
                 .service_builder(&ServiceName::new(&name(Channel::Poses)).expect("name"))
-                .publish_subscribe::<[PoseEntry]>()
+                .publish_subscribe::<[PoseStateEntry]>()
                 .user_header::<PosesHeader>()
                 .open()
                 .map_err(|_| ())?;

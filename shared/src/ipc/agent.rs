@@ -198,12 +198,14 @@ impl AgentPorts {
                 let woke = self.step_gate.wait(token, slice)?;
                 // Without a plant on the gate, running out of the poll slice is the plan.
                 slept_out = woke == Wait::TimedOut && self.joined != 0;
-                self.trace.record(if woke == Wait::TimedOut {
-                    TraceEvent::TimedOut
+                // Like the listener's: a wait that ran out is no wake-up.
+                if woke == Wait::TimedOut {
+                    self.sleeps_ran_out += 1;
+                    self.trace.record(TraceEvent::TimedOut);
                 } else {
-                    TraceEvent::Woke { events: 1 }
-                });
-                self.wakeups += 1;
+                    self.wakeups += 1;
+                    self.trace.record(TraceEvent::Woke { events: 1 });
+                }
                 continue;
             }
             let listener = match &mut self.poses_listener {
@@ -372,8 +374,9 @@ impl AgentPorts {
     /// step gate's segment so that it is removed when the agent leaves (only one agent
     /// does); a live or remote plant's gate is left alone. Runs when the ports are dropped.
     fn forget_dead_plant(&self) {
-        if self.step_gate.plant_epoch() == 0 && self.joined == 0 && self.last_k.is_some() {
-            // Served by a remote plant: the segment was only ever this host's agents'.
+        if self.step_gate.plant_epoch() == 0 && self.joined == 0 {
+            // No plant holds it (a remote plant served this agent, or none ever came): the
+            // segment was only ever this host's agents'.
             self.step_gate.take_over_removal(0);
         } else if super::dead_roles(&self.node, &self.spec.run)
             .iter()
