@@ -237,12 +237,27 @@ impl Drop for Proc {
     }
 }
 
-/// Aborts the whole test process if it is still alive after `limit`: a hung fleet must fail
+/// Aborts the whole test process if the calling test still runs after `limit`: a hung fleet must fail
 /// the test, not stall CI. Live children get SIGTERM (launch.sh then stops its fleet), then
 /// SIGKILL, before the abort, since an abort runs no destructor.
 pub fn watchdog(limit: Duration) {
+    thread_local! {
+        // Dropped when the test's thread ends (libtest runs each test on its own thread).
+        static ALIVE: std::cell::RefCell<Vec<std::sync::Arc<()>>> = const {
+            std::cell::RefCell::new(Vec::new())
+        };
+    }
+    let token = std::sync::Arc::new(());
+    let test_alive = std::sync::Arc::downgrade(&token);
+    ALIVE.with(|a| a.borrow_mut().push(token));
     std::thread::spawn(move || {
         std::thread::sleep(limit);
+        // A test that has ended is not hanging: without this, the watchdog of a test that
+        // passed long ago aborted the whole binary while later (serialized) tests still ran
+        // (seen in membership.rs and faults.rs under load).
+        if test_alive.upgrade().is_none() {
+            return;
+        }
         eprintln!("watchdog: test still running after {limit:?}; aborting");
         let pids = live().clone();
         pids.iter().for_each(|&p| kill_pid("-15", p));

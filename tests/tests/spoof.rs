@@ -11,6 +11,9 @@ use formation::membership::State;
 use formation::msg::{CommandMsg, PoseStateEntry, PosesHeader};
 use formation_tests::*;
 
+/// The last step of tests/scenarios/spoof-lockstep.toml (120 s at 100 Hz).
+const LAST_STEP: u64 = 12_000;
+
 #[test]
 fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
     watchdog(Duration::from_secs(300));
@@ -61,8 +64,11 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
                     agent_id: 2,
                     ..Default::default()
                 };
+                // Far enough ahead that the fleet (on the step gate, ~12 000 steps/s) has
+                // not published that step when the sample arrives: a step the agents already
+                // have is rejected as stale before its sender is looked at.
                 let poses = PosesHeader {
-                    k: k + 1,
+                    k: (k + 50).min(LAST_STEP),
                     scenario_hash: spec.scenario_hash,
                     t: 0.0,
                     t_publish_ns: 0,

@@ -395,7 +395,8 @@ impl AgentPorts {
         if epoch != self.joined {
             if epoch != 0 {
                 self.step_gate.join(epoch);
-            } else if self.last_k.is_some() {
+            } else if self.last_k.is_some() && !self.step_gate.plant_died() {
+                // A plant that died (SIGKILL) says nothing: the plant timeout tells.
                 self.ended = true;
             }
             self.joined = epoch;

@@ -99,6 +99,10 @@ const PENDING: u64 = 1 << 63;
 /// The plant word of a segment that a leaving agent is removing (no plant on this host).
 const REMOVING: u32 = u32::MAX;
 
+/// The plant word after an agent took over the segment of a plant that died (SIGKILL): no
+/// plant, like 0, but not a plant that left, so agents do not take it for the end of the run.
+const PLANT_DIED: u32 = u32::MAX - 1;
+
 /// Suffix of the gate's shared-memory file.
 const SUFFIX: &[u8] = b".step_gate";
 
@@ -450,7 +454,10 @@ impl<T: GatePayload> PlantGate<T> {
         }
         w.fanin.store(0, Ordering::Relaxed);
         // A new epoch (never 0): agents that joined a crashed plant's gate must join again.
-        let epoch = w.plant.load(Ordering::Relaxed).wrapping_add(1).max(1);
+        let epoch = match w.plant.load(Ordering::Relaxed) {
+            PLANT_DIED | REMOVING => 1,
+            e => e.wrapping_add(1).max(1),
+        };
         w.plant.store(epoch, Ordering::Relaxed);
         // Release: an agent that sees published = 0 after this sees the cleared slots.
         w.published.store(0, Ordering::Release);
@@ -695,9 +702,15 @@ impl<T: GatePayload> AgentGate<T> {
     /// The epoch of the plant that holds the gate now (0: no plant; a new one per plant).
     pub fn plant_epoch(&self) -> u32 {
         match self.words().plant.load(Ordering::Acquire) {
-            REMOVING => 0,
+            REMOVING | PLANT_DIED => 0,
             e => e,
         }
+    }
+
+    /// Whether the gate has no plant because its plant died (an agent took the segment over
+    /// with [`AgentGate::take_over_removal`]), rather than because it left.
+    pub fn plant_died(&self) -> bool {
+        self.words().plant.load(Ordering::Acquire) == PLANT_DIED
     }
 
     /// Joins the gate of the plant of `epoch` (from [`AgentGate::plant_epoch`]): from the
@@ -709,11 +722,11 @@ impl<T: GatePayload> AgentGate<T> {
 
     /// After the plant of `epoch` died without removing the gate (SIGKILL): takes the
     /// segment over so that dropping this gate removes it. Only one agent wins (a CAS of the
-    /// epoch to 0); returns whether it was this one.
+    /// epoch to "plant died"); returns whether it was this one.
     pub fn take_over_removal(&self, epoch: u32) -> bool {
         // Epoch 0 (no plant ever held it here: the plant is remote) becomes REMOVING, so that
         // one leaving agent removes a segment that only agents used.
-        let to = if epoch == 0 { REMOVING } else { 0 };
+        let to = if epoch == 0 { REMOVING } else { PLANT_DIED };
         let won = self
             .words()
             .plant
