@@ -7,7 +7,7 @@ use crate::opaque::u64_at;
 use crate::ports::{ExportSub, Services, Svc};
 use crate::presence::has_local_consumer;
 use crate::presence::local_roles;
-use crate::stats::{index, BridgeReport, Stats};
+use crate::stats::{index, BridgeReport, ChannelStats, Stats};
 use anyhow::Context;
 use formation::ipc::{Channel, FleetSpec};
 use formation::msg::monotonic_ns;
@@ -281,6 +281,7 @@ fn export_loop(
     let mut last_presence: Option<Instant> = None;
     let mut buf = Vec::new();
     let mut put_errors = 0_u64;
+    let mut unmatched: [Vec<(Vec<u8>, Option<u64>)>; 4] = Default::default();
     loop {
         if last_presence.is_none_or(|t| t.elapsed() >= PRESENCE_PERIOD) {
             last_presence = Some(Instant::now());
@@ -331,7 +332,24 @@ fn export_loop(
                 continue;
             };
             let s = stats.of(c);
+            // Samples taken while no remote subscriber was known are sent once one is: Zenoh
+            // drops a put that matches no subscriber, and in lockstep a lost step-0 command
+            // stalls the fleet (seen: host B "exported 2" commands, host A imported 0, the
+            // plant waited 5 s for agents 3 and 4).
+            let held = &mut unmatched[index(c)];
+            if !held.is_empty() && matches_remote(p) {
+                for (bytes, t) in held.drain(..) {
+                    put(p, &bytes, boot, c, &mut put_errors, s, t);
+                }
+            }
             let d = sub.drain(&own, services.name(c), &mut buf, &mut |bytes| {
+                if !held.is_empty() || !matches_remote(p) {
+                    if held.len() == UNMATCHED_KEPT {
+                        held.remove(0);
+                    }
+                    held.push((bytes.to_vec(), u64_at(bytes, t_publish_offset(c))));
+                    return;
+                }
                 let att = Attachment {
                     boot,
                     t_send_ns: monotonic_ns(),
@@ -361,6 +379,48 @@ fn export_loop(
     drop(guards);
     drop(imports);
     Ok(stats)
+}
+
+/// Samples of one channel kept while no remote subscriber is known (the newest).
+const UNMATCHED_KEPT: usize = 64;
+
+/// Whether Zenoh knows a subscriber of `p`'s key on another host (a failed query counts as
+/// yes: the put then goes out as before).
+fn matches_remote(p: &zenoh::pubsub::Publisher<'_>) -> bool {
+    p.matching_status().wait().map_or(true, |m| m.matching())
+}
+
+/// Sends one held sample (see the export loop).
+fn put(
+    p: &zenoh::pubsub::Publisher<'_>,
+    bytes: &[u8],
+    boot: u64,
+    c: Channel,
+    put_errors: &mut u64,
+    s: &mut ChannelStats,
+    t_publish: Option<u64>,
+) {
+    let att = Attachment {
+        boot,
+        t_send_ns: monotonic_ns(),
+    };
+    match p
+        .put(bytes.to_vec())
+        .attachment(att.to_bytes().to_vec())
+        .wait()
+    {
+        Ok(()) => {
+            if let Some(t) = t_publish {
+                s.export_dwell.record(monotonic_ns().saturating_sub(t));
+            }
+        }
+        Err(e) => {
+            *put_errors += 1;
+            if put_errors.is_power_of_two() {
+                tracing::warn!(count = *put_errors, "sending {}: {e}", c.as_str());
+            }
+        }
+    }
 }
 
 /// Subscribes to an imported channel on Zenoh while this host has a consumer of it (a
