@@ -350,27 +350,8 @@ fn export_loop(
                     held.push((bytes.to_vec(), u64_at(bytes, t_publish_offset(c))));
                     return;
                 }
-                let att = Attachment {
-                    boot,
-                    t_send_ns: monotonic_ns(),
-                };
-                match p
-                    .put(bytes.to_vec())
-                    .attachment(att.to_bytes().to_vec())
-                    .wait()
-                {
-                    Ok(()) => {
-                        if let Some(t) = u64_at(bytes, t_publish_offset(c)) {
-                            s.export_dwell.record(monotonic_ns().saturating_sub(t));
-                        }
-                    }
-                    Err(e) => {
-                        put_errors += 1;
-                        if put_errors.is_power_of_two() {
-                            tracing::warn!(count = put_errors, "sending {}: {e}", c.as_str());
-                        }
-                    }
-                }
+                let t = u64_at(bytes, t_publish_offset(c));
+                put(p, bytes, boot, c, &mut put_errors, s, t);
             })?;
             s.exported += d.forwarded;
             s.skipped_own += d.skipped_own;
@@ -390,7 +371,7 @@ fn matches_remote(p: &zenoh::pubsub::Publisher<'_>) -> bool {
     p.matching_status().wait().map_or(true, |m| m.matching())
 }
 
-/// Sends one held sample (see the export loop).
+/// Sends one exported sample, now or once held (see the export loop).
 fn put(
     p: &zenoh::pubsub::Publisher<'_>,
     bytes: &[u8],
