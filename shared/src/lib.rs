@@ -8,6 +8,7 @@
 
 pub mod app;
 pub mod control;
+pub mod engine;
 pub mod ipc;
 pub mod jet;
 pub mod kinematics;

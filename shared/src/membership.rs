@@ -82,9 +82,10 @@ impl Event {
 }
 
 /// What [`Membership::settle`] or [`Membership::apply`] changed, for the log.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Change {
     /// Nothing worth a log line.
+    #[default]
     None,
     /// Stopped in this step after too many consecutive misses; out from the next step.
     Stopped,

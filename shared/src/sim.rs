@@ -6,6 +6,7 @@
 //! its command, held constant on [t_k, t_{k+1}); the plant clamps and integrates exactly.
 
 use crate::control::{self, FleetErrors, Gains};
+use crate::engine::{self, Flow, Settled, StepEngine, StepView};
 use crate::kinematics::{clamp, step_exact, Clamped, Command, Limits, Pose, Reposition};
 use crate::membership::{Membership, State};
 use crate::record::StepRow;
@@ -223,69 +224,81 @@ pub fn run_in_process_raw(
 /// state in the step.
 pub fn run_in_process_members(
     model: &FleetModel,
-    mut plant: PlantState,
+    plant: PlantState,
     disturbances: &[Disturbance],
     membership: &[MembershipChange],
     steps: u64,
-    mut sink: impl FnMut(StepRow, &[Command], &[State]),
+    sink: impl FnMut(StepRow, &[Command], &[State]),
 ) -> PlantState {
-    let mut next = 0;
-    let mut next_member = 0;
-    let mut refs = Vec::with_capacity(model.n());
     // Every controller answers in process, so no robot is ever held or stopped.
-    let mut members = Membership::new(model.n(), u32::MAX);
-    let mut active = Vec::with_capacity(model.n());
-    let mut states = vec![State::Active; model.n()];
-    for k in 0..=steps {
-        while next < disturbances.len() && disturbances[next].step <= k {
-            let d = &disturbances[next];
-            if d.step == k {
-                plant.reposition(d.agent - 1, &d.push);
-            }
-            next += 1;
-        }
-        while next_member < membership.len() && membership[next_member].step <= k {
-            let m = &membership[next_member];
-            if m.step == k {
-                members.apply(m.agent - 1, m.event);
-            }
-            next_member += 1;
-        }
-        model.references_into(k, &mut refs);
-        let (raw, applied) = if membership.is_empty() {
-            // Nobody ever leaves: the plain law, without the bookkeeping (a study's hot loop).
-            let raw = model.commands(&plant.poses, &refs);
-            let applied = plant.clamp(&raw, &model.limits);
-            (raw, applied)
-        } else {
-            members.announce();
-            members.active_into(&mut active);
-            states.clear();
-            states.extend((0..model.n()).map(|i| members.state(i)));
-            let raw = model.commands_over(&plant.poses, &refs, &active);
-            let settled: Vec<Command> = raw
-                .iter()
-                .enumerate()
-                .map(|(i, c)| members.settle(i, Some(*c)).0)
-                .collect();
-            members.end_step();
-            let applied = plant.clamp(&settled, &model.limits);
-            (raw, applied)
-        };
-        sink(
-            StepRow {
-                k,
-                t: model.t(k),
-                poses: plant.poses.clone(),
-                commands: applied.clone(),
-                refs: refs.clone(),
-            },
-            &raw,
-            &states,
-        );
-        if k < steps {
-            plant.integrate(&applied, model.h);
+    let members = Membership::new(model.n(), u32::MAX);
+    let mut engine = StepEngine::new(model, plant, disturbances, membership, members);
+    let mut driver = InProcess::new(model, sink);
+    match engine::run(&mut engine, &mut driver, steps) {
+        Ok(_) => {}
+        Err(never) => match never {},
+    }
+    engine.into_plant()
+}
+
+/// The [`engine::Driver`] of the in-process run: every controller computes its command (24)
+/// in this process, with no clock; each settled step becomes a row for `sink`.
+struct InProcess<'m, S> {
+    model: &'m FleetModel,
+    sink: S,
+    refs: Vec<RefSample>,
+    errors: FleetErrors,
+    raw: Vec<Command>,
+    states: Vec<State>,
+}
+
+impl<'m, S: FnMut(StepRow, &[Command], &[State])> InProcess<'m, S> {
+    fn new(model: &'m FleetModel, sink: S) -> Self {
+        let n = model.n();
+        Self {
+            model,
+            sink,
+            refs: Vec::with_capacity(n),
+            errors: FleetErrors::default(),
+            raw: Vec::with_capacity(n),
+            states: Vec::with_capacity(n),
         }
     }
-    plant
+}
+
+impl<S: FnMut(StepRow, &[Command], &[State])> engine::Driver for InProcess<'_, S> {
+    type Error = std::convert::Infallible;
+
+    fn exchange(
+        &mut self,
+        step: &StepView<'_>,
+        answers: &mut [Option<Command>],
+    ) -> Result<Flow, Self::Error> {
+        let m = self.model;
+        m.references_into(step.k, &mut self.refs);
+        self.errors
+            .update_over(step.poses, &self.refs, &m.gains, step.active);
+        self.raw.clear();
+        self.raw.extend((0..step.poses.len()).map(|i| {
+            control::command(
+                i,
+                &step.poses[i],
+                &self.refs[i],
+                &self.errors,
+                &m.gains,
+                &m.limits,
+            )
+        }));
+        for (a, c) in answers.iter_mut().zip(&self.raw) {
+            *a = Some(*c);
+        }
+        self.states.clear();
+        self.states.extend_from_slice(step.states);
+        Ok(Flow::Go)
+    }
+
+    fn record(&mut self, step: &Settled<'_>) -> Result<(), Self::Error> {
+        (self.sink)(step.row(&self.refs), &self.raw, &self.states);
+        Ok(())
+    }
 }

@@ -28,13 +28,19 @@ fn profile_dir() -> PathBuf {
 }
 
 /// Path of a workspace binary, built (once per test process) in this test's profile.
+pub fn bin(name: &str) -> PathBuf {
+    build_binaries();
+    profile_dir().join(name)
+}
+
+/// Builds the fleet's binaries once per test process.
 ///
 /// Cargo only builds the binaries of the package under test, and the fleet's binaries live in
 /// their own packages, so the harness asks cargo for them itself.
-pub fn bin(name: &str) -> PathBuf {
+fn build_binaries() {
     static BUILT: OnceLock<()> = OnceLock::new();
-    let dir = profile_dir();
     BUILT.get_or_init(|| {
+        let dir = profile_dir();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.args(["build", "--workspace", "--bins", "--quiet"])
@@ -45,7 +51,6 @@ pub fn bin(name: &str) -> PathBuf {
         let status = cmd.status().expect("cargo build runs");
         assert!(status.success(), "building the fleet binaries failed");
     });
-    dir.join(name)
 }
 
 /// A prefix for iceoryx2 resources no other test or fleet shares.
@@ -247,6 +252,9 @@ pub fn watchdog(limit: Duration) {
             std::cell::RefCell::new(Vec::new())
         };
     }
+    // The build is not the test: on a loaded machine it alone took longer than a test's limit
+    // (faults.rs aborted after a change to shared/ while three other cargo builds ran).
+    build_binaries();
     let token = std::sync::Arc::new(());
     let test_alive = std::sync::Arc::downgrade(&token);
     ALIVE.with(|a| a.borrow_mut().push(token));
