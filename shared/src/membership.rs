@@ -274,6 +274,7 @@ impl Membership {
 }
 
 /// The telemetry flags ([`crate::msg::StepRobotEntry::flags`]) that carry `state`.
+#[cfg(feature = "ipc")]
 pub fn flags_of(state: State) -> u32 {
     use crate::msg::{FLAG_HELD, FLAG_LEFT, FLAG_OUT};
     match state {
@@ -285,6 +286,7 @@ pub fn flags_of(state: State) -> u32 {
 }
 
 /// The state [`flags_of`] encoded in telemetry flags.
+#[cfg(feature = "ipc")]
 pub fn state_of_flags(flags: u32) -> State {
     use crate::msg::{FLAG_HELD, FLAG_LEFT, FLAG_OUT};
     if flags & FLAG_LEFT != 0 {
@@ -438,6 +440,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg(feature = "ipc")]
     fn telemetry_flags_carry_the_state_and_time_out_counts_stopped_and_left() {
         let all = [State::Active, State::Held, State::Stopped, State::Left];
         for s in all {

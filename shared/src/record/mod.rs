@@ -2,7 +2,9 @@
 
 pub mod csv;
 pub mod errors;
+#[cfg(feature = "record")]
 pub mod output;
+#[cfg(feature = "record")]
 pub mod plot;
 pub mod safety;
 pub mod summary;
