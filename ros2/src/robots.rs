@@ -13,6 +13,7 @@ use crate::report::{Hist, RobotReport, RunReport};
 use crate::rmw::{self, Attachment, RosType};
 use anyhow::{bail, Context};
 use formation::app::Loaded;
+use formation::engine::{self, Driver, Flow, Settled, StepEngine, StepView};
 use formation::ipc::{FleetSpec, IpcError, PlantPorts};
 use formation::kinematics::{nearest_equivalent_angle, Command, Pose};
 use formation::membership::{self, Change, Membership};
@@ -345,159 +346,33 @@ fn serve(
         1.0 / opts.period.as_secs_f64(),
         steps + 1
     );
-    let mut entries = vec![PoseStateEntry::default(); n];
-    let mut members = Membership::new(n, opts.stop_after_misses);
-    let mut telemetry = vec![StepRobotEntry::default(); n];
-    let mut perturbs = Vec::new();
-    let t0 = Instant::now();
-    for k in 0..=steps {
-        perturbs.clear();
-        let poses_now: Vec<PoseEntry> = plant
-            .poses
-            .iter()
-            .map(|p| PoseEntry {
-                x: p.x,
-                y: p.y,
-                theta: p.theta,
-            })
-            .collect();
-        ports
-            .recv_perturbs((k, model.t(k)), &poses_now, &mut perturbs)
-            .context("receiving perturb requests")?;
-        for p in &perturbs {
-            let i = p.agent_id as usize;
-            ports
-                .answer_perturb(
-                    p,
-                    (k, model.t(k)),
-                    poses_now[i],
-                    formation::msg::PerturbStatus::NotSupported,
-                    &format!(
-                        "step {k}: request {} for robot {}: software cannot move a real robot",
-                        p.request_id,
-                        i + 1
-                    ),
-                )
-                .context("answering a perturb request")?;
-        }
-        let tick = t0 + opts.period.mul_f64(k as f64);
-        if let Some(left) = tick.checked_duration_since(Instant::now()) {
-            if ports.node().wait(left).is_err() {
-                break;
-            }
-        }
-        let now = Instant::now();
-        for (i, r) in robots.iter_mut().enumerate() {
-            let t = lock(&r.tracked);
-            // `wait_first_poses` saw every robot report, so `pose` is set.
-            let p = t.pose.unwrap_or(plant.poses[i]);
-            let age = t.t_receive.map_or(Duration::MAX, |at| now - at);
-            drop(t);
-            plant.poses[i] = p;
-            entries[i] = PoseStateEntry::new(p.x, p.y, p.theta, members.state(i));
-            r.pose_age
-                .record_ns(i64::try_from(age.as_nanos()).unwrap_or(i64::MAX));
-            let lost = age > opts.pose_timeout;
-            if lost != r.lost {
-                if lost {
-                    tracing::warn!(
-                        "step {k}: robot {} ({}) sent no pose for {:.0} ms: stopped until it reports again",
-                        i + 1,
-                        r.namespace,
-                        age.as_secs_f64() * 1e3
-                    );
-                } else {
-                    tracing::info!("step {k}: robot {} ({}) reports again", i + 1, r.namespace);
-                }
-                r.lost = lost;
-            }
-        }
-        let t_pub = ports
-            .publish_poses(k, model.t(k), members.announce(), &entries)
-            .context("publishing poses")?;
-        let set = match ports.wait_commands(Some(tick + opts.period)) {
-            Ok(s) => s.clone(),
-            Err(IpcError::Interrupted { .. }) => break,
-            Err(e) => return Err(e).context("collecting commands"),
-        };
-        let t_done = monotonic_ns();
-        let mut latest = t_pub;
-        for (i, r) in robots.iter_mut().enumerate() {
-            let entry = &mut telemetry[i];
-            match set.commands[i] {
-                Some(_) => {
-                    latest = latest.max(set.t_receive_ns[i]);
-                    entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(t_pub);
-                    entry.missed = 0;
-                    r.cmd_latency.record_ns(entry.cmd_latency_ns as i64);
-                }
-                None => {
-                    entry.cmd_latency_ns = 0;
-                    entry.missed = 1;
-                }
-            }
-            let cmd = set.commands[i].map(|c| Command::new(c.v, c.w));
-            let state = members.state(i);
-            let (raw, change) = members.settle(i, cmd);
-            r.misses = members.misses(i);
-            match change {
-                Change::Back => tracing::info!(
-                    "step {k}: robot {}'s controller is back; it rejoins the formation at step {}",
-                    i + 1,
-                    k + 1
-                ),
-                Change::Stopped => tracing::warn!(
-                    "step {k}: robot {} stopped after {} consecutive deadline misses; it leaves \
-                     the formation from step {}",
-                    i + 1,
-                    opts.stop_after_misses,
-                    k + 1
-                ),
-                _ => {}
-            }
-            let (mut applied, hit) = plant.clamp_one(i, raw, &model.limits);
-            if r.lost {
-                applied = Command::default();
-                r.lost_steps += 1;
-            }
-            r.cmd
-                .put(&Twist::unicycle(applied.v, applied.w))
-                .with_context(|| format!("commanding robot {}", i + 1))?;
-            if let Some(c) = set.commands[i] {
-                r.cmd_out
-                    .record_ns(monotonic_ns() as i64 - c.t_publish_ns as i64);
-            }
-            let p = plant.poses[i];
-            *entry = StepRobotEntry {
-                pose: PoseEntry {
-                    x: p.x,
-                    y: p.y,
-                    theta: p.theta,
-                },
-                v: applied.v,
-                w: applied.w,
-                flags: if hit.v { FLAG_CLAMPED_V } else { 0 }
-                    | if hit.w { FLAG_CLAMPED_W } else { 0 }
-                    | if members.halted(i) || r.lost {
-                        FLAG_STOPPED
-                    } else {
-                        0
-                    }
-                    | membership::flags_of(state),
-                ..*entry
-            };
-        }
-        if !set.is_complete() {
-            latest = latest.max(t_done);
-        }
-        let loop_latency = latest - t_pub;
-        outcome.loop_latency.record_ns(loop_latency as i64);
-        outcome.steps += 1;
-        ports
-            .publish_telemetry(k, model.t(k), loop_latency, &telemetry)
-            .context("publishing telemetry")?;
-        members.end_step();
+    // The scenario's pushes and leave/join events are not applied: software cannot move a
+    // real robot, and parking one is an operator's decision on the robot's side.
+    let start = std::mem::replace(plant, formation::sim::PlantState::new(Vec::new()));
+    let members = Membership::new(n, opts.stop_after_misses);
+    let mut engine = StepEngine::new(model, start, &[], &[], members).physical();
+    let mut driver = RealRobots {
+        ports: &mut *ports,
+        robots: &mut *robots,
+        opts,
+        t0: Instant::now(),
+        tick: Instant::now(),
+        t_pub: 0,
+        t_done: 0,
+        entries: vec![PoseStateEntry::default(); n],
+        telemetry: vec![StepRobotEntry::default(); n],
+        perturbs: Vec::new(),
+        set: None,
+        loop_latency: Hist::default(),
+    };
+    let ended = engine::run(&mut engine, &mut driver, steps);
+    let t0 = driver.t0;
+    outcome.loop_latency = std::mem::take(&mut driver.loop_latency);
+    for (i, r) in robots.iter_mut().enumerate() {
+        r.misses = engine.members().misses(i);
     }
+    *plant = engine.into_plant();
+    outcome.steps = ended?.steps;
     ports.wake_monitors().context("waking the monitors")?;
     outcome.elapsed_s = t0.elapsed().as_secs_f64();
     let misses: Vec<String> = robots
@@ -536,4 +411,204 @@ fn serve(
         );
     }
     Ok(outcome)
+}
+
+/// The [`Driver`] of real robots: the poses are the robots' newest reports, the commands go
+/// out as `cmd_vel`; the engine's policy and clamp are the simulated plant's.
+struct RealRobots<'a> {
+    ports: &'a mut PlantPorts,
+    robots: &'a mut [Robot],
+    opts: &'a RobotsOptions,
+    t0: Instant,
+    tick: Instant,
+    t_pub: u64,
+    t_done: u64,
+    entries: Vec<PoseStateEntry>,
+    telemetry: Vec<StepRobotEntry>,
+    perturbs: Vec<formation::msg::PerturbMsg>,
+    set: Option<formation::ipc::CommandSet>,
+    loop_latency: Hist,
+}
+
+impl Driver for RealRobots<'_> {
+    type Error = anyhow::Error;
+
+    fn requests(&mut self, engine: &mut StepEngine<'_>) -> anyhow::Result<()> {
+        let k = engine.view().k;
+        let step = (k, engine.model().t(k));
+        let poses_now: Vec<PoseEntry> = engine
+            .poses()
+            .iter()
+            .map(|p| PoseEntry {
+                x: p.x,
+                y: p.y,
+                theta: p.theta,
+            })
+            .collect();
+        self.perturbs.clear();
+        self.ports
+            .recv_perturbs(step, &poses_now, &mut self.perturbs)
+            .context("receiving perturb requests")?;
+        for p in &self.perturbs {
+            let i = p.agent_id as usize;
+            self.ports
+                .answer_perturb(
+                    p,
+                    step,
+                    poses_now.get(i).copied().unwrap_or_default(),
+                    formation::msg::PerturbStatus::NotSupported,
+                    &format!(
+                        "step {k}: request {} for robot {}: software cannot move a real robot",
+                        p.request_id,
+                        i + 1
+                    ),
+                )
+                .context("answering a perturb request")?;
+        }
+        Ok(())
+    }
+
+    fn tick(&mut self, k: u64) -> anyhow::Result<Flow> {
+        self.tick = self.t0 + self.opts.period.mul_f64(k as f64);
+        if let Some(left) = self.tick.checked_duration_since(Instant::now()) {
+            if self.ports.node().wait(left).is_err() {
+                return Ok(Flow::Stop);
+            }
+        }
+        Ok(Flow::Go)
+    }
+
+    fn observe(&mut self, engine: &mut StepEngine<'_>) -> anyhow::Result<()> {
+        let k = engine.view().k;
+        let now = Instant::now();
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            let t = lock(&r.tracked);
+            // `wait_first_poses` saw every robot report, so `pose` is set.
+            let p = t.pose.unwrap_or(engine.poses()[i]);
+            let age = t.t_receive.map_or(Duration::MAX, |at| now - at);
+            drop(t);
+            engine.observe(i, p);
+            r.pose_age
+                .record_ns(i64::try_from(age.as_nanos()).unwrap_or(i64::MAX));
+            let lost = age > self.opts.pose_timeout;
+            if lost != r.lost {
+                if lost {
+                    tracing::warn!(
+                        "step {k}: robot {} ({}) sent no pose for {:.0} ms: stopped until it reports again",
+                        i + 1,
+                        r.namespace,
+                        age.as_secs_f64() * 1e3
+                    );
+                } else {
+                    tracing::info!("step {k}: robot {} ({}) reports again", i + 1, r.namespace);
+                }
+                r.lost = lost;
+            }
+        }
+        Ok(())
+    }
+
+    fn exchange(
+        &mut self,
+        step: &StepView<'_>,
+        answers: &mut [Option<Command>],
+    ) -> anyhow::Result<Flow> {
+        for ((e, p), &s) in self.entries.iter_mut().zip(step.poses).zip(step.states) {
+            *e = PoseStateEntry::new(p.x, p.y, p.theta, s);
+        }
+        self.t_pub = self
+            .ports
+            .publish_poses(step.k, step.t, step.epoch, &self.entries)
+            .context("publishing poses")?;
+        let set = match self.ports.wait_commands(Some(self.tick + self.opts.period)) {
+            Ok(s) => s.clone(),
+            Err(IpcError::Interrupted { .. }) => return Ok(Flow::Stop),
+            Err(e) => return Err(e).context("collecting commands"),
+        };
+        self.t_done = monotonic_ns();
+        for (a, c) in answers.iter_mut().zip(&set.commands) {
+            *a = c.map(|c| Command::new(c.v, c.w));
+        }
+        self.set = Some(set);
+        Ok(Flow::Go)
+    }
+
+    fn record(&mut self, step: &Settled<'_>) -> anyhow::Result<()> {
+        let Some(set) = self.set.take() else {
+            bail!("step {}: settled without an exchange", step.k);
+        };
+        let k = step.k;
+        let mut latest = self.t_pub;
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            let entry = &mut self.telemetry[i];
+            match set.commands[i] {
+                Some(_) => {
+                    latest = latest.max(set.t_receive_ns[i]);
+                    entry.cmd_latency_ns = set.t_receive_ns[i].saturating_sub(self.t_pub);
+                    entry.missed = 0;
+                    r.cmd_latency.record_ns(entry.cmd_latency_ns as i64);
+                }
+                None => {
+                    entry.cmd_latency_ns = 0;
+                    entry.missed = 1;
+                }
+            }
+            let settled = &step.robots[i];
+            match settled.change {
+                Change::Back => tracing::info!(
+                    "step {k}: robot {}'s controller is back; it rejoins the formation at step {}",
+                    i + 1,
+                    k + 1
+                ),
+                Change::Stopped => tracing::warn!(
+                    "step {k}: robot {} stopped after {} consecutive deadline misses; it leaves \
+                     the formation from step {}",
+                    i + 1,
+                    self.opts.stop_after_misses,
+                    k + 1
+                ),
+                _ => {}
+            }
+            let mut applied = settled.applied;
+            if r.lost {
+                applied = Command::default();
+                r.lost_steps += 1;
+            }
+            r.cmd
+                .put(&Twist::unicycle(applied.v, applied.w))
+                .with_context(|| format!("commanding robot {}", i + 1))?;
+            if let Some(c) = set.commands[i] {
+                r.cmd_out
+                    .record_ns(monotonic_ns() as i64 - c.t_publish_ns as i64);
+            }
+            let p = step.poses[i];
+            *entry = StepRobotEntry {
+                pose: PoseEntry {
+                    x: p.x,
+                    y: p.y,
+                    theta: p.theta,
+                },
+                v: applied.v,
+                w: applied.w,
+                flags: if settled.clamped.v { FLAG_CLAMPED_V } else { 0 }
+                    | if settled.clamped.w { FLAG_CLAMPED_W } else { 0 }
+                    | if settled.halted || r.lost {
+                        FLAG_STOPPED
+                    } else {
+                        0
+                    }
+                    | membership::flags_of(settled.state),
+                ..*entry
+            };
+        }
+        if !set.is_complete() {
+            latest = latest.max(self.t_done);
+        }
+        let loop_latency = latest - self.t_pub;
+        self.loop_latency.record_ns(loop_latency as i64);
+        self.ports
+            .publish_telemetry(k, step.t, loop_latency, &self.telemetry)
+            .context("publishing telemetry")?;
+        Ok(())
+    }
 }

@@ -11,13 +11,14 @@
 //!    and [`StepEngine::apply`];
 //! 4. [`StepEngine::open`]: the scenario's leave/join changes of step k, then the step's set in
 //!    the formation is announced (its epoch);
-//! 5. [`Driver::tick`] then [`Driver::exchange`]: the controllers answer from the poses of
-//!    step k ([`StepView`]);
+//! 5. [`Driver::tick`], [`Driver::observe`] (a physical plant's measured poses, see
+//!    [`StepEngine::physical`]) and [`Driver::exchange`]: the controllers answer from the poses
+//!    of step k ([`StepView`]);
 //! 6. [`StepEngine::settle`]: zero-order hold, stop after misses, rejoin ([`Membership`]), then
 //!    the actuator clamp (23);
 //! 7. [`Driver::record`]: the settled step ([`Settled`]), to record or publish;
 //! 8. [`StepEngine::finish`]: the next step's states, and the exact integration over
-//!    [t_k, t_{k+1}) unless k is the last step.
+//!    [t_k, t_{k+1}) unless k is the last step or the plant is physical.
 
 use crate::kinematics::{Clamped, Command, Pose, Reposition};
 use crate::membership::{Change, Event, Membership, State};
@@ -131,6 +132,7 @@ pub struct StepEngine<'a> {
     next_disturbance: usize,
     next_member: usize,
     k: u64,
+    integrate: bool,
     log: bool,
     logged_epoch: Option<u64>,
     states: Vec<State>,
@@ -160,6 +162,7 @@ impl<'a> StepEngine<'a> {
             next_disturbance: 0,
             next_member: 0,
             k: 0,
+            integrate: true,
             log: false,
             logged_epoch: None,
             states: Vec::with_capacity(n),
@@ -175,6 +178,18 @@ impl<'a> StepEngine<'a> {
     pub fn with_log(mut self, on: bool) -> Self {
         self.log = on;
         self
+    }
+
+    /// A physical plant (real robots, `formation-ros2 robots`): the robots move themselves, so
+    /// the engine never integrates; the driver sets the measured poses in [`Driver::observe`].
+    pub fn physical(mut self) -> Self {
+        self.integrate = false;
+        self
+    }
+
+    /// Sets robot `i`'s measured pose (a physical plant's observation).
+    pub fn observe(&mut self, i: usize, pose: Pose) {
+        self.plant.poses[i] = pose;
     }
 
     /// The model the engine steps.
@@ -319,11 +334,11 @@ impl<'a> StepEngine<'a> {
         }
     }
 
-    /// Ends the step: every robot moves to its next state, and unless `last`, the plant
-    /// integrates exactly over one period with the applied commands held.
+    /// Ends the step: every robot moves to its next state, and unless `last` (or the plant is
+    /// physical), the plant integrates exactly over one period with the applied commands held.
     pub fn finish(&mut self, last: bool) {
         self.members.end_step();
-        if !last {
+        if self.integrate && !last {
             self.plant.integrate(&self.applied, self.model.h);
         }
     }
@@ -348,6 +363,12 @@ pub trait Driver {
     /// Waits for step `k`'s tick; [`Flow::Stop`] if interrupted.
     fn tick(&mut self, _k: u64) -> Result<Flow, Self::Error> {
         Ok(Flow::Go)
+    }
+
+    /// A physical plant's measured poses of the step, set through
+    /// [`StepEngine::observe`] after the tick.
+    fn observe(&mut self, _engine: &mut StepEngine<'_>) -> Result<(), Self::Error> {
+        Ok(())
     }
 
     /// Every controller's answer to `step` into `answers` (`None`: no answer by the
@@ -380,9 +401,14 @@ pub fn run<D: Driver>(
         engine.disturb(k);
         driver.requests(engine)?;
         engine.open();
-        if driver.tick(k)? == Flow::Stop
-            || driver.exchange(&engine.view(), &mut answers)? == Flow::Stop
-        {
+        if driver.tick(k)? == Flow::Stop {
+            return Ok(Ended {
+                steps: done,
+                interrupted: true,
+            });
+        }
+        driver.observe(engine)?;
+        if driver.exchange(&engine.view(), &mut answers)? == Flow::Stop {
             return Ok(Ended {
                 steps: done,
                 interrupted: true,
