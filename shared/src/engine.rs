@@ -390,39 +390,26 @@ pub fn run<D: Driver>(
     steps: u64,
 ) -> Result<Ended, D::Error> {
     let mut answers = vec![None; engine.model.n()];
-    let mut done = 0;
+    let ended = |steps, interrupted| Ended { steps, interrupted };
     for k in 0..=steps {
         if driver.before(k)? == Flow::Stop {
-            return Ok(Ended {
-                steps: done,
-                interrupted: true,
-            });
+            return Ok(ended(k, true));
         }
         engine.disturb(k);
         driver.requests(engine)?;
         engine.open();
         if driver.tick(k)? == Flow::Stop {
-            return Ok(Ended {
-                steps: done,
-                interrupted: true,
-            });
+            return Ok(ended(k, true));
         }
         driver.observe(engine)?;
         if driver.exchange(&engine.view(), &mut answers)? == Flow::Stop {
-            return Ok(Ended {
-                steps: done,
-                interrupted: true,
-            });
+            return Ok(ended(k, true));
         }
         engine.settle(&answers);
         driver.record(&engine.settled())?;
-        done += 1;
         engine.finish(k == steps);
     }
-    Ok(Ended {
-        steps: done,
-        interrupted: false,
-    })
+    Ok(ended(steps + 1, false))
 }
 
 /// Logs what a leave or join request of `who` did to robot `agent` (1-based) at step `k`.
