@@ -150,7 +150,7 @@ mod tests {
         assert!(is_end_of_run(end_of_run()));
         assert!(!is_end_of_run(EventId::new(0)));
         assert!(!is_end_of_run(EventId::new(
-            super::super::NOTIFIER_CREATED_EVENT
+            super::super::ports::NOTIFIER_CREATED_EVENT
         )));
     }
 

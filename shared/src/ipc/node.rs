@@ -1,0 +1,160 @@
+//! The iceoryx2 node of each role: creating it (one live process per exclusive role), listing
+//! the live and dead roles of a run, and removing what dead nodes left behind.
+
+use super::{
+    boxed, config, describe_role, init_iceoryx2_logging, node_name, shutdown, FleetSpec, IpcError,
+    Service,
+};
+use iceoryx2::config::Config;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{NodeBuilder, NodeName};
+use std::time::Duration;
+
+/// Result of [`cleanup_dead_nodes`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeadNodeCleanup {
+    /// Dead nodes whose stale resources were removed.
+    pub removed: u64,
+    /// Dead nodes that could not be removed (permissions, or another cleaner timed out).
+    pub failed: u64,
+}
+
+/// Removes the shared-memory and socket leftovers of crashed processes of this prefix.
+///
+/// Without it a crashed agent keeps occupying a publisher slot (and its node file) until
+/// someone cleans up; a restarted fleet could then exceed `max_publishers`. iceoryx2 also
+/// cleans dead nodes when a node is created, but only opportunistically; the plant calls this
+/// explicitly at start so the run begins from a clean slate.
+pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> DeadNodeCleanup {
+    let state = node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
+    let result = DeadNodeCleanup {
+        removed: state.cleanups,
+        failed: state.failed_cleanups,
+    };
+    if result.removed > 0 || result.failed > 0 {
+        tracing::info!(
+            removed = result.removed,
+            failed = result.failed,
+            "cleaned up dead iceoryx2 nodes"
+        );
+    }
+    result
+}
+
+/// Whether a role may be held by only one live process per run: every role but the monitor's
+/// (any number of recorders and watchers may attach).
+fn is_exclusive(role: &str) -> bool {
+    role != "monitor"
+}
+
+/// Live nodes under `cfg` named `name`, other than `except`.
+fn live_nodes_named<S: iceoryx2::service::Service>(
+    cfg: &Config,
+    name: &str,
+    except: &iceoryx2::identifiers::UniqueNodeId,
+) -> Result<usize, IpcError> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let mut found = 0;
+    Node::<S>::list(cfg, |state| {
+        if let NodeState::Alive(view) = &state {
+            let same = view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name);
+            if same && view.id() != except {
+                found += 1;
+            }
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Node {
+        node: name.to_owned(),
+        source: boxed(e),
+    })?;
+    Ok(found)
+}
+
+/// Creates the node of `role` in the run of `spec`, named by [`node_name`].
+///
+/// Node creation also removes the leftovers of dead nodes of the prefix (iceoryx2's
+/// `cleanup_dead_nodes_on_creation`, on by default), which is what lets a restarted agent
+/// take the publisher slot of its SIGKILLed predecessor.
+///
+/// An exclusive role (see [`is_exclusive`]) is refused with [`IpcError::RoleTaken`] when
+/// another live node of the same name exists. The check runs after our node exists, so of
+/// two processes racing for one role at least one is refused; rarely both, which is safe.
+pub fn create_node<S: iceoryx2::service::Service>(
+    spec: &FleetSpec,
+    role: &str,
+) -> Result<Node<S>, IpcError> {
+    init_iceoryx2_logging();
+    spec.validate()?;
+    let cfg = config(&spec.prefix)?;
+    let name = node_name(&spec.run, role);
+    let node_err = |source| IpcError::Node {
+        node: name.clone(),
+        source,
+    };
+    let iox_name = NodeName::new(&name).map_err(|e| node_err(boxed(e)))?;
+    let node = NodeBuilder::new()
+        .name(&iox_name)
+        .config(&cfg)
+        .create::<S>()
+        .map_err(|e| node_err(boxed(e)))?;
+    shutdown::arm();
+    shutdown::secure_prefix(&spec.prefix);
+    if is_exclusive(role) && live_nodes_named::<S>(&cfg, &name, node.id())? > 0 {
+        return Err(IpcError::RoleTaken {
+            role: describe_role(role),
+            run: spec.run.clone(),
+            node: name,
+            prefix: spec.prefix.clone(),
+        });
+    }
+    Ok(node)
+}
+
+/// Names of the dead nodes of run `run` under the prefix of `node` (processes that died
+/// without cleaning up: SIGKILL, a crash), e.g. `["agent-1"]`, as roles.
+///
+/// iceoryx2 tells a dead node from a live one by its owner lock, which the kernel releases
+/// when the process dies, so a SIGKILLed agent shows up here at once; a stopped (SIGSTOP)
+/// one is alive.
+pub fn dead_roles(node: &Node<Service>, run: &str) -> Vec<String> {
+    roles_in_state(node, run, false)
+}
+
+/// Names of the live nodes of run `run` under the prefix of `node`, as roles (see
+/// [`dead_roles`]). A role in neither list has no process on this host: a remote agent, one
+/// that never started, or one that left cleanly.
+pub fn live_roles(node: &Node<Service>, run: &str) -> Vec<String> {
+    roles_in_state(node, run, true)
+}
+
+fn roles_in_state(node: &Node<Service>, run: &str, alive: bool) -> Vec<String> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let prefix = format!("{run}/");
+    let mut roles = Vec::new();
+    let mut push = |name: Option<&str>| {
+        if let Some(role) = name.and_then(|n| n.strip_prefix(&prefix)) {
+            roles.push(role.to_owned());
+        }
+    };
+    let listed = Node::<Service>::list(node.config(), |state| {
+        match &state {
+            NodeState::Alive(view) if alive => {
+                push(view.details().as_ref().map(|d| d.name().as_str()));
+            }
+            NodeState::Dead(view) if !alive => {
+                push(view.details().as_ref().map(|d| d.name().as_str()));
+            }
+            _ => {}
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
+    }
+    roles.sort();
+    roles
+}

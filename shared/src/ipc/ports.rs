@@ -1,0 +1,143 @@
+//! Opening a run's services: every participant applies the same [`ServiceLimits`], which is what
+//! lets processes start in any order; one opener per data channel and one for event services.
+
+use super::{
+    boxed, iox_service_name, service_err, ChannelLimits, IpcError, Service, ServiceLimits,
+};
+use crate::msg::{PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
+use core::fmt::Debug;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{EventId, IceoryxSend, ZeroCopySend};
+
+type PubSubBuilder<P, H, S = Service> =
+    iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>;
+
+/// Applies one channel's limits. Every participant applies the same values, which is what lets
+/// `open_or_create` succeed in any start order (iceoryx2 rejects an open that asks for more
+/// than the creator configured).
+///
+/// Generic over the service flavour so that a multi-threaded participant (the bridge, on
+/// `ipc_threadsafe`, which shares every resource with `ipc`) opens the very same services.
+pub fn with_limits<
+    P: Debug + IceoryxSend + ?Sized,
+    H: Debug + ZeroCopySend,
+    S: iceoryx2::service::Service,
+>(
+    builder: PubSubBuilder<P, H, S>,
+    limits: &ChannelLimits,
+    max_nodes: usize,
+) -> PubSubBuilder<P, H, S> {
+    builder
+        .max_publishers(limits.max_publishers)
+        .max_subscribers(limits.max_subscribers)
+        .subscriber_max_buffer_size(limits.max_buffer)
+        .history_size(limits.history)
+        .subscriber_max_borrowed_samples(2)
+        .max_nodes(max_nodes)
+        // Overwrite the oldest sample of a full buffer instead of blocking the publisher.
+        .enable_safe_overflow(true)
+}
+
+/// Event id iceoryx2 emits on an event service when a notifier is created. Data notifications
+/// use the default id 0; receivers treat every wake-up alike and re-check their state.
+pub(super) const NOTIFIER_CREATED_EVENT: usize = 1;
+
+type EventFactory<S = Service> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+/// Opens (or creates) the event service paired with a channel, with that channel's limits;
+/// generic over the service flavour for the same reason as [`with_limits`].
+pub fn open_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+    limits: &ChannelLimits,
+    max_nodes: usize,
+) -> Result<EventFactory<S>, IpcError> {
+    node.service_builder(&iox_service_name(name)?)
+        .event()
+        .max_notifiers(limits.max_publishers)
+        .max_listeners(limits.max_subscribers)
+        .max_nodes(max_nodes)
+        // Lets a receiver sleep until a peer's notifier appears (see
+        // `PlantPorts::wait_for_agents`) instead of polling the port count.
+        .notifier_created_event(EventId::new(NOTIFIER_CREATED_EVENT))
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.to_owned(),
+            source: boxed(e),
+        })
+}
+
+pub(super) type PosesFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    [PoseStateEntry],
+    PosesHeader,
+>;
+pub(super) type TelemetryFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    [StepRobotEntry],
+    StepRecordHeader,
+>;
+pub(super) type CommandsFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    crate::msg::CommandMsg,
+    (),
+>;
+type PerturbFactory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    Service,
+    crate::msg::PerturbMsg,
+    (),
+>;
+
+pub(super) fn open_poses(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<PosesFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<[PoseStateEntry]>()
+        .user_header::<PosesHeader>();
+    with_limits(b, &lim.poses, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+pub(super) fn open_telemetry(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<TelemetryFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<[StepRobotEntry]>()
+        .user_header::<StepRecordHeader>();
+    with_limits(b, &lim.telemetry, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+pub(super) fn open_commands(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<CommandsFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<crate::msg::CommandMsg>();
+    with_limits(b, &lim.commands, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}
+
+pub(super) fn open_perturb(
+    node: &Node<Service>,
+    name: &str,
+    lim: &ServiceLimits,
+) -> Result<PerturbFactory, IpcError> {
+    let b = node
+        .service_builder(&iox_service_name(name)?)
+        .publish_subscribe::<crate::msg::PerturbMsg>();
+    with_limits(b, &lim.perturb, lim.max_nodes)
+        .open_or_create()
+        .map_err(|e| service_err(name)(boxed(e)))
+}

@@ -1,0 +1,57 @@
+//! Bounded listener waits: the longest sleep of the plant and of an agent before they re-check
+//! their buffers, and which signals end a wait.
+
+use super::{boxed, io_err, IpcError, Service};
+use iceoryx2::node::Node;
+use std::time::Duration;
+
+/// Longest sleep of the plant's command wait right after a wake-up. iceoryx2 0.10 can lose a
+/// wake-up when several notifiers share a listener (docs/iceoryx2-notes.md), and the plant's
+/// listener has n of them, so it re-checks its buffer after every sleep; a healthy step wakes
+/// on the notify long before.
+pub const PLANT_WAIT_SLICE: Duration = Duration::from_millis(1);
+
+/// Longest sleep of the plant's command wait: each sleep without a wake-up doubles the next,
+/// from [`PLANT_WAIT_SLICE`] up to this.
+pub const PLANT_WAIT_SLICE_MAX: Duration = Duration::from_millis(64);
+
+/// Longest sleep of an agent's poses wait. An agent's listener has one notifier (the plant),
+/// which cannot race with itself in lockstep; in real time a late agent can still lose a
+/// wake-up to the plant's next tick, so it re-checks at least this often. Longer than any
+/// control period, so a healthy agent never wakes without poses.
+pub const AGENT_WAIT_SLICE: Duration = Duration::from_millis(20);
+
+/// Keeps a wait's interruption only if it was a termination request (SIGINT/SIGTERM).
+///
+/// Any handled signal interrupts the wait's syscall, SIGCONT after a SIGSTOP included, and
+/// iceoryx2 reports every interruption alike; a resumed agent must carry on, not leave.
+/// `Node::wait(0)` fails exactly when iceoryx2's handler saw a termination request.
+pub(super) fn not_a_termination(
+    res: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+    node: &Node<Service>,
+) -> Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+    match res {
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal)
+            if node.wait(Duration::ZERO).is_ok() =>
+        {
+            Ok(0)
+        }
+        other => other,
+    }
+}
+
+/// Whether SIGINT or SIGTERM arrived (and consumes it): the step gate's futex waits are
+/// restarted after iceoryx2's signal handler, so its callers ask between bounded waits.
+pub(super) fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
+/// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.
+pub(super) fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitError) -> IpcError {
+    match e {
+        iceoryx2::port::listener::ListenerWaitError::InterruptSignal => IpcError::Interrupted {
+            service: service.to_owned(),
+        },
+        other => io_err("wait", service)(boxed(other)),
+    }
+}
