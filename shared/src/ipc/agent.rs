@@ -5,8 +5,8 @@ use super::trace::{StepTrace, TraceEvent};
 use super::wake::{AgentGate, Arrival, Wait};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
-    open_poses, port_err, wait_err, Channel, FleetSpec, IpcError, PosesFactory, PosesFrame, Reason,
-    RejectStats, Service, ServiceKind, ServiceLimits,
+    open_poses, port_err, publisher_with_notifier, wait_err, Channel, FleetSpec, IpcError,
+    PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
@@ -74,7 +74,6 @@ impl AgentPorts {
         let poses_name = spec.name(Channel::Poses, ServiceKind::Data);
         let poses_event_name = spec.name(Channel::Poses, ServiceKind::Event);
         let commands_name = spec.name(Channel::Commands, ServiceKind::Data);
-        let commands_event = spec.name(Channel::Commands, ServiceKind::Event);
 
         let poses_service = open_poses(&node, &poses_name, &lim)?;
         let poses_sub = poses_service
@@ -84,14 +83,13 @@ impl AgentPorts {
             .map_err(|e| port_err("subscriber", &poses_name)(boxed(e)))?;
         let poses_event = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?;
         let step_gate = AgentGate::open(&spec.prefix, &spec.run, agent_id)?;
-        let cmd_pub = open_commands(&node, &commands_name, &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &commands_name)(boxed(e)))?;
-        let cmd_notifier = open_event(&node, &commands_event, &lim.commands, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &commands_event)(boxed(e)))?;
+        let (cmd_pub, cmd_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Commands,
+            &lim,
+            open_commands(&node, &commands_name, &lim)?.publisher_builder(),
+        )?;
 
         Ok(Self {
             poses_sub,

@@ -7,8 +7,8 @@
 //! fleet's user could do anyway.
 
 use super::{
-    boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses, port_err,
-    Channel, FleetSpec, IpcError, Service, ServiceKind, ServiceLimits,
+    boxed, create_node, io_err, open_commands, open_perturb, open_poses, port_err,
+    publisher_with_notifier, Channel, FleetSpec, IpcError, Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::notifier::Notifier;
@@ -48,34 +48,29 @@ impl Injector {
             .buffer_size(1)
             .create()
             .map_err(|e| port_err("subscriber", &names[0])(boxed(e)))?;
-        let poses_pub = poses
-            .publisher_builder()
-            .initial_max_slice_len(spec.n as usize)
-            .create()
-            .map_err(|e| port_err("publisher", &names[0])(boxed(e)))?;
-        let ev = spec.name(Channel::Poses, ServiceKind::Event);
-        let poses_notifier = open_event(&node, &ev, &lim.poses, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &ev)(boxed(e)))?;
-        let cmd_pub = open_commands(&node, &names[1], &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &names[1])(boxed(e)))?;
-        let ev = spec.name(Channel::Commands, ServiceKind::Event);
-        let cmd_notifier = open_event(&node, &ev, &lim.commands, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &ev)(boxed(e)))?;
-        let perturb_pub = open_perturb(&node, &names[2], &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &names[2])(boxed(e)))?;
-        let ev = spec.name(Channel::Perturb, ServiceKind::Event);
-        let perturb_notifier = open_event(&node, &ev, &lim.perturb, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &ev)(boxed(e)))?;
+        let (poses_pub, poses_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Poses,
+            &lim,
+            poses
+                .publisher_builder()
+                .initial_max_slice_len(spec.n as usize),
+        )?;
+        let (cmd_pub, cmd_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Commands,
+            &lim,
+            open_commands(&node, &names[1], &lim)?.publisher_builder(),
+        )?;
+        let (perturb_pub, perturb_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Perturb,
+            &lim,
+            open_perturb(&node, &names[2], &lim)?.publisher_builder(),
+        )?;
         Ok(Self {
             poses_sub,
             poses_pub,

@@ -1,6 +1,8 @@
 //! How many nodes, ports and buffered samples each service of a run allows, derived from the
 //! fleet size so that every participant asks for the same.
 
+use super::Channel;
+
 /// Largest fleet the limits are validated for; beyond it the `/dev/shm` footprint of the poses
 /// service (quadratic in n) stops being negligible.
 pub const MAX_FLEET: u32 = 256;
@@ -120,6 +122,18 @@ impl ServiceLimits {
             agent_poses_buffer: 2,
             plant_commands_buffer: 4,
             monitor_buffer,
+        }
+    }
+
+    /// The limits of `channel`.
+    pub fn of(&self, channel: Channel) -> &ChannelLimits {
+        match channel {
+            Channel::Poses => &self.poses,
+            Channel::Commands => &self.commands,
+            Channel::Perturb => &self.perturb,
+            Channel::PerturbReply => &self.perturb_reply,
+            Channel::Telemetry => &self.telemetry,
+            Channel::Progress => &self.progress,
         }
     }
 }

@@ -2,9 +2,10 @@
 
 use super::progress::ProgressPublisher;
 use super::{
-    accept_step, boxed, create_node, io_err, open_commands, open_event, open_perturb, open_poses,
-    open_telemetry, port_err, robot, wait_err, Channel, FleetSpec, IpcError, PosesFrame, Reason,
-    RejectStats, Service, ServiceKind, ServiceLimits, StepRecordFrame,
+    accept_step, boxed, create_node, io_err, open_commands, open_perturb, open_poses,
+    open_telemetry, port_err, publisher_with_notifier, robot, subscriber_with_listener, wait_err,
+    Channel, FleetSpec, IpcError, PosesFrame, Reason, RejectStats, Service, ServiceKind,
+    ServiceLimits, StepRecordFrame,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader, StepRecordHeader,
@@ -90,25 +91,22 @@ impl MonitorPorts {
             .buffer_size(lim.monitor_buffer)
             .create()
             .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
-        let telem_sub = open_telemetry(&node, &names.telemetry, &lim)?
-            .subscriber_builder()
-            .buffer_size(lim.telemetry.max_buffer)
-            .create()
-            .map_err(|e| port_err("subscriber", &names.telemetry)(boxed(e)))?;
-        let telem_listener =
-            open_event(&node, &names.telemetry_event, &lim.telemetry, lim.max_nodes)?
-                .listener_builder()
-                .create()
-                .map_err(|e| port_err("listener", &names.telemetry_event)(boxed(e)))?;
-        let perturb_pub = open_perturb(&node, &names.perturb, &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &names.perturb)(boxed(e)))?;
-        let perturb_event = spec.name(Channel::Perturb, ServiceKind::Event);
-        let perturb_notifier = open_event(&node, &perturb_event, &lim.perturb, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &perturb_event)(boxed(e)))?;
+        let (telem_sub, telem_listener) = subscriber_with_listener(
+            &node,
+            spec,
+            Channel::Telemetry,
+            &lim,
+            open_telemetry(&node, &names.telemetry, &lim)?
+                .subscriber_builder()
+                .buffer_size(lim.telemetry.max_buffer),
+        )?;
+        let (perturb_pub, perturb_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Perturb,
+            &lim,
+            open_perturb(&node, &names.perturb, &lim)?.publisher_builder(),
+        )?;
         let mut ports = Self {
             poses_sub,
             cmd_sub,

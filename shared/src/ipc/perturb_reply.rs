@@ -8,8 +8,9 @@
 //! other languages know, and every waiting client filters the replies by its own ids.
 
 use super::{
-    boxed, create_node, io_err, open_event, open_perturb, port_err, robot, wait_err, Channel,
-    FleetSpec, IpcError, Reason, Service, ServiceKind, ServiceLimits,
+    boxed, create_node, io_err, open_perturb, publisher_with_notifier, robot,
+    subscriber_with_listener, wait_err, Channel, FleetSpec, IpcError, Reason, Service, ServiceKind,
+    ServiceLimits,
 };
 use crate::msg::{monotonic_ns, PerturbMsg, PerturbReply, PerturbStatus, PoseEntry};
 use iceoryx2::port::listener::Listener;
@@ -107,15 +108,13 @@ impl PerturbReplies {
     pub(crate) fn create(node: &Node<Service>, spec: &FleetSpec) -> Result<Self, IpcError> {
         let lim = ServiceLimits::for_fleet(spec.n);
         let name = spec.name(Channel::PerturbReply, ServiceKind::Data);
-        let publisher = open_replies(node, &name, &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &name)(boxed(e)))?;
-        let event = spec.name(Channel::PerturbReply, ServiceKind::Event);
-        let notifier = open_event(node, &event, &lim.perturb_reply, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &event)(boxed(e)))?;
+        let (publisher, notifier) = publisher_with_notifier(
+            node,
+            spec,
+            Channel::PerturbReply,
+            &lim,
+            open_replies(node, &name, &lim)?.publisher_builder(),
+        )?;
         Ok(Self {
             publisher,
             notifier,
@@ -181,24 +180,20 @@ impl PerturbClient {
             spec.name(Channel::Perturb, ServiceKind::Data),
             spec.name(Channel::PerturbReply, ServiceKind::Data),
         ];
-        let replies = open_replies(&node, &names[1], &lim)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_err("subscriber", &names[1])(boxed(e)))?;
-        let event = spec.name(Channel::PerturbReply, ServiceKind::Event);
-        let listener = open_event(&node, &event, &lim.perturb_reply, lim.max_nodes)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", &event)(boxed(e)))?;
-        let publisher = open_perturb(&node, &names[0], &lim)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &names[0])(boxed(e)))?;
-        let event = spec.name(Channel::Perturb, ServiceKind::Event);
-        let notifier = open_event(&node, &event, &lim.perturb, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &event)(boxed(e)))?;
+        let (replies, listener) = subscriber_with_listener(
+            &node,
+            spec,
+            Channel::PerturbReply,
+            &lim,
+            open_replies(&node, &names[1], &lim)?.subscriber_builder(),
+        )?;
+        let (publisher, notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Perturb,
+            &lim,
+            open_perturb(&node, &names[0], &lim)?.publisher_builder(),
+        )?;
         Ok(Self {
             publisher,
             notifier,

@@ -6,10 +6,10 @@ use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::wake::{PlantGate, Wait};
 use super::{
-    boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_event, open_perturb,
-    open_poses, open_telemetry, port_err, robot, wait_err, Channel, CommandsFactory,
-    DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats, Service, ServiceKind,
-    ServiceLimits, TelemetryFactory,
+    boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_perturb, open_poses,
+    open_telemetry, publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel,
+    CommandsFactory, DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats,
+    Service, ServiceKind, ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry, PoseStateEntry, PosesHeader,
@@ -121,49 +121,43 @@ impl PlantPorts {
         };
 
         let poses_service = open_poses(&node, &names.poses, &lim)?;
-        let poses_pub = poses_service
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(|e| port_err("publisher", &names.poses)(boxed(e)))?;
-        let poses_event = name(Channel::Poses, ServiceKind::Event);
-        let poses_notifier = open_event(&node, &poses_event, &lim.poses, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &poses_event)(boxed(e)))?;
+        let (poses_pub, poses_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Poses,
+            &lim,
+            poses_service.publisher_builder().initial_max_slice_len(n),
+        )?;
 
         let commands_service = open_commands(&node, &names.commands, &lim)?;
-        let cmd_sub = commands_service
-            .subscriber_builder()
-            .buffer_size(lim.plant_commands_buffer)
-            .create()
-            .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
-        let cmd_listener = open_event(&node, &names.commands_event, &lim.commands, lim.max_nodes)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", &names.commands_event)(boxed(e)))?;
+        let (cmd_sub, cmd_listener) = subscriber_with_listener(
+            &node,
+            spec,
+            Channel::Commands,
+            &lim,
+            commands_service
+                .subscriber_builder()
+                .buffer_size(lim.plant_commands_buffer),
+        )?;
 
-        let perturb_sub = open_perturb(&node, &names.perturb, &lim)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_err("subscriber", &names.perturb)(boxed(e)))?;
-        let perturb_event = name(Channel::Perturb, ServiceKind::Event);
-        let perturb_listener = open_event(&node, &perturb_event, &lim.perturb, lim.max_nodes)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", &perturb_event)(boxed(e)))?;
+        let (perturb_sub, perturb_listener) = subscriber_with_listener(
+            &node,
+            spec,
+            Channel::Perturb,
+            &lim,
+            open_perturb(&node, &names.perturb, &lim)?.subscriber_builder(),
+        )?;
 
         let telemetry_service = open_telemetry(&node, &names.telemetry, &lim)?;
-        let telem_pub = telemetry_service
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(|e| port_err("publisher", &names.telemetry)(boxed(e)))?;
-        let telem_event = name(Channel::Telemetry, ServiceKind::Event);
-        let telem_notifier = open_event(&node, &telem_event, &lim.telemetry, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &telem_event)(boxed(e)))?;
+        let (telem_pub, telem_notifier) = publisher_with_notifier(
+            &node,
+            spec,
+            Channel::Telemetry,
+            &lim,
+            telemetry_service
+                .publisher_builder()
+                .initial_max_slice_len(n),
+        )?;
 
         let gate = RecorderGate::create(&node, spec)?;
         let step_gate = PlantGate::create(&spec.prefix, &spec.run, spec.n)?;

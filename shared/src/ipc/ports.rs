@@ -1,13 +1,21 @@
-//! Opening a run's services: every participant applies the same [`ServiceLimits`], which is what
-//! lets processes start in any order; one opener per data channel and one for event services.
+//! Opening a run's services and ports: every participant applies the same [`ServiceLimits`],
+//! which is what lets processes start in any order; one opener per data channel, one for event
+//! services, and the data port + event port pairs every sender and receiver of a channel holds.
 
 use super::{
-    boxed, iox_service_name, service_err, ChannelLimits, IpcError, Service, ServiceLimits,
+    boxed, iox_service_name, port_err, service_err, Channel, ChannelLimits, FleetSpec, IpcError,
+    Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry};
 use core::fmt::Debug;
 use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{EventId, IceoryxSend, ZeroCopySend};
+use iceoryx2::service::port_factory::publisher::PortFactoryPublisher;
+use iceoryx2::service::port_factory::subscriber::PortFactorySubscriber;
 
 type PubSubBuilder<P, H, S = Service> =
     iceoryx2::service::builder::publish_subscribe::Builder<P, H, S>;
@@ -140,4 +148,56 @@ pub(super) fn open_perturb(
     with_limits(b, &lim.perturb, lim.max_nodes)
         .open_or_create()
         .map_err(|e| service_err(name)(boxed(e)))
+}
+
+/// Creates the publisher `publisher` builds on `channel`'s data service, then a notifier on the
+/// paired event service, which wakes the channel's receivers after each publish. The caller
+/// keeps the data service's factory if it needs one.
+pub(super) fn publisher_with_notifier<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    node: &Node<Service>,
+    spec: &FleetSpec,
+    channel: Channel,
+    lim: &ServiceLimits,
+    publisher: PortFactoryPublisher<'_, Service, P, H>,
+) -> Result<(Publisher<Service, P, H>, Notifier<Service>), IpcError> {
+    let publisher = publisher
+        .create()
+        .map_err(|e| port_err("publisher", &spec.name(channel, ServiceKind::Data))(boxed(e)))?;
+    let notifier = event_port(node, spec, channel, lim, "notifier", |events| {
+        events.notifier_builder().create()
+    })?;
+    Ok((publisher, notifier))
+}
+
+/// Creates the subscriber `subscriber` builds on `channel`'s data service, then a listener on
+/// the paired event service, on which it sleeps until a publisher notifies.
+pub(super) fn subscriber_with_listener<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    node: &Node<Service>,
+    spec: &FleetSpec,
+    channel: Channel,
+    lim: &ServiceLimits,
+    subscriber: PortFactorySubscriber<'_, Service, P, H>,
+) -> Result<(Subscriber<Service, P, H>, Listener<Service>), IpcError> {
+    let subscriber = subscriber
+        .create()
+        .map_err(|e| port_err("subscriber", &spec.name(channel, ServiceKind::Data))(boxed(e)))?;
+    let listener = event_port(node, spec, channel, lim, "listener", |events| {
+        events.listener_builder().create()
+    })?;
+    Ok((subscriber, listener))
+}
+
+/// The `port` (notifier or listener) that `create` makes on `channel`'s event service, opened
+/// with the channel's limits.
+fn event_port<T, E: std::error::Error + Send + Sync + 'static>(
+    node: &Node<Service>,
+    spec: &FleetSpec,
+    channel: Channel,
+    lim: &ServiceLimits,
+    port: &'static str,
+    create: impl FnOnce(&EventFactory) -> Result<T, E>,
+) -> Result<T, IpcError> {
+    let event = spec.name(channel, ServiceKind::Event);
+    create(&open_event(node, &event, lim.of(channel), lim.max_nodes)?)
+        .map_err(|e| port_err(port, &event)(boxed(e)))
 }

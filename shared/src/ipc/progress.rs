@@ -13,8 +13,8 @@
 //! recorder is connected.
 
 use super::{
-    boxed, io_err, iox_service_name, open_event, port_err, wait_err, with_limits, FleetSpec,
-    IpcError, Service, ServiceKind, ServiceLimits,
+    boxed, io_err, iox_service_name, publisher_with_notifier, subscriber_with_listener, wait_err,
+    with_limits, FleetSpec, IpcError, Service, ServiceKind, ServiceLimits,
 };
 use super::{Channel, Reason, RejectStats};
 use crate::msg::{monotonic_ns, ProgressMsg};
@@ -73,15 +73,13 @@ impl ProgressPublisher {
         let lim = ServiceLimits::for_fleet(spec.n);
         let name = spec.name(Channel::Progress, ServiceKind::Data);
         let service = open_progress(node, spec, &lim)?;
-        let publisher = service
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_err("publisher", &name)(boxed(e)))?;
-        let event = spec.name(Channel::Progress, ServiceKind::Event);
-        let notifier = open_event(node, &event, &lim.progress, lim.max_nodes)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", &event)(boxed(e)))?;
+        let (publisher, notifier) = publisher_with_notifier(
+            node,
+            spec,
+            Channel::Progress,
+            &lim,
+            service.publisher_builder(),
+        )?;
         Ok(Self {
             publisher,
             notifier,
@@ -169,15 +167,14 @@ impl RecorderGate {
         let lim = ServiceLimits::for_fleet(spec.n);
         let name = spec.name(Channel::Progress, ServiceKind::Data);
         let service = open_progress(node, spec, &lim)?;
-        let subscriber = service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_err("subscriber", &name)(boxed(e)))?;
+        let (subscriber, listener) = subscriber_with_listener(
+            node,
+            spec,
+            Channel::Progress,
+            &lim,
+            service.subscriber_builder(),
+        )?;
         let event_name = spec.name(Channel::Progress, ServiceKind::Event);
-        let listener = open_event(node, &event_name, &lim.progress, lim.max_nodes)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", &event_name)(boxed(e)))?;
         Ok(Self {
             subscriber,
             listener,
