@@ -7,7 +7,7 @@
 //! fleet's user could do anyway.
 
 use super::{
-    boxed, create_node, io_err, open_commands, open_perturb, open_poses, port_err,
+    boxed, create_node, io_err, open_commands, open_poses, perturb_sender, port_err,
     publisher_with_notifier, Channel, FleetSpec, IpcError, Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
@@ -64,13 +64,7 @@ impl Injector {
             &lim,
             open_commands(&node, &names[1], &lim)?.publisher_builder(),
         )?;
-        let (perturb_pub, perturb_notifier) = publisher_with_notifier(
-            &node,
-            spec,
-            Channel::Perturb,
-            &lim,
-            open_perturb(&node, &names[2], &lim)?.publisher_builder(),
-        )?;
+        let (perturb_pub, perturb_notifier) = perturb_sender(&node, spec, &lim)?;
         Ok(Self {
             poses_sub,
             poses_pub,

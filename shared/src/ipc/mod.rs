@@ -97,7 +97,8 @@ use error::{io_err, port_err, service_err};
 pub(crate) use naming::valid_token;
 use naming::{describe_role, robot};
 use ports::{
-    open_commands, open_perturb, open_poses, open_telemetry, publisher_with_notifier,
-    subscriber_with_listener, CommandsFactory, PosesFactory, TelemetryFactory,
+    open_commands, open_perturb, open_poses, open_telemetry, perturb_sender,
+    publisher_with_notifier, subscriber_with_listener, CommandsFactory, PosesFactory,
+    TelemetryFactory,
 };
 use waiting::{not_a_termination, termination_requested, wait_err};

@@ -2,10 +2,10 @@
 
 use super::progress::ProgressPublisher;
 use super::{
-    accept_step, boxed, create_node, io_err, open_commands, open_perturb, open_poses,
-    open_telemetry, port_err, publisher_with_notifier, robot, subscriber_with_listener, wait_err,
-    Channel, FleetSpec, IpcError, PosesFrame, Reason, RejectStats, Service, ServiceKind,
-    ServiceLimits, StepRecordFrame,
+    accept_step, boxed, create_node, io_err, open_commands, open_poses, open_telemetry,
+    perturb_sender, port_err, robot, subscriber_with_listener, wait_err, Channel, FleetSpec,
+    IpcError, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
+    StepRecordFrame,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader, StepRecordHeader,
@@ -100,13 +100,7 @@ impl MonitorPorts {
                 .subscriber_builder()
                 .buffer_size(lim.telemetry.max_buffer),
         )?;
-        let (perturb_pub, perturb_notifier) = publisher_with_notifier(
-            &node,
-            spec,
-            Channel::Perturb,
-            &lim,
-            open_perturb(&node, &names.perturb, &lim)?.publisher_builder(),
-        )?;
+        let (perturb_pub, perturb_notifier) = perturb_sender(&node, spec, &lim)?;
         let mut ports = Self {
             poses_sub,
             cmd_sub,

@@ -8,7 +8,7 @@
 //! other languages know, and every waiting client filters the replies by its own ids.
 
 use super::{
-    boxed, create_node, io_err, open_perturb, publisher_with_notifier, robot,
+    boxed, create_node, io_err, perturb_sender, publisher_with_notifier, robot,
     subscriber_with_listener, wait_err, Channel, FleetSpec, IpcError, Reason, Service, ServiceKind,
     ServiceLimits,
 };
@@ -187,13 +187,7 @@ impl PerturbClient {
             &lim,
             open_replies(&node, &names[1], &lim)?.subscriber_builder(),
         )?;
-        let (publisher, notifier) = publisher_with_notifier(
-            &node,
-            spec,
-            Channel::Perturb,
-            &lim,
-            open_perturb(&node, &names[0], &lim)?.publisher_builder(),
-        )?;
+        let (publisher, notifier) = perturb_sender(&node, spec, &lim)?;
         Ok(Self {
             publisher,
             notifier,

@@ -150,6 +150,12 @@ pub(super) fn open_perturb(
         .map_err(|e| service_err(name)(boxed(e)))
 }
 
+/// A sender's ports on a channel: the publisher, and the notifier that wakes its receivers.
+type Sender<P, H> = (Publisher<Service, P, H>, Notifier<Service>);
+
+/// A receiver's ports on a channel: the subscriber, and the listener it sleeps on.
+type Receiver<P, H> = (Subscriber<Service, P, H>, Listener<Service>);
+
 /// Creates the publisher `publisher` builds on `channel`'s data service, then a notifier on the
 /// paired event service, which wakes the channel's receivers after each publish. The caller
 /// keeps the data service's factory if it needs one.
@@ -159,7 +165,7 @@ pub(super) fn publisher_with_notifier<P: Debug + IceoryxSend + ?Sized, H: Debug 
     channel: Channel,
     lim: &ServiceLimits,
     publisher: PortFactoryPublisher<'_, Service, P, H>,
-) -> Result<(Publisher<Service, P, H>, Notifier<Service>), IpcError> {
+) -> Result<Sender<P, H>, IpcError> {
     let publisher = publisher
         .create()
         .map_err(|e| port_err("publisher", &spec.name(channel, ServiceKind::Data))(boxed(e)))?;
@@ -177,7 +183,7 @@ pub(super) fn subscriber_with_listener<P: Debug + IceoryxSend + ?Sized, H: Debug
     channel: Channel,
     lim: &ServiceLimits,
     subscriber: PortFactorySubscriber<'_, Service, P, H>,
-) -> Result<(Subscriber<Service, P, H>, Listener<Service>), IpcError> {
+) -> Result<Receiver<P, H>, IpcError> {
     let subscriber = subscriber
         .create()
         .map_err(|e| port_err("subscriber", &spec.name(channel, ServiceKind::Data))(boxed(e)))?;
@@ -200,4 +206,22 @@ fn event_port<T, E: std::error::Error + Send + Sync + 'static>(
     let event = spec.name(channel, ServiceKind::Event);
     create(&open_event(node, &event, lim.of(channel), lim.max_nodes)?)
         .map_err(|e| port_err(port, &event)(boxed(e)))
+}
+
+/// A perturb client's ports (the monitor's, a [`PerturbClient`](super::PerturbClient)'s, the
+/// injector's): a publisher and a notifier on `perturb`.
+pub(super) fn perturb_sender(
+    node: &Node<Service>,
+    spec: &FleetSpec,
+    lim: &ServiceLimits,
+) -> Result<Sender<crate::msg::PerturbMsg, ()>, IpcError> {
+    let name = spec.name(Channel::Perturb, ServiceKind::Data);
+    let service = open_perturb(node, &name, lim)?;
+    publisher_with_notifier(
+        node,
+        spec,
+        Channel::Perturb,
+        lim,
+        service.publisher_builder(),
+    )
 }
