@@ -10,27 +10,14 @@ use std::thread;
 use std::time::Duration;
 
 use formation::ipc::{AgentGate, Arrival, PlantGate, Wait};
-use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2_bb_concurrency::atomic::AtomicU64;
 
-const MAX: usize = 16;
+#[path = "support/gate_board.rs"]
+mod gate_board;
+use gate_board::answer;
 
-/// The step's data in the gate's payload: the plant's value per step, each agent's answer.
-#[derive(Debug, ZeroCopySend)]
-#[repr(C)]
-struct Board {
-    value: AtomicU64,
-    answers: [AtomicU64; MAX],
-}
-
-impl Default for Board {
-    fn default() -> Self {
-        Self {
-            value: AtomicU64::new(0),
-            answers: core::array::from_fn(|_| AtomicU64::new(u64::MAX)),
-        }
-    }
-}
+/// Room for up to 16 agents.
+type Board = gate_board::Board<16>;
 
 /// A small xorshift: delays only need to be irregular, not good random numbers.
 struct Jitter(u64);
@@ -57,10 +44,6 @@ impl Jitter {
 
 fn prefix(tag: &str) -> String {
     format!("fmgatet{}_{tag}_", std::process::id())
-}
-
-fn answer(k: u64, id: u32) -> u64 {
-    k * 1000 + u64::from(id)
 }
 
 /// Agent `id`: answers every step it sees until `last` (or until `die_at`, where it stops

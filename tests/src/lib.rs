@@ -2,7 +2,10 @@
 //! profile, a unique iceoryx2 prefix per test, children killed on drop, and a watchdog that
 //! aborts a hung test instead of letting CI time out.
 
+mod fleet;
 pub mod netns;
+
+pub use fleet::{serial, Fleet};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -46,6 +49,14 @@ pub fn bin(name: &str) -> PathBuf {
         assert!(status.success(), "building the fleet binaries failed");
     });
     dir.join(name)
+}
+
+/// The folder of the workspace binaries, built as [`bin`] builds them.
+pub fn bin_dir() -> PathBuf {
+    bin("formation-plant")
+        .parent()
+        .expect("binaries sit in a directory")
+        .to_path_buf()
 }
 
 /// A prefix for iceoryx2 resources no other test or fleet shares.
@@ -295,36 +306,32 @@ pub fn scenario(name: &str) -> PathBuf {
 
 /// `launch.sh ARGS` with this test's prefix and prebuilt binaries (no cargo inside the test).
 pub fn launch(prefix: &str, args: &[&str]) -> Command {
-    let dir = bin("formation-plant")
-        .parent()
-        .expect("binaries sit in a directory")
-        .to_path_buf();
     let mut cmd = Command::new(repo_root().join("launch.sh"));
     cmd.args(args)
         .env("FORMATION_PREFIX", prefix)
-        .env("FORMATION_BIN_DIR", dir)
+        .env("FORMATION_BIN_DIR", bin_dir())
         .env("IOX2_LOG_LEVEL", "Error");
     cmd
 }
 
-/// Runs `scenario` as a lockstep fleet through `launch.sh --lockstep --run RUN --out OUT`
-/// (three minutes at most), asserts it succeeded and returns the fleet's run.csv bytes.
-pub fn lockstep_fleet_csv(prefix: &str, scenario: &Path, run: &str, out: &Path) -> Vec<u8> {
-    let fleet = Proc::spawn(
+/// Starts `scenario` as a lockstep fleet: `launch.sh SCENARIO --lockstep --run RUN --out OUT`.
+pub fn lockstep_fleet(prefix: &str, scenario: &Path, run: &str, out: &Path) -> Proc {
+    let args = [
+        scenario.to_str().expect("utf-8 path"),
+        "--lockstep",
+        "--run",
+        run,
+    ];
+    Proc::spawn(
         "launch.sh --lockstep",
-        launch(
-            prefix,
-            &[
-                scenario.to_str().expect("utf-8 path"),
-                "--lockstep",
-                "--run",
-                run,
-            ],
-        )
-        .arg("--out")
-        .arg(out),
-    );
-    let res = fleet.wait_output(Duration::from_secs(180));
+        launch(prefix, &args).arg("--out").arg(out),
+    )
+}
+
+/// Runs `scenario` as a [`lockstep_fleet`] (three minutes at most), asserts it succeeded and
+/// returns the fleet's run.csv bytes.
+pub fn lockstep_fleet_csv(prefix: &str, scenario: &Path, run: &str, out: &Path) -> Vec<u8> {
+    let res = lockstep_fleet(prefix, scenario, run, out).wait_output(Duration::from_secs(180));
     assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
     std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv")
 }

@@ -6,122 +6,20 @@
 //! fleets would only measure each other. Every figure printed as "measured:" is what
 //! docs/faults.md reports; none is asserted, since wall-clock figures depend on the machine.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
-use std::sync::{Mutex, MutexGuard};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use formation::ipc::{probe, FleetSpec, Injector};
+use formation::ipc::{probe, Injector};
 use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
 use formation::record::errors::max_formation_error;
 use formation_tests::*;
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-/// One fleet at a time; a test that panicked while holding the lock does not block the rest.
-fn serial() -> MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 const SCENARIO: &str = "faults-20s.toml";
 /// Steps of faults-20s.toml: 20 s at h = 0.01, k = 0..=2000.
 const STEPS: usize = 2000;
 
-struct Fleet {
-    prefix: String,
-    run: String,
-    out: PathBuf,
-    scenario: PathBuf,
-    launch: Proc,
-}
-
-fn start_fleet(tag: &str, extra: &[&str]) -> Fleet {
-    let prefix = unique_prefix(tag);
-    let run = format!("{tag}-{}", std::process::id());
-    let out = temp_dir(tag).join("fleet");
-    let scenario = scenario(SCENARIO);
-    let mut args = vec![scenario.to_str().expect("utf-8 path"), "--run", &run];
-    args.extend_from_slice(extra);
-    let launch = Proc::spawn(
-        &format!("launch.sh ({tag})"),
-        launch(&prefix, &args).arg("--out").arg(&out),
-    );
-    Fleet {
-        prefix,
-        run,
-        out,
-        scenario,
-        launch,
-    }
-}
-
-impl Fleet {
-    /// Waits until the plant publishes poses, i.e. time has started; returns that step.
-    fn wait_for_time(&self) -> u64 {
-        let end = Instant::now() + Duration::from_secs(90);
-        while Instant::now() < end {
-            if let Ok(Some(info)) = probe(&self.prefix, &self.run, Duration::from_millis(500)) {
-                return info.k;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        panic!("fleet {} never started time", self.run);
-    }
-
-    /// The step the plant is at now.
-    fn step(&self) -> u64 {
-        probe(&self.prefix, &self.run, Duration::from_secs(5))
-            .expect("probe")
-            .expect("the plant publishes poses")
-            .k
-    }
-
-    /// The pid of the fleet's `binary` whose command line contains `needle`.
-    fn pid(&self, binary: &str, needle: &str) -> u32 {
-        processes_mentioning(&self.run)
-            .iter()
-            .filter_map(|line| {
-                let (pid, cmd) = line.split_once(": ")?;
-                let exe = cmd.split_whitespace().next()?;
-                (exe.ends_with(binary) && cmd.contains(needle)).then(|| pid.parse().ok())?
-            })
-            .next()
-            .unwrap_or_else(|| panic!("no {binary} {needle} in fleet {}", self.run))
-    }
-
-    fn agent(&self, id: usize, extra: &[&str]) -> Proc {
-        let mut cmd = Command::new(bin("formation-agent"));
-        cmd.arg("--scenario")
-            .arg(&self.scenario)
-            .args(["--id", &id.to_string(), "--run", &self.run])
-            .args(extra)
-            .env("FORMATION_PREFIX", &self.prefix);
-        Proc::spawn(&format!("agent {id} (by hand)"), &mut cmd)
-    }
-
-    fn spec(&self) -> FleetSpec {
-        let loaded = formation::app::load(&self.scenario).expect("scenario");
-        FleetSpec {
-            prefix: self.prefix.clone(),
-            run: self.run.clone(),
-            n: loaded.model.n() as u32,
-            scenario_hash: loaded.scenario.hash(),
-        }
-    }
-
-    fn finish(self) -> (Output, String, PathBuf) {
-        let out = self.launch.wait_output(Duration::from_secs(180));
-        let log = text(&out);
-        let procs = processes_mentioning(&self.run);
-        assert!(procs.is_empty(), "processes left behind: {procs:#?}");
-        // A SIGKILLed process's resources stay until the next node of the prefix is created,
-        // which removes them (iceoryx2's cleanup on node creation); a probe is such a node.
-        let _ = probe(&self.prefix, &self.run, Duration::ZERO);
-        let leaks = remove_prefix_files(&self.prefix);
-        assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
-        (out, log, self.out)
-    }
-}
+/// launch.sh's longest run here: a 20 s fleet, on a loaded machine.
+const FINISH: Duration = Duration::from_secs(180);
 
 fn every_step_recorded_and_finite(rec: &Record) {
     assert_eq!(rec.raw.len(), STEPS + 1, "run.csv keeps every step");
@@ -137,7 +35,7 @@ fn every_step_recorded_and_finite(rec: &Record) {
 fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("kill", &[]);
+    let fleet = Fleet::start("kill", SCENARIO, &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(3));
     let victim = fleet.pid("formation-agent", " --id 2 ");
@@ -149,7 +47,7 @@ fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted(
     let again = fleet.agent(2, &[]);
     let again = again.wait_output(Duration::from_secs(120));
     let rejoin_wall = t_restart.elapsed();
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(
         again.status.success(),
         "the restarted agent 2 ran to the end:\n{}",
@@ -228,7 +126,7 @@ fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted(
 fn an_agent_stopped_with_sigstop_is_held_then_stopped_and_recovers_on_sigcont() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("stop", &[]);
+    let fleet = Fleet::start("stop", SCENARIO, &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(3));
     let victim = fleet.pid("formation-agent", " --id 3 ");
@@ -237,7 +135,7 @@ fn an_agent_stopped_with_sigstop_is_held_then_stopped_and_recovers_on_sigcont() 
     std::thread::sleep(Duration::from_secs(3));
     let k_cont = fleet.step();
     signal(victim, "-CONT");
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(out.status.success(), "nothing died:\n{log}");
     assert!(
         log.contains("robot 3 stopped after 10 consecutive deadline misses")
@@ -264,7 +162,7 @@ fn an_agent_stopped_with_sigstop_is_held_then_stopped_and_recovers_on_sigcont() 
 fn the_monitor_dying_does_not_disturb_the_loop_and_a_new_one_attaches() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("monitor", &[]);
+    let fleet = Fleet::start("monitor", SCENARIO, &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(2));
     signal(fleet.pid("formation-monitor", " record "), "-KILL");
@@ -278,7 +176,7 @@ fn the_monitor_dying_does_not_disturb_the_loop_and_a_new_one_attaches() {
         .env("FORMATION_PREFIX", &fleet.prefix);
     let watch = Proc::spawn("formation-monitor watch", &mut cmd);
     let watched = watch.wait_output(Duration::from_secs(120));
-    let (out, log, _) = fleet.finish();
+    let (out, log, _) = fleet.finish(FINISH);
     assert!(
         log.contains("monitor (pid") && log.contains("the fleet goes on"),
         "launch.sh reports the dead recorder and goes on:\n{log}"
@@ -371,10 +269,10 @@ fn agents_notice_a_dead_plant_and_launch_sh_reports_it() {
     let leaks = remove_prefix_files(&prefix);
     assert!(leaks.is_empty(), "{leaks:#?}");
 
-    let fleet = start_fleet("plantdies-launch", &["--no-record"]);
+    let fleet = Fleet::start("plantdies-launch", SCENARIO, &["--no-record"]);
     fleet.wait_for_time();
     signal(fleet.pid("formation-plant", " --run "), "-KILL");
-    let (out, log, _) = fleet.finish();
+    let (out, log, _) = fleet.finish(FINISH);
     assert!(!out.status.success(), "launch.sh exits non-zero:\n{log}");
     assert!(
         log.contains("plant (pid") && log.contains("killed by SIGKILL"),
@@ -476,7 +374,7 @@ fn twenty_sigkills_of_the_whole_fleet_leave_nothing_growing_and_the_next_launch_
 fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("intruder", &[]);
+    let fleet = Fleet::start("intruder", SCENARIO, &[]);
     fleet.wait_for_time();
     let twin = fleet.agent(3, &[]).wait_output(Duration::from_secs(30));
     let t = text(&twin);
@@ -514,7 +412,7 @@ fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
         r.contains("scenario"),
         "the refusal names the scenario:\n{r}"
     );
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(out.status.success(), "the fleet is untouched:\n{log}");
     let rec = record(&dir);
     every_step_recorded_and_finite(&rec);
@@ -524,7 +422,7 @@ fn a_second_agent_of_a_taken_id_and_an_agent_of_another_scenario_are_refused() {
 fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("badsamples", &[]);
+    let fleet = Fleet::start("badsamples", SCENARIO, &[]);
     fleet.wait_for_time();
     let spec = fleet.spec();
     let mut inj = Injector::create(&spec).expect("injector joins");
@@ -586,7 +484,7 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         inj.perturb(p).expect("perturb sent");
     }
     drop(inj);
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(out.status.success(), "the fleet ran to the end:\n{log}");
     assert_eq!(
         log.matches("refused a perturb request").count(),
@@ -641,7 +539,7 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
 fn an_overloaded_machine_degrades_real_time_gracefully_and_recovers() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let fleet = start_fleet("overload", &[]);
+    let fleet = Fleet::start("overload", SCENARIO, &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(2));
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
@@ -657,7 +555,7 @@ fn an_overloaded_machine_degrades_real_time_gracefully_and_recovers() {
     std::thread::sleep(Duration::from_secs(6));
     let k_unload = fleet.step();
     drop(hogs);
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(out.status.success(), "no crash under load:\n{log}");
     let rec = record(&dir);
     every_step_recorded_and_finite(&rec);
@@ -734,7 +632,7 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
         .arg(&tools)
         .status();
 
-    let fleet = start_fleet("otheruser", &[]);
+    let fleet = Fleet::start("otheruser", SCENARIO, &[]);
     fleet.wait_for_time();
     std::thread::sleep(Duration::from_secs(1));
     // What README promises: every file owner-only, iceoryx2's per-prefix node counter too.
@@ -765,7 +663,7 @@ fn a_process_of_another_user_cannot_perturb_the_fleet() {
         .output()
         .expect("runuser runs");
     let p = text(&poke);
-    let (out, log, dir) = fleet.finish();
+    let (out, log, dir) = fleet.finish(FINISH);
     assert!(
         !poke.status.success(),
         "the other user's perturb must fail:\n{p}"

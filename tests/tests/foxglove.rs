@@ -315,16 +315,7 @@ fn run_mcap_odometry_reads_back_with_the_ros2_decoder() {
     let s = scenario("ellipse-10s.toml");
     let run = format!("fgros2-{}", std::process::id());
     let out = dir.join("fleet");
-    let res = Proc::spawn(
-        "launch.sh --lockstep",
-        launch(
-            &prefix,
-            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
-        )
-        .arg("--out")
-        .arg(&out),
-    )
-    .wait_output(Duration::from_secs(120));
+    let res = lockstep_fleet(&prefix, &s, &run, &out).wait_output(Duration::from_secs(120));
     assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
     let dec = Command::new(&py)
         .arg(helper("ros2_check.py"))

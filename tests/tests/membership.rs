@@ -12,22 +12,12 @@
 //! robot's sums and dragged them (26 mm in a 3 s outage).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use formation::control::Gains;
-use formation::ipc::probe;
 use formation::record::errors::max_formation_error;
 use formation::record::StepRow;
 use formation_tests::*;
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-/// One real-time fleet at a time (see tests/tests/faults.rs).
-fn serial() -> MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 /// The robots that stay: 1, 3 and 4.
 const KEPT: [usize; 3] = [1, 3, 4];
@@ -141,93 +131,8 @@ fn settles_after(rows: &[StepRow], from: usize) -> Option<f64> {
     }
 }
 
-/// A real-time fleet of `scenario` run by launch.sh from the binaries in `bin_dir`.
-struct Fleet {
-    prefix: String,
-    run: String,
-    out: PathBuf,
-    scenario: PathBuf,
-    bin_dir: PathBuf,
-    launch: Proc,
-}
-
-fn start(tag: &str, scenario_name: &str, bin_dir: &Path, extra: &[&str]) -> Fleet {
-    let prefix = unique_prefix(tag);
-    let run = format!("{tag}-{}", std::process::id());
-    let out = temp_dir(tag).join("fleet");
-    let scenario = scenario(scenario_name);
-    let mut args = vec![scenario.to_str().expect("utf-8 path"), "--run", &run];
-    args.extend_from_slice(extra);
-    let mut cmd = launch(&prefix, &args);
-    cmd.arg("--out").arg(&out).env("FORMATION_BIN_DIR", bin_dir);
-    let launch = Proc::spawn(&format!("launch.sh ({tag})"), &mut cmd);
-    Fleet {
-        prefix,
-        run,
-        out,
-        scenario,
-        bin_dir: bin_dir.to_path_buf(),
-        launch,
-    }
-}
-
-impl Fleet {
-    fn wait_for_time(&self) {
-        let end = Instant::now() + Duration::from_secs(90);
-        while Instant::now() < end {
-            if let Ok(Some(_)) = probe(&self.prefix, &self.run, Duration::from_millis(500)) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        panic!("fleet {} never started time", self.run);
-    }
-
-    fn agent_pid(&self, id: usize) -> u32 {
-        let needle = format!(" --id {id} ");
-        processes_mentioning(&self.run)
-            .iter()
-            .filter_map(|line| {
-                let (pid, cmd) = line.split_once(": ")?;
-                let exe = cmd.split_whitespace().next()?;
-                (exe.ends_with("formation-agent") && cmd.contains(&needle))
-                    .then(|| pid.parse().ok())?
-            })
-            .next()
-            .unwrap_or_else(|| panic!("no agent {id} in fleet {}", self.run))
-    }
-
-    fn agent(&self, id: usize) -> Proc {
-        let mut cmd = Command::new(self.bin_dir.join("formation-agent"));
-        cmd.arg("--scenario")
-            .arg(&self.scenario)
-            .args(["--id", &id.to_string(), "--run", &self.run])
-            .env("FORMATION_PREFIX", &self.prefix)
-            .env("IOX2_LOG_LEVEL", "Error");
-        Proc::spawn(&format!("agent {id} (by hand)"), &mut cmd)
-    }
-
-    fn monitor(&self, args: &[&str]) -> std::process::Output {
-        Command::new(self.bin_dir.join("formation-monitor"))
-            .args(args)
-            .args(["--run", &self.run])
-            .env("FORMATION_PREFIX", &self.prefix)
-            .env("IOX2_LOG_LEVEL", "Error")
-            .output()
-            .expect("formation-monitor runs")
-    }
-
-    fn finish(self) -> (String, PathBuf) {
-        let out = self.launch.wait_output(Duration::from_secs(240));
-        let log = text(&out);
-        let procs = processes_mentioning(&self.run);
-        assert!(procs.is_empty(), "processes left behind: {procs:#?}");
-        let _ = probe(&self.prefix, &self.run, Duration::ZERO);
-        let leaks = remove_prefix_files(&self.prefix);
-        assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
-        (log, self.out)
-    }
-}
+/// launch.sh's longest run here: the paper's 60 s experiment, on a loaded machine.
+const FINISH: Duration = Duration::from_secs(240);
 
 /// Kills agent 2 at 10 s of the paper's experiment, restarts it at 30 s; returns the record,
 /// robot 2's longest run of missed steps, the launch log and the run directory.
@@ -235,7 +140,7 @@ impl Fleet {
 /// Time is taken from the recorder's first file, not from a probe of the poses, so that the
 /// same function measures binaries of another wire version.
 fn kill_and_restart(bin_dir: &Path, tag: &str) -> (Record, (usize, usize), String, PathBuf) {
-    let fleet = start(tag, "paper-ellipse.toml", bin_dir, &[]);
+    let fleet = Fleet::start_from(tag, "paper-ellipse.toml", bin_dir, &[]);
     let end = Instant::now() + Duration::from_secs(90);
     while !fleet.out.join("run.csv.partial").exists() {
         assert!(
@@ -246,11 +151,11 @@ fn kill_and_restart(bin_dir: &Path, tag: &str) -> (Record, (usize, usize), Strin
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_secs(10));
-    signal(fleet.agent_pid(2), "-KILL");
+    signal(fleet.pid("formation-agent", " --id 2 "), "-KILL");
     std::thread::sleep(Duration::from_secs(20));
-    let again = fleet.agent(2);
+    let again = fleet.agent(2, &[]);
     let again = again.wait_output(Duration::from_secs(120));
-    let (log, dir) = fleet.finish();
+    let (_, log, dir) = fleet.finish(FINISH);
     assert!(
         again.status.success(),
         "the restarted agent 2 ran to the end:\n{}",
@@ -317,11 +222,7 @@ fn report_kill(what: &str, rec: &Record, (first, last): (usize, usize)) -> Outag
 fn a_killed_agents_robot_leaves_the_formation_the_others_keep_it_and_it_rejoins_on_restart() {
     let _one = serial();
     watchdog(Duration::from_secs(400));
-    let bins = bin("formation-plant")
-        .parent()
-        .expect("binaries sit in a directory")
-        .to_path_buf();
-    let (rec, (first, last), log, dir) = kill_and_restart(&bins, "member-kill");
+    let (rec, (first, last), log, dir) = kill_and_restart(&bin_dir(), "member-kill");
     let o = report_kill("this branch", &rec, (first, last));
     assert!(
         log.contains(
@@ -376,14 +277,9 @@ fn a_killed_agents_robot_leaves_the_formation_the_others_keep_it_and_it_rejoins_
 fn a_fleet_started_without_a_robot_keeps_the_formation_of_the_others_and_an_operator_parks_one() {
     let _one = serial();
     watchdog(Duration::from_secs(300));
-    let bins = bin("formation-plant")
-        .parent()
-        .expect("binaries sit in a directory")
-        .to_path_buf();
-    let fleet = start(
+    let fleet = Fleet::start(
         "member-without",
         "faults-20s.toml",
-        &bins,
         &["--start-without", "2"],
     );
     fleet.wait_for_time();
@@ -403,7 +299,7 @@ fn a_fleet_started_without_a_robot_keeps_the_formation_of_the_others_and_an_oper
         "{}",
         text(&bad)
     );
-    let (log, dir) = fleet.finish();
+    let (_, log, dir) = fleet.finish(FINISH);
     assert!(
         log.contains("robot 3 leaves the formation (operator request)")
             && log.contains("robot 3 joins the formation (operator request)"),

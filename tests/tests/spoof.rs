@@ -23,15 +23,7 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
     let expected = in_process_csv(&s, &dir.join("in-process"));
     let run = format!("spoof-{}", std::process::id());
     let out = dir.join("fleet");
-    let fleet = Proc::spawn(
-        "launch.sh --lockstep",
-        launch(
-            &prefix,
-            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
-        )
-        .arg("--out")
-        .arg(&out),
-    );
+    let fleet = lockstep_fleet(&prefix, &s, &run, &out);
     let info = loop {
         if let Ok(Some(info)) = probe(&prefix, &run, Duration::from_millis(200)) {
             break info;

@@ -11,31 +11,15 @@ use std::time::{Duration, Instant};
 
 use formation::ipc::{AgentGate, PlantGate, Wait};
 use formation_tests::{iox2_files, signal, text, unique_prefix, watchdog, Proc};
-use iceoryx2::prelude::ZeroCopySend;
-use iceoryx2_bb_concurrency::atomic::AtomicU64;
 
-const MAX: usize = 8;
+#[path = "../../shared/tests/support/gate_board.rs"]
+mod gate_board;
+use gate_board::answer;
+
 const ROLE_ENV: &str = "FORMATION_WAKE_GATE_AGENT";
 
-#[derive(Debug, ZeroCopySend)]
-#[repr(C)]
-struct Board {
-    value: AtomicU64,
-    answers: [AtomicU64; MAX],
-}
-
-impl Default for Board {
-    fn default() -> Self {
-        Self {
-            value: AtomicU64::new(0),
-            answers: core::array::from_fn(|_| AtomicU64::new(u64::MAX)),
-        }
-    }
-}
-
-fn answer(k: u64, id: u32) -> u64 {
-    k * 1000 + u64::from(id)
-}
+/// Room for up to 8 agents.
+type Board = gate_board::Board<8>;
 
 /// The agent's side when this binary runs as a child (`FORMATION_WAKE_GATE_AGENT` =
 /// "prefix,id,steps"); a no-op in the normal test run.
