@@ -30,12 +30,12 @@
 //! | `iceoryx.rs` | the [`Service`] flavour, a fleet's iceoryx2 [`config`], iceoryx2's log level |
 //! | `error.rs` | [`IpcError`] and the mappers from iceoryx2's errors to it |
 //! | `node.rs` | a role's node ([`create_node`]), live and dead roles, dead-node cleanup |
-//! | `ports.rs` | opening services with the fleet's limits ([`with_limits`], [`open_event`]) |
+//! | `ports.rs` | services opened with the fleet's limits ([`with_limits`]), port + event pairs |
 //! | `waiting.rs` | the longest sleep of a wait, and which signals end one |
 //! | `frame.rs` | [`PosesFrame`], [`StepRecordFrame`]: samples copied out of shared memory |
 //! | `accept.rs` | which received poses and telemetry samples a receiver takes |
 //! | `reject.rs` | [`RejectStats`]: refused samples counted by [`Reason`] |
-//! | `sender.rs` | who may publish what: commands only from their robot's agent ([`Origin`]) |
+//! | `sender.rs` | who may publish what: a robot's commands, the poses ([`Origin`]) |
 //! | `plant.rs` | [`PlantPorts`]: publish poses and telemetry, collect commands |
 //! | `agent.rs` | [`AgentPorts`]: wait for poses, answer with a command |
 //! | `monitor.rs` | [`MonitorPorts`]: watch every channel, inject disturbances |
