@@ -232,16 +232,7 @@ fn a_fleet_of_64_robot_processes_starts_and_matches_the_in_process_run() {
     let expected = in_process_csv(&s, &dir.join("in-process"));
     let run = format!("fleet64-{}", std::process::id());
     let out = dir.join("fleet");
-    let fleet = Proc::spawn(
-        "launch.sh (64 robots)",
-        launch(
-            &prefix,
-            &[s.to_str().expect("utf-8 path"), "--lockstep", "--run", &run],
-        )
-        .arg("--out")
-        .arg(&out),
-    );
-    let res = fleet.wait_output(Duration::from_secs(240));
+    let res = lockstep_fleet(&prefix, &s, &run, &out).wait_output(Duration::from_secs(240));
     assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
     let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
     assert!(

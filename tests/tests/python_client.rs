@@ -192,13 +192,7 @@ fn a_replayed_recording_reaches_python_record_and_watch_as_a_live_fleet_does() {
     let s_arg = s.to_str().expect("utf-8 path");
     let run = format!("replay-{}", std::process::id());
     let orig = dir.join("orig");
-    let fleet = Proc::spawn(
-        "launch.sh --lockstep",
-        launch(&prefix, &[s_arg, "--lockstep", "--run", &run])
-            .arg("--out")
-            .arg(&orig),
-    );
-    let res = fleet.wait_output(Duration::from_secs(120));
+    let res = lockstep_fleet(&prefix, &s, &run, &orig).wait_output(Duration::from_secs(120));
     assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
 
     // As fast as possible, to a recorder and the Python client, both attached before step 0.
