@@ -1,5 +1,6 @@
-//! One step of the fleet and of the plant: the code the in-process run and every fleet process
-//! share, so that a lockstep multi-process run reproduces the in-process run bit for bit.
+//! The fleet's model (references, gains, limits: the controllers' side), the plant's state, and
+//! the in-process run: the [`crate::engine`] driven by controllers that answer in this process,
+//! the same engine the fleet plant drives, so a lockstep run reproduces it bit for bit.
 //!
 //! Timing is sample and hold, like a digital controller: at t_k = k·h the plant first applies
 //! the disturbances scheduled at t_k, then every controller reads all poses at t_k and computes
