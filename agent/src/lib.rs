@@ -55,6 +55,11 @@ pub struct Cli {
     #[arg(long)]
     pub spin: bool,
 
+    /// Poll the step gate with sched_yield for up to US µs before sleeping on it (0: sleep at
+    /// once). Measured in docs/benchmarks.md.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    pub yield_poll_us: u64,
+
     /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
     #[arg(long, value_name = "C")]
     pub pin_cpu: Option<usize>,
@@ -86,6 +91,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
     ports.set_spin(cli.spin);
+    ports.set_yield_poll(Duration::from_micros(cli.yield_poll_us));
     let last_step = loaded.scenario.steps();
     ports.set_last_step(last_step);
     tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);

@@ -70,7 +70,8 @@ struct Cli {
     #[arg(long, value_name = "HZ,...", value_delimiter = ',', default_values_t = [100.0, 1000.0])]
     rates: Vec<f64>,
 
-    /// Seconds of the two goal configs (n = 4 at 1 kHz, n = 64 at 100 Hz).
+    /// Seconds of the two goal configs (n = 4 at 1 kHz, n = 64 at 100 Hz), for the fleet and
+    /// the futex-limit row it is compared with.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     goal_seconds: f64,
 
@@ -125,6 +126,11 @@ struct Cli {
     /// the step gate) [default: not passed, the plant's own default].
     #[arg(long, value_name = "US")]
     plant_yield_poll_us: Option<u64>,
+
+    /// Pass `--yield-poll-us US` to the fleet's agents (sched_yield polling before they sleep
+    /// on the step gate) [default: not passed, the agent's own default].
+    #[arg(long, value_name = "US")]
+    agent_yield_poll_us: Option<u64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -272,12 +278,13 @@ fn configs(cli: &Cli) -> Vec<Config> {
     for &rate in &cli.rates {
         for &n in &rt_ns {
             let goal = (n == 4 && rate == 1000.0) || (n == 64 && rate == 100.0);
-            // Only the fleet's goal configs need the full minute; baselines measure the
-            // same loop's distribution, for which a few seconds are plenty.
+            // Only the fleet's goal configs need the full minute, and the futex-limit row
+            // that the n = 4 goal compares misses with; the other baselines measure the same
+            // loop's distribution, for which a few seconds are plenty.
             let steps = |t: Transport| {
                 let seconds = if cli.quick {
                     (300.0 / rate).max(0.2)
-                } else if goal && t == Transport::Fleet {
+                } else if goal && matches!(t, Transport::Fleet | Transport::Futex) {
                     cli.goal_seconds
                 } else {
                     cli.other_seconds
@@ -342,6 +349,7 @@ struct Env {
     quick: bool,
     gate_spin_us: u64,
     plant_yield_poll_us: Option<u64>,
+    agent_yield_poll_us: Option<u64>,
 }
 
 /// Removes the bench's scratch directory on every exit path.
@@ -391,6 +399,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         quick: cli.quick,
         gate_spin_us: cli.gate_spin_us,
         plant_yield_poll_us: cli.plant_yield_poll_us,
+        agent_yield_poll_us: cli.agent_yield_poll_us,
     };
     let configs = configs(cli);
     if cli.bridged && configs.is_empty() {
@@ -522,6 +531,9 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 c.args(["--id", &(i + 1).to_string()]);
                 if let Some(cpu) = pin(1 + i) {
                     c.args(["--pin-cpu", &cpu.to_string()]);
+                }
+                if let Some(us) = env.agent_yield_poll_us {
+                    c.args(["--yield-poll-us", &us.to_string()]);
                 }
                 kids.spawn(&format!("agent {}", i + 1), c, &log(&format!("agent{i}")))?;
             }

@@ -130,6 +130,12 @@ impl AgentPorts {
         self.spin = spin;
     }
 
+    /// In [`Self::wait_poses`], polls the step gate with `sched_yield` for up to `poll` before
+    /// sleeping on it (`formation-agent --yield-poll-us`; default none).
+    pub fn set_yield_poll(&mut self, poll: Duration) {
+        self.step_gate.set_yield_poll(poll);
+    }
+
     /// The scenario's last step N: poses of a later step are rejected as invalid (counted),
     /// so a stray sample with a huge k cannot make every real step look stale.
     pub fn set_last_step(&mut self, last_step: u64) {

@@ -541,8 +541,8 @@ impl PlantPorts {
         let i = cmd.agent_id as usize;
         let commands = &self.commands_service;
         let connected = |p| super::sender::publishes(commands, p);
-        let role = format!("agent-{i}");
-        let may_hold = |r: &str| r == role || r == "bridge";
+        // Asked only when the publisher is not the bound one (rare): no allocation per step.
+        let may_hold = |r: &str| r == "bridge" || r == format!("agent-{i}");
         match self.controllers.check(
             i,
             from.0,

@@ -659,6 +659,7 @@ pub struct AgentGate<T: GatePayload = ()> {
     storage: Storage<Shared<T>>,
     id: u32,
     spin: Duration,
+    yield_poll: Duration,
 }
 
 impl<T: GatePayload> AgentGate<T> {
@@ -676,6 +677,7 @@ impl<T: GatePayload> AgentGate<T> {
             storage,
             id,
             spin: Duration::ZERO,
+            yield_poll: Duration::ZERO,
         })
     }
 
@@ -683,6 +685,12 @@ impl<T: GatePayload> AgentGate<T> {
     pub fn with_spin(mut self, spin: Duration) -> Self {
         self.spin = spin;
         self
+    }
+
+    /// Polls with `sched_yield` for up to `poll` before sleeping in [`AgentGate::wait`]
+    /// (after the spin, if any; default: none).
+    pub fn set_yield_poll(&mut self, poll: Duration) {
+        self.yield_poll = poll;
     }
 
     fn words(&self) -> &Words {
@@ -757,6 +765,11 @@ impl<T: GatePayload> AgentGate<T> {
     pub fn wait(&self, token: Token, timeout: Duration) -> Result<Wait, WakeError> {
         let w = self.words();
         if spin_until(self.spin.min(timeout), || {
+            w.generation.load(Ordering::Acquire) != token.0
+        }) {
+            return Ok(Wait::Ready);
+        }
+        if yield_until(self.yield_poll.min(timeout), || {
             w.generation.load(Ordering::Acquire) != token.0
         }) {
             return Ok(Wait::Ready);
