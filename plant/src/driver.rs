@@ -16,6 +16,7 @@ use formation::msg::{
 };
 use formation::stats::LatencyHistogram;
 
+use crate::doctor::Doctor;
 use crate::fleet::FleetOptions;
 
 /// What the run saw, for the closing report.
@@ -39,7 +40,7 @@ pub struct Stats {
 pub struct Fleet<'p> {
     ports: &'p mut PlantPorts,
     opts: &'p FleetOptions,
-    run: String,
+    doctor: Doctor,
     t0: Instant,
     /// Wall-clock start of the current step (its tick in real time).
     tick: Instant,
@@ -58,12 +59,17 @@ pub struct Fleet<'p> {
 
 impl<'p> Fleet<'p> {
     /// A driver for `n` robots on `ports`; time starts now.
-    pub fn new(ports: &'p mut PlantPorts, opts: &'p FleetOptions, n: usize) -> Self {
+    pub fn new(
+        ports: &'p mut PlantPorts,
+        opts: &'p FleetOptions,
+        n: usize,
+    ) -> anyhow::Result<Self> {
+        let doctor = Doctor::start(&opts.spec.prefix, &opts.spec.run)?;
         let now = Instant::now();
-        Self {
+        Ok(Self {
             ports,
             opts,
-            run: opts.spec.run.clone(),
+            doctor,
             t0: now,
             tick: now,
             t_pub: 0,
@@ -74,7 +80,7 @@ impl<'p> Fleet<'p> {
             perturbs: Vec::new(),
             before_requests: vec![PoseEntry::default(); n],
             stats: Stats::default(),
-        }
+        })
     }
 
     /// When time started.
@@ -82,9 +88,10 @@ impl<'p> Fleet<'p> {
         self.t0
     }
 
-    /// Wakes the monitors for the last telemetry samples (they are woken only every few
-    /// steps while time runs).
-    pub fn wake_monitors(&mut self) -> Result<(), IpcError> {
+    /// After the last step: lets the doctor finish its reports, and wakes the monitors for the
+    /// last telemetry samples (they are woken only every few steps while time runs).
+    pub fn close(&mut self) -> Result<(), IpcError> {
+        self.doctor.finish();
         self.ports.wake_monitors()
     }
 
@@ -321,7 +328,7 @@ impl Driver for Fleet<'_> {
             .context("publishing telemetry")?;
         for (i, r) in step.robots.iter().enumerate() {
             if r.change == Change::Stopped {
-                report_dead_controller(self.ports, &self.run, i, step.k);
+                self.doctor.report(step.k, i);
             }
         }
         Ok(())
@@ -388,38 +395,6 @@ fn entry_of(p: &Pose) -> PoseEntry {
         x: p.x,
         y: p.y,
         theta: p.theta,
-    }
-}
-
-/// Asks iceoryx2 whether robot `i`'s controller process is dead (a crash or SIGKILL, as
-/// opposed to a hung or slow one), says so, and removes its leftovers at once, so that a
-/// restarted agent finds its publisher slot free. Runs only when a robot is stopped, which is
-/// rare, because listing the nodes reads a directory.
-fn report_dead_controller(ports: &PlantPorts, run: &str, i: usize, k: u64) {
-    let role = format!("agent-{i}");
-    if formation::ipc::dead_roles(ports.node(), run).contains(&role) {
-        let cleaned = formation::ipc::cleanup_dead_nodes(ports.node());
-        tracing::warn!(
-            "step {k}: robot {}'s controller process is dead (iceoryx2 reports node \
-             {run}/{role} dead; {} dead node(s) cleaned up); restart it with \
-             formation-agent --id {} --run {run}",
-            i + 1,
-            cleaned.removed,
-            i + 1
-        );
-    } else if formation::ipc::live_roles(ports.node(), run).contains(&role) {
-        tracing::warn!(
-            "step {k}: robot {}'s controller process is alive but silent (hung, stopped or \
-             overloaded)",
-            i + 1
-        );
-    } else {
-        tracing::warn!(
-            "step {k}: robot {}'s controller runs on no process of this host: it is remote \
-             (behind formation-bridge: the link, the remote bridge or the agent is down) or \
-             has left",
-            i + 1
-        );
     }
 }
 

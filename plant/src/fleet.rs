@@ -117,9 +117,9 @@ fn serve(loaded: Loaded, opts: &FleetOptions, ports: &mut PlantPorts) -> anyhow:
         members,
     )
     .with_log(true);
-    let mut fleet = Fleet::new(ports, opts, n);
+    let mut fleet = Fleet::new(ports, opts, n)?;
     let ended = engine::run(&mut engine, &mut fleet, steps)?;
-    fleet.wake_monitors().context("waking the monitors")?;
+    fleet.close().context("waking the monitors")?;
     let elapsed = fleet.started().elapsed();
     report(&engine, &fleet, opts, (steps, ended), elapsed)
 }

@@ -83,6 +83,9 @@ impl AgentPorts {
             .map_err(|e| port_err("subscriber", &poses_name)(boxed(e)))?;
         let poses_event = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?;
         let step_gate = AgentGate::open(&spec.prefix, &spec.run, agent_id)?;
+        // Before the command port, whose appearance starts time.
+        let mut plant = Senders::new(1);
+        plant.prime(&Senders::publishers_of(&poses_service), &node);
         let (cmd_pub, cmd_notifier) = publisher_with_notifier(
             &node,
             spec,
@@ -103,7 +106,7 @@ impl AgentPorts {
             node,
             spec: spec.clone(),
             agent_id,
-            plant: Senders::new(1),
+            plant,
             poses_name,
             poses_event_name,
             commands_name,

@@ -158,3 +158,51 @@ fn roles_in_state(node: &Node<Service>, run: &str, alive: bool) -> Vec<String> {
     roles.sort();
     roles
 }
+
+/// What one listing of the prefix's nodes found of run `run` (see [`survey`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Survey {
+    /// Roles of the run's live nodes, sorted (as [`live_roles`]).
+    pub live: Vec<String>,
+    /// Roles of the run's dead nodes, sorted (as [`dead_roles`]).
+    pub dead: Vec<String>,
+    /// The dead nodes of the prefix whose leftovers were removed on the way.
+    pub cleaned: DeadNodeCleanup,
+}
+
+/// [`live_roles`], [`dead_roles`] and [`cleanup_dead_nodes`] in one listing, from the prefix's
+/// configuration alone: a thread that owns no node can run it (listing reads every node's
+/// details file, milliseconds for a fleet of 64, too slow for the plant's loop).
+pub fn survey(cfg: &Config, run: &str) -> Survey {
+    use iceoryx2::node::{NodeState, NodeView};
+    let prefix = format!("{run}/");
+    let mut out = Survey::default();
+    let role = |name: Option<&str>| {
+        name.and_then(|n| n.strip_prefix(&prefix))
+            .map(str::to_owned)
+    };
+    let listed = Node::<Service>::list(cfg, |state| {
+        match state {
+            NodeState::Alive(view) => {
+                out.live
+                    .extend(role(view.details().as_ref().map(|d| d.name().as_str())));
+            }
+            NodeState::Dead(view) => {
+                out.dead
+                    .extend(role(view.details().as_ref().map(|d| d.name().as_str())));
+                match view.blocking_remove_stale_resources(Duration::from_secs(1)) {
+                    Ok(()) => out.cleaned.removed += 1,
+                    Err(_) => out.cleaned.failed += 1,
+                }
+            }
+            _ => {}
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
+    }
+    out.live.sort();
+    out.dead.sort();
+    out
+}

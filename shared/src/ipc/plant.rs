@@ -266,6 +266,8 @@ impl PlantPorts {
         let end = Instant::now() + timeout;
         loop {
             if self.agents_connected() >= expected {
+                let publishers = Senders::publishers_of(&self.commands_service);
+                self.controllers.prime(&publishers, &self.node);
                 return Ok(true);
             }
             let now = Instant::now();

@@ -112,6 +112,69 @@ impl Senders {
     }
 
     /// The origin of `publisher`, looked up in the node directory on first sight.
+    /// Looks up, in one listing of the node directory, every publisher in `publishers` not
+    /// seen yet, so that the first sample of each costs no listing. Called before time starts:
+    /// a fleet of 64 whose agents each listed the directory on the plant's first poses, and
+    /// whose plant listed it once per agent's first command, stalled its first step for
+    /// 0.3 s (formation-bench, n = 64 at 100 Hz: about 2 000 misses in step 0 alone).
+    pub(crate) fn prime(
+        &mut self,
+        publishers: &[(UniquePublisherId, UniqueNodeId)],
+        me: &Node<Service>,
+    ) {
+        let mut new: Vec<Origin> = publishers
+            .iter()
+            .filter(|(p, _)| !self.seen.iter().any(|o| o.publisher == *p))
+            .map(|&(publisher, node)| Origin {
+                publisher,
+                node,
+                name: None,
+                pid: node.pid::<Service>().ok().map(|p| p.value()),
+                alive: false,
+            })
+            .collect();
+        if new.is_empty() {
+            return;
+        }
+        let listed = Node::<Service>::list(me.config(), |state| {
+            for origin in new.iter_mut().filter(|o| &o.node == state.node_id()) {
+                let (alive, details) = match &state {
+                    NodeState::Alive(view) => (true, view.details()),
+                    NodeState::Dead(view) => (false, view.details()),
+                    _ => continue,
+                };
+                origin.alive = alive;
+                origin.name = details.as_ref().map(|d| d.name().as_str().to_owned());
+            }
+            CallbackProgression::Continue
+        });
+        if let Err(e) = listed {
+            tracing::warn!("cannot list the iceoryx2 nodes to identify publishers: {e:?}");
+            return;
+        }
+        // Only what the listing found is kept: a publisher whose node was not listed yet is
+        // looked up again at its first sample.
+        self.seen
+            .extend(new.into_iter().filter(|o| o.name.is_some()));
+    }
+
+    /// The publishers of `service` now, for [`Self::prime`].
+    pub(crate) fn publishers_of<P, H>(
+        service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, P, H>,
+    ) -> Vec<(UniquePublisherId, UniqueNodeId)>
+    where
+        P: fmt::Debug + iceoryx2::prelude::IceoryxSend + ?Sized,
+        H: fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+    {
+        use iceoryx2::prelude::PortFactory;
+        let mut out = Vec::new();
+        service.dynamic_config().list_publishers(|d| {
+            out.push((d.publisher_id, d.node_id));
+            CallbackProgression::Continue
+        });
+        out
+    }
+
     pub(crate) fn origin(
         &mut self,
         publisher: UniquePublisherId,
