@@ -65,6 +65,11 @@ fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted(
         log.contains("stopped after 10 consecutive deadline misses"),
         "the plant stops robot 2:\n{log}"
     );
+    // Said by the plant's doctor thread, off the loop (plant/src/doctor.rs).
+    assert!(
+        log.contains("robot 2's controller process is dead"),
+        "the plant tells a dead controller from a silent one:\n{log}"
+    );
     assert!(
         log.contains("robot 2's controller is back"),
         "the plant sees agent 2 rejoin:\n{log}"
@@ -141,6 +146,10 @@ fn an_agent_stopped_with_sigstop_is_held_then_stopped_and_recovers_on_sigcont() 
         log.contains("robot 3 stopped after 10 consecutive deadline misses")
             && log.contains("robot 3's controller is back"),
         "the plant stops robot 3 and sees it back:\n{log}"
+    );
+    assert!(
+        log.contains("robot 3's controller process is alive but silent"),
+        "the plant tells a stopped controller from a dead one:\n{log}"
     );
     let rec = record(&dir);
     every_step_recorded_and_finite(&rec);
