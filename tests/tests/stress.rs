@@ -160,7 +160,6 @@ fn a_recorder_stopped_for_a_second_holds_a_lockstep_run_and_records_every_step()
 
 #[test]
 fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
-    watchdog(Duration::from_secs(300));
     let budget: u64 = std::env::var("FORMATION_STRESS_STEPS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -170,6 +169,9 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
     } else {
         Duration::from_secs(90)
     };
+    // The long run's budget is hours, not the 300 s a CI run gets (a fixed 300 s aborted
+    // `FORMATION_STRESS_STEPS=1000000`).
+    watchdog(time_limit + Duration::from_secs(210));
     let s = scenario("paper-ellipse.toml");
     let dir = temp_dir("stress_loop");
     let expected = in_process_csv(&s, &dir.join("in-process"));
