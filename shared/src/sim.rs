@@ -88,26 +88,10 @@ impl FleetModel {
         }));
     }
 
-    /// The command (24) of agent `i` from the poses of the whole fleet, every agent active.
+    /// The command (24) of agent `i` over the active set `active` of the step (0 if `i` is
+    /// not in it), with the caller's `errors` buffer: no allocation once the buffer has held n
+    /// agents (the agent process keeps one across steps). What one agent process computes;
     /// `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
-    pub fn command_for(&self, i: usize, poses: &[Pose], refs: &[RefSample]) -> Command {
-        self.command_over(i, poses, refs, &vec![true; poses.len()])
-    }
-
-    /// [`Self::command_for`] over the active set `active` of the step (0 if `i` is not in it).
-    pub fn command_over(
-        &self,
-        i: usize,
-        poses: &[Pose],
-        refs: &[RefSample],
-        active: &[bool],
-    ) -> Command {
-        self.command_over_with(i, poses, refs, active, &mut FleetErrors::default())
-    }
-
-    /// [`Self::command_over`] with the caller's `errors` buffer: no allocation once the
-    /// buffer has held n agents (the agent process keeps one across steps). What one agent
-    /// process computes.
     pub fn command_over_with(
         &self,
         i: usize,
@@ -123,16 +107,6 @@ impl FleetModel {
     /// The commands (24) of every agent: the in-process fleet step, O(n).
     pub fn commands(&self, poses: &[Pose], refs: &[RefSample]) -> Vec<Command> {
         control::commands(poses, refs, &self.gains, &self.limits)
-    }
-
-    /// The commands (24) of every agent over the active set `active`.
-    pub fn commands_over(
-        &self,
-        poses: &[Pose],
-        refs: &[RefSample],
-        active: &[bool],
-    ) -> Vec<Command> {
-        control::commands_over(poses, refs, &self.gains, &self.limits, active)
     }
 }
 
@@ -277,19 +251,15 @@ impl<S: FnMut(StepRow, &[Command], &[State])> engine::Driver for InProcess<'_, S
     ) -> Result<Flow, Self::Error> {
         let m = self.model;
         m.references_into(step.k, &mut self.refs);
-        self.errors
-            .update_over(step.poses, &self.refs, &m.gains, step.active);
-        self.raw.clear();
-        self.raw.extend((0..step.poses.len()).map(|i| {
-            control::command(
-                i,
-                &step.poses[i],
-                &self.refs[i],
-                &self.errors,
-                &m.gains,
-                &m.limits,
-            )
-        }));
+        control::commands_over_into(
+            step.poses,
+            &self.refs,
+            &m.gains,
+            &m.limits,
+            step.active,
+            &mut self.errors,
+            &mut self.raw,
+        );
         for (a, c) in answers.iter_mut().zip(&self.raw) {
             *a = Some(*c);
         }

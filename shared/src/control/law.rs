@@ -167,8 +167,31 @@ pub fn commands_over(
     limits: &Limits,
     active: &[bool],
 ) -> Vec<Command> {
-    let errors = FleetErrors::over(poses, refs, gains, active);
-    (0..poses.len())
-        .map(|i| command(i, &poses[i], &refs[i], &errors, gains, limits))
-        .collect()
+    let mut out = Vec::with_capacity(poses.len());
+    commands_over_into(
+        poses,
+        refs,
+        gains,
+        limits,
+        active,
+        &mut FleetErrors::default(),
+        &mut out,
+    );
+    out
+}
+
+/// [`commands_over`] into the caller's buffers: `errors` is updated once for the whole fleet
+/// and `out` holds the n commands; no allocation once both have held n agents.
+pub fn commands_over_into(
+    poses: &[Pose],
+    refs: &[RefSample],
+    gains: &Gains,
+    limits: &Limits,
+    active: &[bool],
+    errors: &mut FleetErrors,
+    out: &mut Vec<Command>,
+) {
+    errors.update_over(poses, refs, gains, active);
+    out.clear();
+    out.extend((0..poses.len()).map(|i| command(i, &poses[i], &refs[i], errors, gains, limits)));
 }

@@ -7,7 +7,7 @@ pub mod saturation;
 
 use serde::{Deserialize, Serialize};
 
-pub use law::{command, commands, commands_over, FleetErrors};
+pub use law::{command, commands, commands_over, commands_over_into, FleetErrors};
 pub use saturation::Saturation;
 /// Range k_χ,i(t) of the saturation in (24a).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
