@@ -121,48 +121,14 @@ pub fn create_node<S: iceoryx2::service::Service>(
 /// when the process dies, so a SIGKILLed agent shows up here at once; a stopped (SIGSTOP)
 /// one is alive.
 pub fn dead_roles(node: &Node<Service>, run: &str) -> Vec<String> {
-    roles_in_state(node, run, false)
-}
-
-/// Names of the live nodes of run `run` under the prefix of `node`, as roles (see
-/// [`dead_roles`]). A role in neither list has no process on this host: a remote agent, one
-/// that never started, or one that left cleanly.
-pub fn live_roles(node: &Node<Service>, run: &str) -> Vec<String> {
-    roles_in_state(node, run, true)
-}
-
-fn roles_in_state(node: &Node<Service>, run: &str, alive: bool) -> Vec<String> {
-    use iceoryx2::node::{NodeState, NodeView};
-    let prefix = format!("{run}/");
-    let mut roles = Vec::new();
-    let mut push = |name: Option<&str>| {
-        if let Some(role) = name.and_then(|n| n.strip_prefix(&prefix)) {
-            roles.push(role.to_owned());
-        }
-    };
-    let listed = Node::<Service>::list(node.config(), |state| {
-        match &state {
-            NodeState::Alive(view) if alive => {
-                push(view.details().as_ref().map(|d| d.name().as_str()));
-            }
-            NodeState::Dead(view) if !alive => {
-                push(view.details().as_ref().map(|d| d.name().as_str()));
-            }
-            _ => {}
-        }
-        iceoryx2::prelude::CallbackProgression::Continue
-    });
-    if let Err(e) = listed {
-        tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
-    }
-    roles.sort();
-    roles
+    list(node.config(), run, false).dead
 }
 
 /// What one listing of the prefix's nodes found of run `run` (see [`survey`]).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Survey {
-    /// Roles of the run's live nodes, sorted (as [`live_roles`]).
+    /// Roles of the run's live nodes, sorted. A role neither live nor dead has no process on
+    /// this host: a remote agent, one that never started, or one that left cleanly.
     pub live: Vec<String>,
     /// Roles of the run's dead nodes, sorted (as [`dead_roles`]).
     pub dead: Vec<String>,
@@ -170,10 +136,16 @@ pub struct Survey {
     pub cleaned: DeadNodeCleanup,
 }
 
-/// [`live_roles`], [`dead_roles`] and [`cleanup_dead_nodes`] in one listing, from the prefix's
-/// configuration alone: a thread that owns no node can run it (listing reads every node's
-/// details file, milliseconds for a fleet of 64, too slow for the plant's loop).
+/// The live and dead roles of run `run` and [`cleanup_dead_nodes`] in one listing, from the
+/// prefix's configuration alone: a thread that owns no node can run it (listing reads every
+/// node's details file, milliseconds for a fleet of 64, too slow for the plant's loop).
 pub fn survey(cfg: &Config, run: &str) -> Survey {
+    list(cfg, run, true)
+}
+
+/// One listing of the prefix's nodes: the roles of run `run` by state, and if `clean`, the
+/// dead nodes' leftovers removed on the way.
+fn list(cfg: &Config, run: &str, clean: bool) -> Survey {
     use iceoryx2::node::{NodeState, NodeView};
     let prefix = format!("{run}/");
     let mut out = Survey::default();
@@ -190,9 +162,11 @@ pub fn survey(cfg: &Config, run: &str) -> Survey {
             NodeState::Dead(view) => {
                 out.dead
                     .extend(role(view.details().as_ref().map(|d| d.name().as_str())));
-                match view.blocking_remove_stale_resources(Duration::from_secs(1)) {
-                    Ok(()) => out.cleaned.removed += 1,
-                    Err(_) => out.cleaned.failed += 1,
+                if clean {
+                    match view.blocking_remove_stale_resources(Duration::from_secs(1)) {
+                        Ok(()) => out.cleaned.removed += 1,
+                        Err(_) => out.cleaned.failed += 1,
+                    }
                 }
             }
             _ => {}
