@@ -122,40 +122,18 @@ impl Senders {
         publishers: &[(UniquePublisherId, UniqueNodeId)],
         me: &Node<Service>,
     ) {
-        let mut new: Vec<Origin> = publishers
+        let new: Vec<(UniquePublisherId, UniqueNodeId)> = publishers
             .iter()
+            .copied()
             .filter(|(p, _)| !self.seen.iter().any(|o| o.publisher == *p))
-            .map(|&(publisher, node)| Origin {
-                publisher,
-                node,
-                name: None,
-                pid: node.pid::<Service>().ok().map(|p| p.value()),
-                alive: false,
-            })
             .collect();
         if new.is_empty() {
-            return;
-        }
-        let listed = Node::<Service>::list(me.config(), |state| {
-            for origin in new.iter_mut().filter(|o| &o.node == state.node_id()) {
-                let (alive, details) = match &state {
-                    NodeState::Alive(view) => (true, view.details()),
-                    NodeState::Dead(view) => (false, view.details()),
-                    _ => continue,
-                };
-                origin.alive = alive;
-                origin.name = details.as_ref().map(|d| d.name().as_str().to_owned());
-            }
-            CallbackProgression::Continue
-        });
-        if let Err(e) = listed {
-            tracing::warn!("cannot list the iceoryx2 nodes to identify publishers: {e:?}");
             return;
         }
         // Only what the listing found is kept: a publisher whose node was not listed yet is
         // looked up again at its first sample.
         self.seen
-            .extend(new.into_iter().filter(|o| o.name.is_some()));
+            .extend(look_up(&new, me).into_iter().filter(|o| o.name.is_some()));
     }
 
     /// The publishers of `service` now, for [`Self::prime`].
@@ -184,41 +162,52 @@ impl Senders {
         if let Some(i) = self.seen.iter().position(|o| o.publisher == publisher) {
             return &self.seen[i];
         }
-        let mut origin = Origin {
-            publisher,
-            node,
-            name: None,
-            pid: node.pid::<Service>().ok().map(|p| p.value()),
-            alive: false,
-        };
-        let listed = Node::<Service>::list(me.config(), |state| {
-            if state.node_id() == &node {
-                if let NodeState::Alive(view) = &state {
-                    origin.alive = true;
-                    origin.name = view
-                        .details()
-                        .as_ref()
-                        .map(|d| d.name().as_str().to_owned());
-                }
-                if let NodeState::Dead(view) = &state {
-                    origin.name = view
-                        .details()
-                        .as_ref()
-                        .map(|d| d.name().as_str().to_owned());
-                }
-                return CallbackProgression::Stop;
-            }
-            CallbackProgression::Continue
-        });
-        if let Err(e) = listed {
-            tracing::warn!("cannot list the iceoryx2 nodes to identify a publisher: {e:?}");
-        }
+        let origin = look_up(&[(publisher, node)], me)
+            .pop()
+            .expect("one origin per publisher");
         self.seen.push(origin);
         self.seen.last().expect("just pushed")
     }
 }
 
 /// Whether `p` is still a publisher of `service`.
+/// The origins of `publishers` from one listing of the node directory (which stops once all
+/// are found); an origin whose node is not listed has no name and is not alive.
+fn look_up(publishers: &[(UniquePublisherId, UniqueNodeId)], me: &Node<Service>) -> Vec<Origin> {
+    let mut origins: Vec<Origin> = publishers
+        .iter()
+        .map(|&(publisher, node)| Origin {
+            publisher,
+            node,
+            name: None,
+            pid: node.pid::<Service>().ok().map(|p| p.value()),
+            alive: false,
+        })
+        .collect();
+    let mut left = origins.len();
+    let listed = Node::<Service>::list(me.config(), |state| {
+        for origin in origins.iter_mut().filter(|o| &o.node == state.node_id()) {
+            let (alive, details) = match &state {
+                NodeState::Alive(view) => (true, view.details()),
+                NodeState::Dead(view) => (false, view.details()),
+                _ => continue,
+            };
+            origin.alive = alive;
+            origin.name = details.as_ref().map(|d| d.name().as_str().to_owned());
+            left -= 1;
+        }
+        if left == 0 {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    if let Err(e) = listed {
+        tracing::warn!("cannot list the iceoryx2 nodes to identify a publisher: {e:?}");
+    }
+    origins
+}
+
 pub(crate) fn publishes<P, H>(
     service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, P, H>,
     p: UniquePublisherId,
