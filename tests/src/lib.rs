@@ -573,3 +573,17 @@ pub fn rejected_count(line: &str, service: &str, label: &str) -> u64 {
         .filter_map(|(n, _)| n.parse::<u64>().ok())
         .sum()
 }
+
+/// The header of a poses sample of step `k` for the fleet `spec` (its scenario hash and n,
+/// zero times and epoch), as a test that injects poses with `formation::ipc::Injector` sends.
+pub fn poses_header(spec: &formation::ipc::FleetSpec, k: u64) -> formation::msg::PosesHeader {
+    formation::msg::PosesHeader {
+        k,
+        scenario_hash: spec.scenario_hash,
+        t: 0.0,
+        t_publish_ns: 0,
+        epoch: 0,
+        n: spec.n,
+        _reserved: 0,
+    }
+}

@@ -10,7 +10,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use formation::ipc::{probe, Injector};
-use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry, PosesHeader};
+use formation::msg::{CommandMsg, PerturbMsg, PoseStateEntry};
 use formation::record::errors::max_formation_error;
 use formation_tests::*;
 
@@ -464,15 +464,7 @@ fn non_finite_and_out_of_range_samples_are_rejected_counted_and_never_integrated
         // The plant buffers 4 commands per publisher and drops the oldest beyond that.
         std::thread::sleep(Duration::from_millis(100));
     }
-    let header = |k| PosesHeader {
-        k,
-        scenario_hash: spec.scenario_hash,
-        t: 0.0,
-        t_publish_ns: 0,
-        epoch: 0,
-        n: spec.n,
-        _reserved: 0,
-    };
+    let header = |k| poses_header(&spec, k);
     let good = vec![PoseStateEntry::default(); spec.n as usize];
     let mut nan = good.clone();
     nan[1].pose.x = f64::NAN;

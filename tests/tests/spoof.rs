@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use formation::ipc::{probe, FleetSpec, Injector};
 use formation::membership::State;
-use formation::msg::{CommandMsg, PoseStateEntry, PosesHeader};
+use formation::msg::{CommandMsg, PoseStateEntry};
 use formation_tests::*;
 
 /// The last step of tests/scenarios/spoof-lockstep.toml (120 s at 100 Hz).
@@ -59,15 +59,7 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
                 // Far enough ahead that the fleet (on the step gate, ~12 000 steps/s) has
                 // not published that step when the sample arrives: a step the agents already
                 // have is rejected as stale before its sender is looked at.
-                let poses = PosesHeader {
-                    k: (k + 50).min(LAST_STEP),
-                    scenario_hash: spec.scenario_hash,
-                    t: 0.0,
-                    t_publish_ns: 0,
-                    epoch: 0,
-                    n: spec.n,
-                    _reserved: 0,
-                };
+                let poses = poses_header(&spec, (k + 50).min(LAST_STEP));
                 if inj.command(spoof).is_ok() && inj.poses(poses, &far).is_ok() {
                     sent.fetch_add(1, Ordering::Relaxed);
                 }
