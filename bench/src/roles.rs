@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
-use formation::kinematics::Pose;
+use formation::control::FleetErrors;
+use formation::engine::{self, Driver, Flow, Settled, StepEngine, StepView};
+use formation::kinematics::{Command, Pose};
 use formation::msg::monotonic_ns;
 use formation::stats::{LatencyHistogram, LoopStats};
 
@@ -55,31 +57,30 @@ pub fn run(role: &Role) -> anyhow::Result<()> {
     }
 }
 
-/// The fleet step without processes: the same law and plant code as `run_in_process`, each
-/// step's "loop latency" being the time to compute all n commands from the poses.
+/// The fleet step without processes: the in-process run's step engine, each step's "loop
+/// latency" being the time to compute all n commands from the poses.
 fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
     let loaded = formation::app::load(&a.scenario)?;
     let model = &loaded.model;
-    let mut plant = loaded.plant;
     let n = model.n();
     let steps = loaded.scenario.steps();
-    let mut refs = Vec::with_capacity(n);
-    let mut hist = LatencyHistogram::new();
+    let s = &loaded.scenario;
+    let members = formation::membership::Membership::new(n, u32::MAX);
+    let mut engine = StepEngine::new(model, loaded.plant, &s.disturbances, &s.membership, members);
+    let mut timed = Timed {
+        model,
+        refs: Vec::with_capacity(n),
+        errors: FleetErrors::default(),
+        raw: Vec::with_capacity(n),
+        hist: LatencyHistogram::new(),
+    };
     let start = Instant::now();
-    let mut checksum = 0.0;
-    for k in 0..=steps {
-        model.references_into(k, &mut refs);
-        let t0 = monotonic_ns();
-        let raw = model.commands(&plant.poses, &refs);
-        hist.record(monotonic_ns() - t0);
-        let applied = plant.clamp(&raw, &model.limits);
-        if k < steps {
-            plant.integrate(&applied, model.h);
-        }
-    }
+    let Ok(_) = engine::run(&mut engine, &mut timed, steps);
     let elapsed = start.elapsed().as_secs_f64();
+    let hist = timed.hist;
     // Keeps the optimiser from discarding the run: the final poses are observable.
-    for p in &plant.poses {
+    let mut checksum = 0.0;
+    for p in &engine.plant().poses {
         let Pose { x, y, theta } = *p;
         checksum += x + y + theta;
     }
@@ -96,4 +97,45 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         ..LoopStats::default()
     };
     write_stats(&a.stats_json, &report)
+}
+
+/// The in-process bench's [`Driver`]: the commands (24) of the whole fleet, timed.
+struct Timed<'m> {
+    model: &'m formation::sim::FleetModel,
+    refs: Vec<formation::reference::RefSample>,
+    errors: FleetErrors,
+    raw: Vec<Command>,
+    hist: LatencyHistogram,
+}
+
+impl Driver for Timed<'_> {
+    type Error = std::convert::Infallible;
+
+    fn exchange(
+        &mut self,
+        step: &StepView<'_>,
+        answers: &mut [Option<Command>],
+    ) -> Result<Flow, Self::Error> {
+        let m = self.model;
+        m.references_into(step.k, &mut self.refs);
+        let t0 = monotonic_ns();
+        formation::control::commands_over_into(
+            step.poses,
+            &self.refs,
+            &m.gains,
+            &m.limits,
+            step.active,
+            &mut self.errors,
+            &mut self.raw,
+        );
+        self.hist.record(monotonic_ns() - t0);
+        for (a, c) in answers.iter_mut().zip(&self.raw) {
+            *a = Some(*c);
+        }
+        Ok(Flow::Go)
+    }
+
+    fn record(&mut self, _step: &Settled<'_>) -> Result<(), Self::Error> {
+        Ok(())
+    }
 }

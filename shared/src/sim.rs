@@ -209,10 +209,7 @@ pub fn run_in_process_members(
     let members = Membership::new(model.n(), u32::MAX);
     let mut engine = StepEngine::new(model, plant, disturbances, membership, members);
     let mut driver = InProcess::new(model, sink);
-    match engine::run(&mut engine, &mut driver, steps) {
-        Ok(_) => {}
-        Err(never) => match never {},
-    }
+    let Ok(_) = engine::run(&mut engine, &mut driver, steps);
     engine.into_plant()
 }
 
