@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
-use formation::control::FleetErrors;
 use formation::engine::{self, Driver, Flow, Settled, StepEngine, StepView};
 use formation::kinematics::{Command, Pose};
 use formation::msg::monotonic_ns;
+use formation::sim::Controllers;
 use formation::stats::{LatencyHistogram, LoopStats};
 
 use crate::baseline::{write_stats, DriverArgs, EchoArgs};
@@ -69,9 +69,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
     let mut engine = StepEngine::new(model, loaded.plant, &s.disturbances, &s.membership, members);
     let mut timed = Timed {
         model,
-        refs: Vec::with_capacity(n),
-        errors: FleetErrors::default(),
-        raw: Vec::with_capacity(n),
+        controllers: Controllers::default(),
         hist: LatencyHistogram::new(),
     };
     let start = Instant::now();
@@ -102,9 +100,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
 /// The in-process bench's [`Driver`]: the commands (24) of the whole fleet, timed.
 struct Timed<'m> {
     model: &'m formation::sim::FleetModel,
-    refs: Vec<formation::reference::RefSample>,
-    errors: FleetErrors,
-    raw: Vec<Command>,
+    controllers: Controllers,
     hist: LatencyHistogram,
 }
 
@@ -116,22 +112,10 @@ impl Driver for Timed<'_> {
         step: &StepView<'_>,
         answers: &mut [Option<Command>],
     ) -> Result<Flow, Self::Error> {
-        let m = self.model;
-        m.references_into(step.k, &mut self.refs);
+        self.controllers.references(self.model, step.k);
         let t0 = monotonic_ns();
-        formation::control::commands_over_into(
-            step.poses,
-            &self.refs,
-            &m.gains,
-            &m.limits,
-            step.active,
-            &mut self.errors,
-            &mut self.raw,
-        );
+        self.controllers.answer(self.model, step, answers);
         self.hist.record(monotonic_ns() - t0);
-        for (a, c) in answers.iter_mut().zip(&self.raw) {
-            *a = Some(*c);
-        }
         Ok(Flow::Go)
     }
 

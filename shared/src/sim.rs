@@ -213,27 +213,62 @@ pub fn run_in_process_members(
     engine.into_plant()
 }
 
+/// Every controller of the fleet, in this process: the references of the step and the
+/// commands (24) computed from them, in buffers kept across steps.
+#[derive(Debug, Default)]
+pub struct Controllers {
+    /// References of every agent at the step's t_k.
+    pub refs: Vec<RefSample>,
+    /// The commands (24) of the step, before the plant's clamp.
+    pub raw: Vec<Command>,
+    errors: FleetErrors,
+}
+
+impl Controllers {
+    /// The references of every agent at t_k, into [`Self::refs`].
+    pub fn references(&mut self, model: &FleetModel, k: u64) {
+        model.references_into(k, &mut self.refs);
+    }
+
+    /// The commands (24) of every agent for `step` over its active set, from [`Self::refs`],
+    /// into [`Self::raw`] and as every controller's answer.
+    pub fn answer(
+        &mut self,
+        model: &FleetModel,
+        step: &StepView<'_>,
+        answers: &mut [Option<Command>],
+    ) {
+        control::commands_over_into(
+            step.poses,
+            &self.refs,
+            &model.gains,
+            &model.limits,
+            step.active,
+            &mut self.errors,
+            &mut self.raw,
+        );
+        for (a, c) in answers.iter_mut().zip(&self.raw) {
+            *a = Some(*c);
+        }
+    }
+}
+
 /// The [`engine::Driver`] of the in-process run: every controller computes its command (24)
 /// in this process, with no clock; each settled step becomes a row for `sink`.
 struct InProcess<'m, S> {
     model: &'m FleetModel,
     sink: S,
-    refs: Vec<RefSample>,
-    errors: FleetErrors,
-    raw: Vec<Command>,
+    controllers: Controllers,
     states: Vec<State>,
 }
 
 impl<'m, S: FnMut(StepRow, &[Command], &[State])> InProcess<'m, S> {
     fn new(model: &'m FleetModel, sink: S) -> Self {
-        let n = model.n();
         Self {
             model,
             sink,
-            refs: Vec::with_capacity(n),
-            errors: FleetErrors::default(),
-            raw: Vec::with_capacity(n),
-            states: Vec::with_capacity(n),
+            controllers: Controllers::default(),
+            states: Vec::with_capacity(model.n()),
         }
     }
 }
@@ -246,27 +281,16 @@ impl<S: FnMut(StepRow, &[Command], &[State])> engine::Driver for InProcess<'_, S
         step: &StepView<'_>,
         answers: &mut [Option<Command>],
     ) -> Result<Flow, Self::Error> {
-        let m = self.model;
-        m.references_into(step.k, &mut self.refs);
-        control::commands_over_into(
-            step.poses,
-            &self.refs,
-            &m.gains,
-            &m.limits,
-            step.active,
-            &mut self.errors,
-            &mut self.raw,
-        );
-        for (a, c) in answers.iter_mut().zip(&self.raw) {
-            *a = Some(*c);
-        }
+        self.controllers.references(self.model, step.k);
+        self.controllers.answer(self.model, step, answers);
         self.states.clear();
         self.states.extend_from_slice(step.states);
         Ok(Flow::Go)
     }
 
     fn record(&mut self, step: &Settled<'_>) -> Result<(), Self::Error> {
-        (self.sink)(step.row(&self.refs), &self.raw, &self.states);
+        let c = &self.controllers;
+        (self.sink)(step.row(&c.refs), &c.raw, &self.states);
         Ok(())
     }
 }
