@@ -9,6 +9,7 @@ use anyhow::Context;
 use clap::Args;
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
 use formation::stats::{LatencyHistogram, LoopStats};
+use formation::ticks::Schedule;
 
 /// The 1 side of a 1 → n → 1 loop.
 #[derive(Debug, Args)]
@@ -112,9 +113,10 @@ impl EchoArgs {
     }
 }
 
-/// Wall-clock ticks of a real-time driver; lockstep when it has no rate.
+/// Wall-clock ticks of a real-time driver; lockstep when it has no rate. The same schedule
+/// as the plant's ([`formation::ticks`]): moved on after a stall longer than a period.
 pub struct Ticker {
-    period_ns: Option<u64>,
+    schedule: Option<Schedule>,
     t0: u64,
     k: u64,
 }
@@ -123,7 +125,7 @@ impl Ticker {
     /// A ticker at `rate_hz` (None: lockstep).
     pub fn new(rate_hz: Option<f64>) -> Self {
         Self {
-            period_ns: rate_hz.map(|r| (1e9 / r) as u64),
+            schedule: rate_hz.map(|r| Schedule::new(Duration::from_nanos((1e9 / r) as u64))),
             t0: 0,
             k: 0,
         }
@@ -132,19 +134,20 @@ impl Ticker {
     /// Sleeps until the next tick, like the plant's real-time loop; returns the step's
     /// deadline [ns, CLOCK_MONOTONIC], None in lockstep.
     pub fn wait(&mut self, stats: &mut DriverStats) -> Option<u64> {
-        let period = self.period_ns?;
+        let schedule = self.schedule.as_mut()?;
         if self.k == 0 {
             self.t0 = monotonic_ns();
         }
-        let tick = self.t0 + self.k * period;
-        self.k += 1;
         let now = monotonic_ns();
-        if tick > now {
-            std::thread::sleep(Duration::from_nanos(tick - now));
-        } else if now - tick > period {
+        let tick = schedule.tick(self.k, Duration::from_nanos(now - self.t0));
+        self.k += 1;
+        let at = self.t0 + tick.at.as_nanos() as u64;
+        if tick.slipped.is_some() {
             stats.overruns += 1;
+        } else if at > now {
+            std::thread::sleep(Duration::from_nanos(at - now));
         }
-        Some(tick + period)
+        Some(self.t0 + tick.deadline.as_nanos() as u64)
     }
 }
 

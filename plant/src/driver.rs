@@ -15,6 +15,7 @@ use formation::msg::{
     FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED,
 };
 use formation::stats::LatencyHistogram;
+use formation::ticks::Schedule;
 
 use crate::doctor::Doctor;
 use crate::fleet::FleetOptions;
@@ -30,8 +31,11 @@ pub struct Stats {
     pub compute: LatencyHistogram,
     /// Command published → taken by the plant.
     pub ret: LatencyHistogram,
-    /// Ticks that started more than one period late.
+    /// Ticks that started more than one period late: the schedule moved on at each
+    /// ([`formation::ticks`]).
     pub overruns: u64,
+    /// How far the schedule moved on in all.
+    pub slipped: Duration,
     /// Repositioning requests applied.
     pub perturbs_applied: u64,
 }
@@ -42,8 +46,10 @@ pub struct Fleet<'p> {
     opts: &'p FleetOptions,
     doctor: Doctor,
     t0: Instant,
-    /// Wall-clock start of the current step (its tick in real time).
-    tick: Instant,
+    /// The real-time schedule; unused in lockstep.
+    schedule: Schedule,
+    /// When the current step's commands are due (real time).
+    deadline: Instant,
     /// When the step's poses were published and its commands collected [ns, CLOCK_MONOTONIC].
     t_pub: u64,
     t_done: u64,
@@ -71,7 +77,8 @@ impl<'p> Fleet<'p> {
             opts,
             doctor,
             t0: now,
-            tick: now,
+            schedule: Schedule::new(opts.period),
+            deadline: now,
             t_pub: 0,
             t_done: 0,
             complete: true,
@@ -259,18 +266,19 @@ impl Driver for Fleet<'_> {
     }
 
     fn tick(&mut self, k: u64) -> anyhow::Result<Flow> {
-        let period = self.opts.period;
-        self.tick = self.t0 + period.mul_f64(k as f64);
         if self.opts.lockstep {
             return Ok(Flow::Go);
         }
         let now = Instant::now();
-        if let Some(left) = self.tick.checked_duration_since(now) {
+        let tick = self.schedule.tick(k, now - self.t0);
+        self.deadline = self.t0 + tick.deadline;
+        if let Some(by) = tick.slipped {
+            self.stats.overruns += 1;
+            self.stats.slipped += by;
+        } else if let Some(left) = (self.t0 + tick.at).checked_duration_since(now) {
             if self.ports.node().wait(left).is_err() {
                 return Ok(Flow::Stop);
             }
-        } else if now - self.tick > period {
-            self.stats.overruns += 1;
         }
         Ok(Flow::Go)
     }
@@ -291,7 +299,7 @@ impl Driver for Fleet<'_> {
         let deadline = if self.opts.lockstep {
             Instant::now() + self.opts.lockstep_timeout
         } else {
-            self.tick + self.opts.period
+            self.deadline
         };
         let set = match self.ports.wait_commands(Some(deadline)) {
             Ok(s) => s,

@@ -232,8 +232,11 @@ fn report(
     }
     if stats.overruns > 0 {
         tracing::warn!(
-            "{} tick(s) started more than one period late",
-            stats.overruns
+            "{} tick(s) started more than one period late (the host stalled or the plant was \
+             overloaded): the schedule moved on by {:.1} ms in all, and each of those steps got \
+             a whole period",
+            stats.overruns,
+            stats.slipped.as_secs_f64() * 1e3
         );
     }
     if ports.recorder_holds() > 0 {

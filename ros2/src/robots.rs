@@ -356,7 +356,8 @@ fn serve(
         robots: &mut *robots,
         opts,
         t0: Instant::now(),
-        tick: Instant::now(),
+        schedule: formation::ticks::Schedule::new(opts.period),
+        deadline: Instant::now(),
         t_pub: 0,
         t_done: 0,
         entries: vec![PoseStateEntry::default(); n],
@@ -367,6 +368,14 @@ fn serve(
     };
     let ended = engine::run(&mut engine, &mut driver, steps);
     let t0 = driver.t0;
+    if driver.schedule.slips() > 0 {
+        tracing::warn!(
+            "{} tick(s) started more than one period late: the schedule moved on by {:.1} ms in \
+             all, and each of those steps got a whole period",
+            driver.schedule.slips(),
+            driver.schedule.slipped().as_secs_f64() * 1e3
+        );
+    }
     outcome.loop_latency = std::mem::take(&mut driver.loop_latency);
     for (i, r) in robots.iter_mut().enumerate() {
         r.misses = engine.members().misses(i);
@@ -420,7 +429,10 @@ struct RealRobots<'a> {
     robots: &'a mut [Robot],
     opts: &'a RobotsOptions,
     t0: Instant,
-    tick: Instant,
+    /// The tick schedule, moved on after a stall (see [`formation::ticks`]).
+    schedule: formation::ticks::Schedule,
+    /// When the current step's commands are due.
+    deadline: Instant,
     t_pub: u64,
     t_done: u64,
     entries: Vec<PoseStateEntry>,
@@ -469,8 +481,10 @@ impl Driver for RealRobots<'_> {
     }
 
     fn tick(&mut self, k: u64) -> anyhow::Result<Flow> {
-        self.tick = self.t0 + self.opts.period.mul_f64(k as f64);
-        if let Some(left) = self.tick.checked_duration_since(Instant::now()) {
+        let now = Instant::now();
+        let tick = self.schedule.tick(k, now - self.t0);
+        self.deadline = self.t0 + tick.deadline;
+        if let Some(left) = (self.t0 + tick.at).checked_duration_since(now) {
             if self.ports.node().wait(left).is_err() {
                 return Ok(Flow::Stop);
             }
@@ -520,7 +534,7 @@ impl Driver for RealRobots<'_> {
             .ports
             .publish_poses(step.k, step.t, step.epoch, &self.entries)
             .context("publishing poses")?;
-        let set = match self.ports.wait_commands(Some(self.tick + self.opts.period)) {
+        let set = match self.ports.wait_commands(Some(self.deadline)) {
             Ok(s) => s.clone(),
             Err(IpcError::Interrupted { .. }) => return Ok(Flow::Stop),
             Err(e) => return Err(e).context("collecting commands"),

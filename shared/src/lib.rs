@@ -10,8 +10,8 @@
 //!
 //! The core builds with `default-features = false` and depends only on serde, toml, thiserror,
 //! nalgebra and tracing: [`kinematics`], [`mod@reference`], [`jet`], [`control`], [`scenario`],
-//! [`validate`], [`membership`], [`engine`] (the plant's step every mode drives), [`sim`] (the
-//! in-process run) and [`record`] without its figures
+//! [`validate`], [`membership`], [`engine`] (the plant's step every mode drives), [`ticks`] (its
+//! real-time schedule), [`sim`] (the in-process run) and [`record`] without its figures
 //! (the row type [`record::StepRow`], the errors of [`record::errors`], the safety report of
 //! [`record::safety`], run.csv in [`record::csv`], the [`record::Summary`]). On top of it:
 //!
@@ -42,4 +42,5 @@ pub mod sched;
 pub mod sim;
 #[cfg(feature = "ipc")]
 pub mod stats;
+pub mod ticks;
 pub mod validate;
