@@ -45,6 +45,15 @@ pub fn config(prefix: &str) -> Result<Config, IpcError> {
     // plant failed with "cannot open or create service …/poses: DoesNotExist" while an agent,
     // preempted, was still creating it. Only a creator killed mid-creation makes this wait.
     config.global.creation_timeout = CREATION_TIMEOUT;
+    // iceoryx2 looks for dead nodes on its own at every node creation and destruction (a
+    // listing of every node's details) and at every service open (the details of every node
+    // of the service): in a fleet of n, O(n²) details reads at start and again at exit, about
+    // 2 s of a 64-robot fleet's start and exit. The fleet does it itself, once per process
+    // and at a few system calls per node: `create_node` and `release_prefix` (see
+    // `node::cleanup_dead_nodes` and `directory.rs`).
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
     Ok(config)
 }
 

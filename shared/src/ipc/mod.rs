@@ -30,6 +30,7 @@
 //! | `iceoryx.rs` | the [`Service`] flavour, a fleet's iceoryx2 [`config`], iceoryx2's log level |
 //! | `error.rs` | [`IpcError`] and the mappers from iceoryx2's errors to it |
 //! | `node.rs` | a role's node ([`create_node`]), live and dead roles, dead-node cleanup |
+//! | `directory.rs` | cheap reads of the node directory: a node's liveness, name and process |
 //! | `ports.rs` | services opened with the fleet's limits ([`with_limits`]), port + event pairs |
 //! | `waiting.rs` | the longest sleep of a wait, and which signals end one |
 //! | `frame.rs` | [`PosesFrame`], [`StepRecordFrame`]: samples copied out of shared memory |
@@ -49,6 +50,7 @@
 
 mod accept;
 mod agent;
+mod directory;
 mod discover;
 mod error;
 mod frame;

@@ -1,6 +1,7 @@
 //! The iceoryx2 node of each role: creating it (one live process per exclusive role), listing
 //! the live and dead roles of a run, and removing what dead nodes left behind.
 
+use super::directory::{self, Life};
 use super::{
     boxed, config, describe_role, init_iceoryx2_logging, node_name, shutdown, FleetSpec, IpcError,
     Service,
@@ -22,15 +23,13 @@ pub struct DeadNodeCleanup {
 /// Removes the shared-memory and socket leftovers of crashed processes of this prefix.
 ///
 /// Without it a crashed agent keeps occupying a publisher slot (and its node file) until
-/// someone cleans up; a restarted fleet could then exceed `max_publishers`. iceoryx2 also
-/// cleans dead nodes when a node is created, but only opportunistically; the plant calls this
-/// explicitly at start so the run begins from a clean slate.
+/// someone cleans up; a restarted fleet could then exceed `max_publishers`. Every fleet process
+/// calls it when its node is created ([`create_node`]; iceoryx2's own cleanups are off, see
+/// [`config`](super::config)) and the plant again at start, so the run begins from a clean slate.
+/// Looks for dead nodes at a few system calls per node (see [`super::directory`]); only when
+/// it finds one does it run iceoryx2's cleanup, which lists the whole directory.
 pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> DeadNodeCleanup {
-    let state = node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
-    let result = DeadNodeCleanup {
-        removed: state.cleanups,
-        failed: state.failed_cleanups,
-    };
+    let result = remove_dead::<S>(node.config(), Duration::from_secs(1));
     if result.removed > 0 || result.failed > 0 {
         tracing::info!(
             removed = result.removed,
@@ -39,6 +38,37 @@ pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> Dead
         );
     }
     result
+}
+
+/// Removes the leftovers of the dead nodes of the prefix of `cfg`, if it has any; `timeout`
+/// bounds the wait for another process cleaning the same node.
+pub(super) fn remove_dead<S: iceoryx2::service::Service>(
+    cfg: &Config,
+    timeout: Duration,
+) -> DeadNodeCleanup {
+    let any_dead = directory::node_ids::<S>(cfg)
+        .map(|ids| {
+            ids.into_iter()
+                .any(|id| directory::life_of::<S>(cfg, id) == Life::Dead)
+        })
+        .unwrap_or(false);
+    if !any_dead {
+        return DeadNodeCleanup::default();
+    }
+    let mut out = DeadNodeCleanup::default();
+    let listed = Node::<S>::list(cfg, |state| {
+        if let iceoryx2::node::NodeState::Dead(view) = state {
+            match view.blocking_remove_stale_resources(timeout) {
+                Ok(()) => out.removed += 1,
+                Err(_) => out.failed += 1,
+            }
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::debug!("cannot list the iceoryx2 nodes to remove the dead ones: {e:?}");
+    }
+    out
 }
 
 /// Whether a role may be held by only one live process per run: every role but the monitor's
@@ -53,32 +83,26 @@ fn live_nodes_named<S: iceoryx2::service::Service>(
     name: &str,
     except: &iceoryx2::identifiers::UniqueNodeId,
 ) -> Result<usize, IpcError> {
-    use iceoryx2::node::{NodeState, NodeView};
-    let mut found = 0;
-    Node::<S>::list(cfg, |state| {
-        if let NodeState::Alive(view) = &state {
-            let same = view
-                .details()
-                .as_ref()
-                .is_some_and(|d| d.name().as_str() == name);
-            if same && view.id() != except {
-                found += 1;
-            }
-        }
-        iceoryx2::prelude::CallbackProgression::Continue
-    })
-    .map_err(|e| IpcError::Node {
-        node: name.to_owned(),
-        source: boxed(e),
-    })?;
-    Ok(found)
+    let nodes =
+        directory::scan::<S>(cfg, |life| life == Life::Alive).map_err(|e| IpcError::Node {
+            node: name.to_owned(),
+            source: boxed(e),
+        })?;
+    Ok(nodes
+        .iter()
+        .filter(|(id, life, details)| {
+            *life == Life::Alive
+                && *id != except.value()
+                && details.as_ref().is_some_and(|d| d.name == name)
+        })
+        .count())
 }
 
 /// Creates the node of `role` in the run of `spec`, named by [`node_name`].
 ///
-/// Node creation also removes the leftovers of dead nodes of the prefix (iceoryx2's
-/// `cleanup_dead_nodes_on_creation`, on by default), which is what lets a restarted agent
-/// take the publisher slot of its SIGKILLed predecessor.
+/// Node creation also removes the leftovers of dead nodes of the prefix
+/// ([`cleanup_dead_nodes`]), which is what lets a restarted agent take the publisher slot of
+/// its SIGKILLed predecessor.
 ///
 /// An exclusive role (see [`is_exclusive`]) is refused with [`IpcError::RoleTaken`] when
 /// another live node of the same name exists. The check runs after our node exists, so of
@@ -103,6 +127,7 @@ pub fn create_node<S: iceoryx2::service::Service>(
         .map_err(|e| node_err(boxed(e)))?;
     shutdown::arm();
     shutdown::secure_prefix(&spec.prefix);
+    cleanup_dead_nodes(&node);
     if is_exclusive(role) && live_nodes_named::<S>(&cfg, &name, node.id())? > 0 {
         return Err(IpcError::RoleTaken {
             role: describe_role(role),
@@ -143,38 +168,29 @@ pub fn survey(cfg: &Config, run: &str) -> Survey {
     list(cfg, run, true)
 }
 
-/// One listing of the prefix's nodes: the roles of run `run` by state, and if `clean`, the
-/// dead nodes' leftovers removed on the way.
+/// One look at the prefix's nodes: the roles of run `run` by state, and if `clean`, the
+/// dead nodes' leftovers removed.
 fn list(cfg: &Config, run: &str, clean: bool) -> Survey {
-    use iceoryx2::node::{NodeState, NodeView};
     let prefix = format!("{run}/");
     let mut out = Survey::default();
-    let role = |name: Option<&str>| {
-        name.and_then(|n| n.strip_prefix(&prefix))
-            .map(str::to_owned)
-    };
-    let listed = Node::<Service>::list(cfg, |state| {
-        match state {
-            NodeState::Alive(view) => {
-                out.live
-                    .extend(role(view.details().as_ref().map(|d| d.name().as_str())));
+    let nodes =
+        match directory::scan::<Service>(cfg, |life| matches!(life, Life::Alive | Life::Dead)) {
+            Ok(nodes) => nodes,
+            Err(e) => {
+                tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
+                return out;
             }
-            NodeState::Dead(view) => {
-                out.dead
-                    .extend(role(view.details().as_ref().map(|d| d.name().as_str())));
-                if clean {
-                    match view.blocking_remove_stale_resources(Duration::from_secs(1)) {
-                        Ok(()) => out.cleaned.removed += 1,
-                        Err(_) => out.cleaned.failed += 1,
-                    }
-                }
-            }
-            _ => {}
+        };
+    for (_, life, details) in nodes {
+        let role = details.and_then(|d| d.name.strip_prefix(&prefix).map(str::to_owned));
+        match life {
+            Life::Alive => out.live.extend(role),
+            Life::Dead => out.dead.extend(role),
+            Life::Absent | Life::Unknown => {}
         }
-        iceoryx2::prelude::CallbackProgression::Continue
-    });
-    if let Err(e) = listed {
-        tracing::warn!("cannot list the iceoryx2 nodes of run '{run}': {e:?}");
+    }
+    if clean {
+        out.cleaned = remove_dead::<Service>(cfg, Duration::from_secs(1));
     }
     out.live.sort();
     out.dead.sort();

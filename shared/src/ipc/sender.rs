@@ -9,9 +9,10 @@
 //! node carries the same name; once it is gone (its process left or died and was cleaned), the
 //! next publisher of the role binds: a restarted agent takes its robot back.
 
+use super::directory::{self, Life};
 use super::Service;
 use iceoryx2::identifiers::{UniqueNodeId, UniquePublisherId};
-use iceoryx2::node::{Node, NodeState, NodeView};
+use iceoryx2::node::Node;
 use iceoryx2::prelude::CallbackProgression;
 use std::fmt;
 
@@ -111,9 +112,8 @@ impl Senders {
         Verdict::Bound
     }
 
-    /// The origin of `publisher`, looked up in the node directory on first sight.
-    /// Looks up, in one listing of the node directory, every publisher in `publishers` not
-    /// seen yet, so that the first sample of each costs no listing. Called before time starts:
+    /// Looks up every publisher in `publishers` not seen yet, so that the first sample of each
+    /// costs no lookup in the node directory. Called before time starts:
     /// a fleet of 64 whose agents each listed the directory on the plant's first poses, and
     /// whose plant listed it once per agent's first command, stalled its first step for
     /// 0.3 s (formation-bench, n = 64 at 100 Hz: about 2 000 misses in step 0 alone).
@@ -130,8 +130,8 @@ impl Senders {
         if new.is_empty() {
             return;
         }
-        // Only what the listing found is kept: a publisher whose node was not listed yet is
-        // looked up again at its first sample.
+        // Only what the directory had is kept: a publisher whose node's details were not
+        // written yet is looked up again at its first sample.
         self.seen
             .extend(look_up(&new, me).into_iter().filter(|o| o.name.is_some()));
     }
@@ -153,6 +153,7 @@ impl Senders {
         out
     }
 
+    /// The origin of `publisher`, looked up in the node directory on first sight.
     pub(crate) fn origin(
         &mut self,
         publisher: UniquePublisherId,
@@ -170,44 +171,27 @@ impl Senders {
     }
 }
 
-/// Whether `p` is still a publisher of `service`.
-/// The origins of `publishers` from one listing of the node directory (which stops once all
-/// are found); an origin whose node is not listed has no name and is not alive.
+/// The origins of `publishers`, each looked up in the node directory by its node's id (a few
+/// system calls, see [`super::directory`]; a listing of the directory cost each agent of a
+/// fleet of 64 about half of the fleet's details files); an origin whose node is not in the
+/// directory has no name and is not alive.
 fn look_up(publishers: &[(UniquePublisherId, UniqueNodeId)], me: &Node<Service>) -> Vec<Origin> {
-    let mut origins: Vec<Origin> = publishers
+    publishers
         .iter()
-        .map(|&(publisher, node)| Origin {
-            publisher,
-            node,
-            name: None,
-            pid: node.pid::<Service>().ok().map(|p| p.value()),
-            alive: false,
+        .map(|&(publisher, node)| {
+            let details = directory::details_of::<Service>(me.config(), node.value());
+            Origin {
+                publisher,
+                node,
+                pid: node.pid::<Service>().ok().map(|p| p.value()),
+                alive: details.is_some() && node_alive(me, node),
+                name: details.map(|d| d.name),
+            }
         })
-        .collect();
-    let mut left = origins.len();
-    let listed = Node::<Service>::list(me.config(), |state| {
-        for origin in origins.iter_mut().filter(|o| &o.node == state.node_id()) {
-            let (alive, details) = match &state {
-                NodeState::Alive(view) => (true, view.details()),
-                NodeState::Dead(view) => (false, view.details()),
-                _ => continue,
-            };
-            origin.alive = alive;
-            origin.name = details.as_ref().map(|d| d.name().as_str().to_owned());
-            left -= 1;
-        }
-        if left == 0 {
-            CallbackProgression::Stop
-        } else {
-            CallbackProgression::Continue
-        }
-    });
-    if let Err(e) = listed {
-        tracing::warn!("cannot list the iceoryx2 nodes to identify a publisher: {e:?}");
-    }
-    origins
+        .collect()
 }
 
+/// Whether `p` is still a publisher of `service`.
 pub(crate) fn publishes<P, H>(
     service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, P, H>,
     p: UniquePublisherId,
@@ -226,13 +210,5 @@ where
 }
 
 fn node_alive(me: &Node<Service>, node: UniqueNodeId) -> bool {
-    let mut alive = false;
-    let _ = Node::<Service>::list(me.config(), |state| {
-        if state.node_id() == &node {
-            alive = matches!(state, NodeState::Alive(_));
-            return CallbackProgression::Stop;
-        }
-        CallbackProgression::Continue
-    });
-    alive
+    directory::life_of::<Service>(me.config(), node.value()) == Life::Alive
 }

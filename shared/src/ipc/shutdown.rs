@@ -17,9 +17,9 @@
 //! when read, and read only by `Node::wait`, so a signal that landed outside a blocking call
 //! was seen only at the plant's next early tick, which a plant whose agents are gone never has.
 
+use super::directory::{self, Life};
 use super::{config, IpcError, Service};
-use iceoryx2::node::Node;
-use iceoryx2::prelude::{CallbackProgression, EventId};
+use iceoryx2::prelude::EventId;
 use iceoryx2_bb_posix::signal::SignalHandler;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -97,19 +97,36 @@ pub fn secure_prefix(prefix: &str) {
     }
 }
 
-/// Removes the prefix's global management segment and its unused step gates once no node of
-/// the prefix exists (none alive, none dead), so that a clean run leaves nothing behind. Call after the last port and
-/// node of this process are dropped. A process of the prefix starting at the same moment may
-/// find it gone and create it again, with its counter back at 0: node ids also carry the
+/// At a process's exit: removes the leftovers of the prefix's dead nodes (what iceoryx2 did
+/// itself at every node's destruction; it is off, see [`config`]), then, once no node of the
+/// prefix exists (none alive, none dead), the prefix's global management segment and its unused
+/// step gates, so that a clean run leaves nothing behind. Call after the last port and node of
+/// this process are dropped. A process of the prefix starting at the same moment may find the
+/// segment gone and create it again, with its counter back at 0: node ids also carry the
 /// process id and creation time, so they stay unique.
+///
+/// Looks at each node's monitor only (a few system calls per node, see
+/// [`super::directory`]): a fleet of 64 leaving at once no longer lists every node's details.
 pub fn release_prefix(prefix: &str) -> Result<(), IpcError> {
     let cfg = config(prefix)?;
-    let mut nodes = 0usize;
-    let listed = Node::<Service>::list(&cfg, |_| {
-        nodes += 1;
-        CallbackProgression::Stop
-    });
-    if listed.is_err() || nodes > 0 {
+    let lives = |cfg| -> Option<Vec<Life>> {
+        let ids = directory::node_ids::<Service>(cfg).ok()?;
+        Some(
+            ids.into_iter()
+                .map(|id| directory::life_of::<Service>(cfg, id))
+                .filter(|l| *l != Life::Absent)
+                .collect(),
+        )
+    };
+    let Some(mut nodes) = lives(&cfg) else {
+        return Ok(());
+    };
+    if nodes.contains(&Life::Dead) {
+        // Without waiting: another leaving process may be cleaning the same node.
+        super::node::remove_dead::<Service>(&cfg, Duration::ZERO);
+        nodes = lives(&cfg).unwrap_or_else(|| vec![Life::Unknown]);
+    }
+    if !nodes.is_empty() {
         return Ok(());
     }
     match super::wake::remove_unused_segments(prefix) {
