@@ -1,7 +1,7 @@
 //! One robot's controller process: the thin adapter between iceoryx2 and the law in
 //! `formation::control`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -10,6 +10,7 @@ use formation::app::{self, AppError};
 use formation::ipc::shutdown::{self, STOP_GRACE};
 use formation::ipc::{AgentPorts, FleetSpec, IpcError};
 use formation::kinematics::Pose;
+use formation::stats::{AgentStats, LoopWindow, RejectedCount};
 
 /// One robot's controller: waits for the poses of each step, computes the command (24) of
 /// robot `--id` from the poses of the whole fleet, and publishes it to the plant.
@@ -68,6 +69,12 @@ pub struct Cli {
     /// normal scheduler with a warning.
     #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
     pub rt_priority: Option<i32>,
+
+    /// Write this agent's statistics as JSON to FILE at the end of the run: steps answered,
+    /// the process's CPU time from its first poses to its last command (`loop_cpu_us`),
+    /// wake-ups, sleeps that ran out, late wake-ups and rejected samples.
+    #[arg(long, value_name = "FILE")]
+    pub stats_json: Option<PathBuf>,
 }
 
 /// Runs the agent until the scenario's last step, the plant's disappearance, or a signal.
@@ -108,13 +115,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     // plant got the same signal, or launch.sh's), for STOP_GRACE at most, so that a stopping
     // fleet's plant never counts its agents as deadline misses.
     let mut stopping: Option<std::time::Instant> = None;
+    // Its CPU from the first poses taken to the last command: start and exit left out.
+    let mut window = LoopWindow::default();
+    let done = |ports: &AgentPorts, window: &LoopWindow| {
+        write_stats(cli.stats_json.as_deref(), cli.id, ports, window)
+    };
     loop {
         if stopping.is_none() && shutdown::take_request() {
             stopping = Some(asked_to_stop(cli.id));
         }
         let wait = stopping.map_or(timeout, |t| STOP_GRACE.saturating_sub(t.elapsed()));
         match wait_step(&mut ports, &spec, &loaded, wait, !joined)? {
-            Wait::Poses => {}
+            Wait::Poses => window.step(),
             Wait::Ended => {
                 let after = ports
                     .last_poses()
@@ -122,7 +134,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                         format!("after step {}", f.header.k)
                     });
                 tracing::info!("agent {}: the plant ended the run {after}; leaving", cli.id);
-                return Ok(());
+                return done(&ports, &window);
             }
             Wait::Timeout if stopping.is_some() => {
                 tracing::info!(
@@ -131,7 +143,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     cli.id,
                     STOP_GRACE.as_secs_f64()
                 );
-                return Ok(());
+                return done(&ports, &window);
             }
             Wait::Interrupted => {
                 stopping.get_or_insert_with(|| asked_to_stop(cli.id));
@@ -195,6 +207,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;
         if k >= last_step {
+            window.stop();
             tracing::info!("agent {}: last step {k} done", cli.id);
             let rejects = ports.stats();
             if !rejects.is_empty() {
@@ -212,8 +225,44 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             // take the last command away before the plant has read it (a miss at step N). The
             // plant's end of run says it has; without one (a remote plant), the linger ends it.
             let _ = ports.wait_poses(Some(LAST_STEP_LINGER));
-            return Ok(());
+            return done(&ports, &window);
         }
+    }
+}
+
+/// Writes the agent's [`AgentStats`] to `path` (if asked), ending its loop window now unless
+/// its last step did.
+fn write_stats(
+    path: Option<&Path>,
+    id: usize,
+    ports: &AgentPorts,
+    window: &LoopWindow,
+) -> anyhow::Result<()> {
+    let Some(path) = path else { return Ok(()) };
+    let mut window = *window;
+    window.stop();
+    let stats = agent_stats(id, ports, &window);
+    let json = serde_json::to_string_pretty(&stats).context("encoding the agent's stats")?;
+    std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
+}
+
+/// What agent `id` reports of its run.
+fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow) -> AgentStats {
+    let rejects = ports.stats();
+    AgentStats {
+        window: window.report(id),
+        wakeups: ports.wakeups(),
+        sleeps_ran_out: ports.sleeps_ran_out(),
+        late_wakeups: ports.late_wakeups(),
+        rejected: rejects
+            .iter()
+            .map(|(service, reason, count)| RejectedCount {
+                service: service.to_owned(),
+                reason: reason.label().to_owned(),
+                count,
+            })
+            .collect(),
+        superseded: rejects.superseded,
     }
 }
 

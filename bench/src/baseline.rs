@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Args;
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
-use formation::stats::{LatencyHistogram, LoopStats};
+use formation::stats::{LatencyHistogram, LoopStats, LoopWindow};
 
 /// The 1 side of a 1 → n → 1 loop.
 #[derive(Debug, Args)]
@@ -102,6 +102,9 @@ pub struct EchoArgs {
     /// CPU to pin to.
     #[arg(long)]
     pub pin_cpu: Option<usize>,
+    /// Where to write the echo's loop CPU ([`formation::stats::LoopCpu`]) as JSON.
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
 }
 
 impl EchoArgs {
@@ -109,6 +112,17 @@ impl EchoArgs {
         // Generous: the first poses come once all n echoes are up, which on a loaded machine
         // with n = 64 takes seconds.
         Duration::from_secs(60)
+    }
+
+    /// Ends the echo's loop window and writes it to `--stats-json`, if given.
+    pub fn write_stats(&self, window: &mut LoopWindow) -> anyhow::Result<()> {
+        window.stop();
+        let Some(path) = &self.stats_json else {
+            return Ok(());
+        };
+        let json = serde_json::to_string_pretty(&window.report(self.id))
+            .context("encoding the echo's stats")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
     }
 }
 
@@ -151,7 +165,10 @@ impl Ticker {
 /// What a driver measures, written as [`LoopStats`] like the plant's `--stats-json`.
 pub struct DriverStats {
     n: usize,
+    warmup: u64,
     start: Instant,
+    /// The driver's CPU from the start of its first timed step to the end of its last.
+    window: LoopWindow,
     loop_latency: LatencyHistogram,
     wake: LatencyHistogram,
     compute: LatencyHistogram,
@@ -164,10 +181,12 @@ pub struct DriverStats {
 
 impl DriverStats {
     /// Empty statistics for `a`'s loop.
-    pub fn new(n: usize, _a: &DriverArgs) -> Self {
+    pub fn new(n: usize, a: &DriverArgs) -> Self {
         Self {
             n,
+            warmup: a.warmup,
             start: Instant::now(),
+            window: LoopWindow::default(),
             loop_latency: LatencyHistogram::new(),
             wake: LatencyHistogram::new(),
             compute: LatencyHistogram::new(),
@@ -176,6 +195,13 @@ impl DriverStats {
             steps: 0,
             overruns: 0,
             wakeups: 0,
+        }
+    }
+
+    /// Step `k` begins: the first timed one starts the loop's CPU window.
+    pub fn begin(&mut self, k: u64) {
+        if k >= self.warmup {
+            self.window.step();
         }
     }
 
@@ -204,8 +230,9 @@ impl DriverStats {
         }
     }
 
-    /// Writes the statistics to `a.stats_json`.
-    pub fn write(&self, a: &DriverArgs) -> anyhow::Result<()> {
+    /// Ends the loop's CPU window and writes the statistics to `a.stats_json`.
+    pub fn write(&mut self, a: &DriverArgs) -> anyhow::Result<()> {
+        self.window.stop();
         let elapsed = self.start.elapsed().as_secs_f64();
         let report = LoopStats {
             n: self.n,
@@ -226,6 +253,7 @@ impl DriverStats {
             misses: self.misses.clone(),
             overruns: self.overruns,
             plant_wakeups: self.wakeups,
+            loop_cpu_us: Some(self.window.cpu_us()),
         };
         write_stats(&a.stats_json, &report)
     }

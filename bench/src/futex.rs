@@ -11,6 +11,7 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use formation::ipc::{AgentGate, PlantGate, Wait, GATE_MAX_AGENTS};
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
+use formation::stats::LoopWindow;
 use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2_bb_concurrency::atomic::AtomicU64;
 
@@ -59,6 +60,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmds = Vec::with_capacity(n);
     for k in 0..a.warmup + a.steps {
+        stats.begin(k);
         let deadline = ticker.wait(&mut stats);
         gate.arm(k, 0..n as u32).context("arming the fan-in")?;
         let t_pub = monotonic_ns();
@@ -126,10 +128,12 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let slot = x.cmds.get(a.id).context("--id beyond the gate")?;
     let mut copy: Vec<PoseEntry> = Vec::with_capacity(n);
     let mut last = None;
+    let mut window = LoopWindow::default();
     loop {
         let token = gate.token();
         if let Some(k) = gate.published().filter(|&k| Some(k) != last) {
             let t_wake = monotonic_ns();
+            window.step();
             // A consumer reads the poses; copying them out is the least it does.
             copy.clear();
             copy.extend(x.poses.iter().take(n).map(|p| PoseEntry {
@@ -144,7 +148,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             gate.arrive(k).context("arriving")?;
             last = Some(k);
             if k + 1 >= a.total_steps {
-                return Ok(());
+                return a.write_stats(&mut window);
             }
             continue;
         }

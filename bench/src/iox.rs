@@ -11,6 +11,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context};
 use formation::ipc::{AgentGate, PlantGate, Wait};
 use formation::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
+use formation::stats::LoopWindow;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
@@ -213,6 +214,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmd_rx = Vec::with_capacity(n);
     for k in 0..a.warmup + a.steps {
+        stats.begin(k);
         let tick = ticker.wait(&mut stats);
         if let DriverWake::Gate(gate) = &mut wake {
             // Before the sample can reach an echo, so that its arrival counts.
@@ -347,6 +349,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
     let mut last_k = None;
     let total = a.total_steps;
+    let mut window = LoopWindow::default();
     loop {
         let mut poll = || -> anyhow::Result<Option<(u64, u64)>> {
             let mut newest = None;
@@ -381,6 +384,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
                 }
             },
         };
+        window.step();
         last_k = Some(k);
         let cmd = CommandMsg {
             k,
@@ -402,7 +406,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             }
         }
         if k + 1 >= total {
-            return Ok(());
+            return a.write_stats(&mut window);
         }
     }
 }

@@ -36,8 +36,10 @@ use crate::report::Row;
 /// loopback, on this one machine. Their notes add the bridges' own hop percentiles.
 ///
 /// Prints one table row per config (percentiles from HDR histograms, deadline misses, CPU time
-/// per step summed over all processes from getrusage(RUSAGE_CHILDREN), steps/s, the ratio to
-/// bare iceoryx2 and socket/fleet) under a header naming the machine, then the issue's goals.
+/// per step summed over all processes — "run": their whole lives, getrusage(RUSAGE_CHILDREN);
+/// "loop": each process's CLOCK_PROCESS_CPUTIME_ID from its first step to its last — steps/s,
+/// the ratios to bare iceoryx2 and to the futex limit, socket/fleet) under a header naming the
+/// machine, then the issue's goals.
 /// Numbers are only as quiet as the machine: the load average is printed with them.
 #[derive(Debug, Parser)]
 #[command(name = "formation-bench", version)]
@@ -350,6 +352,9 @@ struct Env {
     gate_spin_us: u64,
     plant_yield_poll_us: Option<u64>,
     agent_yield_poll_us: Option<u64>,
+    /// Whether the fleet's formation-agent writes `--stats-json` (older builds do not: their
+    /// rows then have no loop CPU).
+    agent_stats: bool,
 }
 
 /// Removes the bench's scratch directory on every exit path.
@@ -385,6 +390,14 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
     if cli.rates.iter().any(|&r| !(r > 0.0 && r <= 100_000.0)) {
         bail!("--rates: rates must be in (0, 100000] Hz");
     }
+    let agent_stats = procs::help_mentions(&bin_dir.join("formation-agent"), "--stats-json");
+    if !agent_stats {
+        tracing::warn!(
+            "{}/formation-agent has no --stats-json (an older build): the fleet rows get no \
+             loop CPU",
+            bin_dir.display()
+        );
+    }
     let tmp = std::env::temp_dir().join(format!("formation-bench-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let _tmp_guard = TmpDir(tmp.clone());
@@ -400,6 +413,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         gate_spin_us: cli.gate_spin_us,
         plant_yield_poll_us: cli.plant_yield_poll_us,
         agent_yield_poll_us: cli.agent_yield_poll_us,
+        agent_stats,
     };
     let configs = configs(cli);
     if cli.bridged && configs.is_empty() {
@@ -486,6 +500,10 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     // Host B of a bridged config: its own prefix (not one that starts with host A's).
     let prefix_b = format!("fbenchb{}_{idx}_", std::process::id());
     let bridge_json = |host: &str| env.tmp.join(format!("cfg{idx}-bridge{host}.json"));
+    // Each agent's or echo's loop window (formation::stats::LoopCpu); none when the row's
+    // loop CPU cannot be summed (the bridges have no window; an older formation-agent).
+    let mut peer_stats: Vec<PathBuf> = Vec::new();
+    let mut windowed = true;
 
     let cpu0 = procs::children_cpu_us();
     let mut kids = Children::default();
@@ -535,8 +553,14 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 if let Some(us) = env.agent_yield_poll_us {
                     c.args(["--yield-poll-us", &us.to_string()]);
                 }
+                if env.agent_stats {
+                    let json = env.tmp.join(format!("cfg{idx}-agent{i}.json"));
+                    c.arg("--stats-json").arg(&json);
+                    peer_stats.push(json);
+                }
                 kids.spawn(&format!("agent {}", i + 1), c, &log(&format!("agent{i}")))?;
             }
+            windowed = env.agent_stats && !bridged;
             let mut c = child(&env.bin_dir.join("formation-plant"));
             common(&mut c, &prefix);
             c.arg("--stats-json").arg(&stats);
@@ -612,6 +636,9 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 if let Some(cpu) = pin(1 + i) {
                     c.args(["--pin-cpu", &cpu.to_string()]);
                 }
+                let json = env.tmp.join(format!("cfg{idx}-echo{i}.json"));
+                c.arg("--stats-json").arg(&json);
+                peer_stats.push(json);
                 kids.spawn(&format!("echo {i}"), c, &log(&format!("echo{i}")))?;
             }
         }
@@ -650,7 +677,12 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         std::fs::read_to_string(&stats).with_context(|| format!("reading {}", stats.display()))?;
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
-    let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, cpu, hops);
+    let loop_cpu = if windowed {
+        procs::loop_cpu_us(s.loop_cpu_us, &peer_stats)?
+    } else {
+        None
+    };
+    let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, (cpu, loop_cpu), hops);
     if cfg.transport == Transport::FleetBridged {
         let b = bridged::stats(&bridge_json("A"), &bridge_json("B"))?;
         tracing::info!(
@@ -666,13 +698,16 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         row.bridge = Some(b);
     }
     tracing::info!(
-        "  p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} misses, {:.0} steps/s, {:.1} CPU µs/step",
+        "  p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} misses, {:.0} steps/s, CPU µs/step: \
+         {:.1} run, {} loop",
         row.latency_us.p50,
         row.latency_us.p99,
         row.latency_us.max,
         row.misses,
         row.steps_per_s,
-        row.cpu_us_per_step
+        row.run_cpu_us_per_step,
+        row.loop_cpu_us_per_step
+            .map_or_else(|| "-".to_owned(), |v| format!("{v:.1}"))
     );
     Ok(row)
 }

@@ -1,5 +1,5 @@
 //! Child processes of one benchmark config: spawn, wait with a deadline, kill on every exit
-//! path, and the CPU time they used.
+//! path, and the CPU time they used: over their whole lives, and over their loop windows.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -7,6 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use formation::stats::LoopCpu;
 
 /// One child: its label, the process, its log, and whether it is a service (runs until
 /// stopped, see [`Children::spawn_service`]).
@@ -185,6 +186,35 @@ pub fn children_cpu_us() -> f64 {
     };
     let tv = |t: libc::timeval| t.tv_sec as f64 * 1e6 + t.tv_usec as f64;
     tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+/// The loop CPU of a config, µs: `own` (the plant's or driver's [`LoopStats::loop_cpu_us`])
+/// plus every agent's or echo's [`LoopCpu::loop_cpu_us`] read from `peers`; None if `own` is.
+///
+/// [`LoopStats::loop_cpu_us`]: formation::stats::LoopStats::loop_cpu_us
+pub fn loop_cpu_us(own: Option<f64>, peers: &[PathBuf]) -> anyhow::Result<Option<f64>> {
+    let Some(mut sum) = own else { return Ok(None) };
+    for p in peers {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let w: LoopCpu =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if w.steps == 0 {
+            bail!("{}: no step in the loop window", p.display());
+        }
+        sum += w.loop_cpu_us;
+    }
+    Ok(Some(sum))
+}
+
+/// Whether `bin --help` names `flag`: binaries built before a flag existed (an older
+/// `--bin-dir`) are still benchmarked, without it.
+pub fn help_mentions(bin: &Path, flag: &str) -> bool {
+    Command::new(bin)
+        .arg("--help")
+        .stdin(Stdio::null())
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains(flag))
 }
 
 /// After a failed config whose processes were killed: creating a node on `prefix` makes

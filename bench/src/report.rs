@@ -28,8 +28,13 @@ pub struct Row {
     pub latency_us: Percentiles,
     /// Deadline misses summed over robots (real time only; 0 in lockstep).
     pub misses: u64,
-    /// CPU time of all processes of the config (user + system) per step, µs.
-    pub cpu_us_per_step: f64,
+    /// CPU time of all processes of the config (user + system) over their whole lives (start
+    /// and exit included: getrusage(RUSAGE_CHILDREN) once they are reaped) per step, µs.
+    pub run_cpu_us_per_step: f64,
+    /// CPU time of all processes of the config over their loop windows (each process's
+    /// CLOCK_PROCESS_CPUTIME_ID from its first step to its last, summed) per step, µs; None
+    /// where a process has no window (the bridges of fleet-bridged rows, an older agent).
+    pub loop_cpu_us_per_step: Option<f64>,
     /// Steps per second of wall time.
     pub steps_per_s: f64,
     /// Wake-ups of the plant's (driver's) command wait per step.
@@ -41,8 +46,10 @@ pub struct Row {
     pub vs_bare: Option<f64>,
     /// This row's p50 ÷ the futex-limit p50 of the same n, mode and rate (blocking rows).
     pub vs_limit: Option<f64>,
-    /// This row's CPU µs/step ÷ the futex-limit row's (blocking rows).
-    pub cpu_vs_limit: Option<f64>,
+    /// This row's loop CPU µs/step ÷ the futex-limit row's (blocking rows): the goal's ratio.
+    pub loop_cpu_vs_limit: Option<f64>,
+    /// This row's run CPU µs/step ÷ the futex-limit row's (blocking rows).
+    pub run_cpu_vs_limit: Option<f64>,
     /// The socket loop's p50 of the same n, mode and rate ÷ this row's p50 (fleet rows).
     pub socket_over_fleet: Option<f64>,
     /// This row's p50 ÷ the all-local fleet p50 of the same n, mode, rate and wait
@@ -53,8 +60,15 @@ pub struct Row {
 }
 
 impl Row {
-    /// A row from a driver's or the plant's statistics.
-    pub fn new(transport: &str, spin: bool, s: &LoopStats, cpu_us: f64, hops: bool) -> Self {
+    /// A row from a driver's or the plant's statistics and the config's CPU µs (whole run,
+    /// loop windows).
+    pub fn new(
+        transport: &str,
+        spin: bool,
+        s: &LoopStats,
+        (run_cpu_us, loop_cpu_us): (f64, Option<f64>),
+        hops: bool,
+    ) -> Self {
         let steps = s.steps.max(1);
         Self {
             transport: transport.into(),
@@ -65,13 +79,15 @@ impl Row {
             steps: s.steps,
             latency_us: s.loop_latency_us,
             misses: s.misses.iter().sum(),
-            cpu_us_per_step: cpu_us / steps as f64,
+            run_cpu_us_per_step: run_cpu_us / steps as f64,
+            loop_cpu_us_per_step: loop_cpu_us.map(|us| us / steps as f64),
             steps_per_s: s.steps_per_s,
             plant_wakeups_per_step: s.plant_wakeups as f64 / steps as f64,
             hops_us: hops.then_some([s.hop_wake_us, s.hop_compute_us, s.hop_return_us]),
             vs_bare: None,
             vs_limit: None,
-            cpu_vs_limit: None,
+            loop_cpu_vs_limit: None,
+            run_cpu_vs_limit: None,
             socket_over_fleet: None,
             vs_local: None,
             bridge: None,
@@ -92,7 +108,11 @@ pub fn add_ratios(rows: &mut [Row]) {
             .find(|l| l.transport == "futex-limit" && l.same_loop(r) && l.wait == "block");
         if let Some(l) = limit.filter(|_| r.wait == "block" && r.transport != "in-process") {
             r.vs_limit = Some(r.latency_us.p50 / l.latency_us.p50);
-            r.cpu_vs_limit = Some(r.cpu_us_per_step / l.cpu_us_per_step);
+            r.run_cpu_vs_limit = Some(r.run_cpu_us_per_step / l.run_cpu_us_per_step);
+            r.loop_cpu_vs_limit = r
+                .loop_cpu_us_per_step
+                .zip(l.loop_cpu_us_per_step)
+                .map(|(a, b)| a / b);
         }
         if ["fleet", "fleet-bridged", "bare-iox2", "iox2-gate"].contains(&r.transport.as_str()) {
             r.vs_bare = snapshot
@@ -215,12 +235,8 @@ pub fn goals(rows: &[Row]) -> Vec<Goal> {
                 measured: format!("{v:.2}×"),
             });
         }
-        if let Some(v) = r.cpu_vs_limit {
-            g.push(Goal {
-                goal: format!("n = {}: fleet CPU/step ≤ 1.3 × futex-limit (lockstep)", r.n),
-                verdict: verdict(v <= 1.3),
-                measured: format!("{v:.2}×"),
-            });
+        if let Some(l) = find(rows, "futex-limit", &r.mode, r.n, r.rate_hz) {
+            g.push(cpu_goal(r, l));
         }
         if let Some(v) = r.socket_over_fleet.filter(|_| r.n == 64) {
             g.push(Goal {
@@ -242,6 +258,37 @@ pub fn goals(rows: &[Row]) -> Vec<Goal> {
     g
 }
 
+/// The CPU goal of fleet row `r` against its futex-limit row `l`: judged on the loop
+/// windows, which leave out start and exit; not measured without them.
+fn cpu_goal(r: &Row, l: &Row) -> Goal {
+    let goal = format!(
+        "n = {}: fleet loop CPU/step ≤ 1.3 × futex-limit (lockstep)",
+        r.n
+    );
+    let run = format!(
+        "whole run {:.1} against {:.1} µs/step, {}×",
+        r.run_cpu_us_per_step,
+        l.run_cpu_us_per_step,
+        opt(r.run_cpu_vs_limit, 2)
+    );
+    match r.loop_cpu_vs_limit {
+        Some(v) => Goal {
+            goal,
+            verdict: verdict(v <= 1.3),
+            measured: format!(
+                "{v:.2}× (loop {} against {} µs/step; {run})",
+                opt(r.loop_cpu_us_per_step, 1),
+                opt(l.loop_cpu_us_per_step, 1),
+            ),
+        },
+        None => Goal {
+            goal,
+            verdict: "not measured".into(),
+            measured: format!("no loop CPU for the fleet or the limit row; {run}"),
+        },
+    }
+}
+
 fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.prec$}"))
 }
@@ -249,20 +296,24 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 /// The human-readable report.
 pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
     let mut s = machine.header();
-    s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n\n");
-    let _ = writeln!(
-        s,
-        "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | CPU µs/step | steps/s | wakes/step | ÷bare | ÷limit | CPU÷limit | socket/fleet |"
+    s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n");
+    s.push_str(
+        "CPU µs/step summed over the config's processes: run = their whole lives (start and exit \
+         included), loop = each one's first step to its last\n\n",
     );
     let _ = writeln!(
         s,
-        "|---------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|------------:|--------:|-----------:|------:|-------:|----------:|-------------:|"
+        "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | run CPU µs/step | loop CPU µs/step | steps/s | wakes/step | ÷bare | ÷limit | loop CPU÷limit | socket/fleet |"
+    );
+    let _ = writeln!(
+        s,
+        "|---------------|----------|-------|---:|--------:|-------:|--------:|--------:|--------:|--------:|--------:|-------:|----------------:|-----------------:|--------:|-----------:|------:|-------:|---------------:|-------------:|"
     );
     for r in rows {
         let p = &r.latency_us;
         let _ = writeln!(
             s,
-            "| {:<13} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>11.1} | {:>7.0} | {:>10.2} | {:>5} | {:>6} | {:>9} | {:>12} |",
+            "| {:<13} | {:<8} | {:<5} | {:>2} | {:>7} | {:>6} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>7.1} | {:>6} | {:>15.1} | {:>16} | {:>7.0} | {:>10.2} | {:>5} | {:>6} | {:>14} | {:>12} |",
             r.transport,
             r.mode,
             r.wait,
@@ -275,12 +326,13 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             p.p999,
             p.max,
             r.misses,
-            r.cpu_us_per_step,
+            r.run_cpu_us_per_step,
+            opt(r.loop_cpu_us_per_step, 1),
             r.steps_per_s,
             r.plant_wakeups_per_step,
             opt(r.vs_bare, 2),
             opt(r.vs_limit, 2),
-            opt(r.cpu_vs_limit, 2),
+            opt(r.loop_cpu_vs_limit, 2),
             opt(r.socket_over_fleet, 2),
         );
     }
@@ -310,7 +362,7 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             s,
             "\nbridged (fleet-bridged rows): agents {:?} of {} on a second iceoryx2 prefix (\"host B\") behind a second\n\
              formation-bridge, joined to the plant's (\"host A\") over {}; one machine, so both \"hosts\"\n\
-             share its CPUs and clock, and CPU µs/step includes both bridges.\n\
+             share its CPUs and clock; run CPU µs/step includes both bridges, which have no loop window (loop CPU: -).\n\
              loop p50 / p99 µs against the all-local fleet row (×p50 / ×p99); bridge hop p50 / p99 µs = published by the\n\
              origin process → published by the importing bridge (poses: B's import, commands: A's import)",
             b.remote_agents,
@@ -357,4 +409,61 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
         let _ = writeln!(s, "  [{}] {} — {}", g.verdict, g.goal, g.measured);
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(transport: &str, p50: f64, run_cpu: f64, loop_cpu: Option<f64>) -> Row {
+        let s = LoopStats {
+            n: 4,
+            steps: 100,
+            mode: "lockstep".into(),
+            loop_latency_us: Percentiles {
+                p50,
+                ..Percentiles::default()
+            },
+            ..LoopStats::default()
+        };
+        Row::new(transport, false, &s, (run_cpu, loop_cpu), false)
+    }
+
+    #[test]
+    fn cpu_ratio_and_goal_are_on_the_loop_windows() {
+        let mut rows = vec![
+            row("fleet", 20.0, 90_000.0, Some(24_000.0)),
+            row("futex-limit", 10.0, 30_000.0, Some(20_000.0)),
+        ];
+        add_ratios(&mut rows);
+        let f = &rows[0];
+        assert_eq!(f.run_cpu_us_per_step, 900.0);
+        assert_eq!(f.loop_cpu_us_per_step, Some(240.0));
+        assert_eq!(f.run_cpu_vs_limit, Some(3.0));
+        assert_eq!(f.loop_cpu_vs_limit, Some(1.2));
+        let g = goals(&rows);
+        let cpu = g
+            .iter()
+            .find(|g| g.goal.contains("loop CPU/step"))
+            .expect("CPU goal");
+        assert_eq!(cpu.verdict, "met", "{cpu:?}");
+        assert!(cpu.measured.contains("240.0 against 200.0"), "{cpu:?}");
+        assert!(cpu.measured.contains("3.00×"), "{cpu:?}");
+        let t = table(&Machine::probe(), &rows, &g);
+        assert!(
+            t.contains("loop CPU µs/step") && t.contains("run CPU µs/step"),
+            "{t}"
+        );
+
+        // A row without a loop window (an older agent) is not judged on its whole run.
+        rows[0] = row("fleet", 20.0, 90_000.0, None);
+        add_ratios(&mut rows);
+        assert_eq!(rows[0].loop_cpu_vs_limit, None);
+        let g = goals(&rows);
+        let cpu = g
+            .iter()
+            .find(|g| g.goal.contains("loop CPU/step"))
+            .expect("CPU goal");
+        assert_eq!(cpu.verdict, "not measured", "{cpu:?}");
+    }
 }

@@ -10,7 +10,7 @@ use formation::engine::{self, Driver, Flow, Settled, StepEngine, StepView};
 use formation::kinematics::{Command, Pose};
 use formation::msg::monotonic_ns;
 use formation::sim::Controllers;
-use formation::stats::{LatencyHistogram, LoopStats};
+use formation::stats::{LatencyHistogram, LoopStats, LoopWindow};
 
 use crate::baseline::{write_stats, DriverArgs, EchoArgs};
 
@@ -73,7 +73,9 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         hist: LatencyHistogram::new(),
     };
     let start = Instant::now();
+    let mut window = LoopWindow::started();
     let Ok(_) = engine::run(&mut engine, &mut timed, steps);
+    window.stop();
     let elapsed = start.elapsed().as_secs_f64();
     let hist = timed.hist;
     // Keeps the optimiser from discarding the run: the final poses are observable.
@@ -92,6 +94,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         steps_per_s: (steps + 1) as f64 / elapsed.max(1e-9),
         loop_latency_us: hist.percentiles(),
         misses: vec![0; n],
+        loop_cpu_us: Some(window.cpu_us()),
         ..LoopStats::default()
     };
     write_stats(&a.stats_json, &report)

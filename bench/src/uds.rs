@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use formation::msg::{monotonic_ns, CommandMsg, PoseEntry};
+use formation::stats::LoopWindow;
 
 use crate::baseline::{DriverArgs, EchoArgs, Ticker};
 
@@ -92,6 +93,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut buf = Vec::with_capacity(HEADER + POSE * n);
     let mut cmds = Vec::with_capacity(n);
     for k in 0..a.warmup + a.steps {
+        stats.begin(k);
         let deadline = ticker.wait(&mut stats);
         let t_pub = monotonic_ns();
         encode_poses(&mut buf, k, t_pub, &poses);
@@ -138,9 +140,11 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         .context("setting a read timeout")?;
     let mut buf = vec![0u8; HEADER + POSE * a.n];
     let mut poses = Vec::with_capacity(a.n);
+    let mut window = LoopWindow::default();
     loop {
         s.read_exact(&mut buf).context("reading poses")?;
         let t_wake = monotonic_ns();
+        window.step();
         let k = u64_at(&buf, 0);
         poses.clear();
         poses.extend(buf[HEADER..].chunks_exact(POSE).map(|p| PoseEntry {
@@ -161,7 +165,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         s.write_all(&encode_cmd(&cmd))
             .context("sending a command")?;
         if k + 1 >= a.total_steps {
-            return Ok(());
+            return a.write_stats(&mut window);
         }
     }
 }

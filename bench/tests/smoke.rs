@@ -62,8 +62,16 @@ fn quick_run_has_every_row_and_no_nan() {
         for k in ["p50", "p90", "p99", "p999", "max"] {
             assert!(r["latency_us"][k].is_number(), "{k} of {r}");
         }
-        for k in ["cpu_us_per_step", "steps_per_s", "misses"] {
+        for k in ["run_cpu_us_per_step", "steps_per_s", "misses"] {
             assert!(r[k].is_number(), "{k} of {r}");
+        }
+        // Every process of a row but the bridges measures its loop window: the fleet's plant
+        // and agents, the baselines' driver and echoes, the in-process step.
+        let loop_cpu = r["loop_cpu_us_per_step"].as_f64();
+        if r["transport"] == "fleet-bridged" {
+            assert!(r["loop_cpu_us_per_step"].is_null(), "loop CPU of {r}");
+        } else {
+            assert!(loop_cpu.is_some_and(|c| c > 0.0), "loop CPU of {r}");
         }
     }
     let mut missing = Vec::new();
@@ -112,7 +120,26 @@ fn quick_run_has_every_row_and_no_nan() {
         .filter(|r| r["wait"] == "block" && r["transport"] != "in-process")
     {
         assert!(r["vs_limit"].is_number(), "vs_limit of {r}");
-        assert!(r["cpu_vs_limit"].is_number(), "cpu_vs_limit of {r}");
+        assert!(r["run_cpu_vs_limit"].is_number(), "run_cpu_vs_limit of {r}");
+        if r["transport"] != "fleet-bridged" {
+            assert!(
+                r["loop_cpu_vs_limit"].is_number(),
+                "loop_cpu_vs_limit of {r}"
+            );
+        }
+    }
+    // The CPU goal is judged on the loop windows at every n of the fleet's lockstep rows.
+    let goals = doc["goals"].as_array().expect("goals");
+    for n in [4, 16] {
+        let g = goals
+            .iter()
+            .find(|g| {
+                g["goal"]
+                    .as_str()
+                    .is_some_and(|t| t.starts_with(&format!("n = {n}: fleet loop CPU/step")))
+            })
+            .unwrap_or_else(|| panic!("no loop CPU goal for n = {n}: {goals:?}"));
+        assert_ne!(g["verdict"], "not measured", "{g}");
     }
     for r in rows.iter().filter(|r| r["transport"] == "fleet-bridged") {
         assert!(r["vs_local"].is_number(), "vs_local of {r}");

@@ -75,7 +75,8 @@ pub struct Cli {
     #[arg(long)]
     pub wait_recorder: bool,
 
-    /// Write the loop's latency statistics (HDR percentiles per hop) as JSON to FILE at the end.
+    /// Write the loop's latency statistics (HDR percentiles per hop) and the plant's CPU time
+    /// from time started to the last step (`loop_cpu_us`) as JSON to FILE at the end.
     #[arg(long, value_name = "FILE")]
     pub stats_json: Option<PathBuf>,
 

@@ -14,7 +14,7 @@ use formation::msg::{
     PerturbKind, PerturbMsg, PerturbStatus, PoseEntry, PoseStateEntry, StepRobotEntry,
     FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED,
 };
-use formation::stats::LatencyHistogram;
+use formation::stats::{LatencyHistogram, LoopWindow};
 
 use crate::doctor::Doctor;
 use crate::fleet::FleetOptions;
@@ -55,6 +55,8 @@ pub struct Fleet<'p> {
     before_requests: Vec<PoseEntry>,
     /// What the run saw.
     pub stats: Stats,
+    /// The plant's CPU from time started to the last step (its start and exit left out).
+    cpu: LoopWindow,
 }
 
 impl<'p> Fleet<'p> {
@@ -80,12 +82,24 @@ impl<'p> Fleet<'p> {
             perturbs: Vec::new(),
             before_requests: vec![PoseEntry::default(); n],
             stats: Stats::default(),
+            cpu: LoopWindow::started(),
         })
     }
 
     /// When time started.
     pub fn started(&self) -> Instant {
         self.t0
+    }
+
+    /// The last step is done: ends the loop's CPU window (see [`Self::loop_cpu_us`]).
+    pub fn stop_loop_cpu(&mut self) {
+        self.cpu.stop();
+    }
+
+    /// CPU time of the plant process (all threads, the doctor's included) from time started
+    /// to [`Self::stop_loop_cpu`], µs.
+    pub fn loop_cpu_us(&self) -> f64 {
+        self.cpu.cpu_us()
     }
 
     /// After the last step: lets the doctor finish its reports, and wakes the monitors for the

@@ -119,6 +119,7 @@ fn serve(loaded: Loaded, opts: &FleetOptions, ports: &mut PlantPorts) -> anyhow:
     .with_log(true);
     let mut fleet = Fleet::new(ports, opts, n)?;
     let ended = engine::run(&mut engine, &mut fleet, steps)?;
+    fleet.stop_loop_cpu();
     fleet.close().context("waking the monitors")?;
     let elapsed = fleet.started().elapsed();
     report(&engine, &fleet, opts, (steps, ended), elapsed)
@@ -217,6 +218,7 @@ fn report(
             misses: (0..n).map(|i| members.misses(i)).collect(),
             overruns: stats.overruns,
             plant_wakeups: ports.wakeups(),
+            loop_cpu_us: Some(fleet.loop_cpu_us()),
         };
         let json = serde_json::to_string_pretty(&report).context("encoding loop stats")?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;

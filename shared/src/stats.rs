@@ -1,5 +1,6 @@
 //! Latency statistics of the control loop, kept in HDR histograms (1 ns resolution, 3
-//! significant digits) so that tails are exact enough to quote p99.9.
+//! significant digits) so that tails are exact enough to quote p99.9, and the CPU time a
+//! process spends in its loop ([`LoopWindow`]).
 
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -100,4 +101,240 @@ pub struct LoopStats {
     pub overruns: u64,
     /// How often the plant woke in its command wait.
     pub plant_wakeups: u64,
+    /// CPU time of the plant process (all its threads) from time started to the last step,
+    /// µs (see [`LoopWindow`]); None in a file written before it was measured.
+    #[serde(default)]
+    pub loop_cpu_us: Option<f64>,
+}
+
+/// CPU time of this process so far, all threads (`CLOCK_PROCESS_CPUTIME_ID`), ns.
+///
+/// Unlike getrusage over a whole child, it can be read at any point of the process's life, so
+/// the start and exit of a process (node creation, listings, teardown) can be left out of a
+/// figure meant to describe its loop.
+pub fn process_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, exclusively borrowed timespec; CLOCK_PROCESS_CPUTIME_ID exists
+    // on every Linux, so with a valid pointer the call cannot fail.
+    #[allow(unsafe_code)]
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    debug_assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// µs of CPU between two [`process_cpu_ns`] readings (0 if the clock did not advance).
+pub fn cpu_us_between(start_ns: u64, stop_ns: u64) -> f64 {
+    stop_ns.saturating_sub(start_ns) as f64 / 1e3
+}
+
+/// A process's loop window: its CPU time ([`process_cpu_ns`]) from the start of its first step
+/// to the end of its last, and the steps in it. Two clock reads in all (start and stop): the
+/// counting in between is an add.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopWindow {
+    start_ns: Option<u64>,
+    stop_ns: Option<u64>,
+    steps: u64,
+}
+
+impl LoopWindow {
+    /// A window that starts now (the plant: time starts), with no step counted.
+    pub fn started() -> Self {
+        Self {
+            start_ns: Some(process_cpu_ns()),
+            ..Self::default()
+        }
+    }
+
+    /// A step begins (or was taken): the first one starts the window; each is counted.
+    pub fn step(&mut self) {
+        if self.start_ns.is_none() {
+            self.start_ns = Some(process_cpu_ns());
+        }
+        self.steps += 1;
+    }
+
+    /// The last step is done: ends the window. Only the first call counts, so an exit path
+    /// that stops again after the last step leaves the window as it was.
+    pub fn stop(&mut self) {
+        if self.start_ns.is_some() && self.stop_ns.is_none() {
+            self.stop_ns = Some(process_cpu_ns());
+        }
+    }
+
+    /// Steps counted by [`Self::step`].
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// CPU µs from the start to the stop (to now if not stopped yet); 0 if it never started.
+    pub fn cpu_us(&self) -> f64 {
+        self.start_ns.map_or(0.0, |start| {
+            cpu_us_between(start, self.stop_ns.unwrap_or_else(process_cpu_ns))
+        })
+    }
+
+    /// What an agent or echo reports of the window, as process `id`.
+    pub fn report(&self, id: usize) -> LoopCpu {
+        LoopCpu {
+            id,
+            steps: self.steps,
+            loop_cpu_us: self.cpu_us(),
+        }
+    }
+}
+
+/// One process's CPU over its loop window: what every agent (`formation-agent --stats-json`)
+/// and every echo of formation-bench's baseline loops writes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopCpu {
+    /// The process's id as on its command line (an agent's `--id`: 1..=n; an echo's: 0..n).
+    pub id: usize,
+    /// Steps in the window: poses taken and answered.
+    pub steps: u64,
+    /// CPU time of the process (all threads) from its first poses taken to its last command
+    /// published, µs.
+    pub loop_cpu_us: f64,
+}
+
+/// One (service, reason) count of rejected samples.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RejectedCount {
+    /// The iceoryx2 service the samples came on.
+    pub service: String,
+    /// Why they were dropped (`formation::ipc::Reason::label`).
+    pub reason: String,
+    /// How many.
+    pub count: u64,
+}
+
+/// What one agent measured over its run (`formation-agent --stats-json`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AgentStats {
+    /// Id, steps answered and the loop window's CPU.
+    #[serde(flatten)]
+    pub window: LoopCpu,
+    /// Wake-ups of the poses wait by a notification (≈ one per step when healthy).
+    #[serde(default)]
+    pub wakeups: u64,
+    /// Bounded sleeps of the poses wait that ran out without a wake-up.
+    #[serde(default)]
+    pub sleeps_ran_out: u64,
+    /// Poses found only after a bounded wait ran out (a wake-up lost or late).
+    #[serde(default)]
+    pub late_wakeups: u64,
+    /// Rejected samples per service and reason.
+    #[serde(default)]
+    pub rejected: Vec<RejectedCount>,
+    /// Samples skipped because a newer one was already buffered (not rejections).
+    #[serde(default)]
+    pub superseded: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Spins until the process clock has advanced by `ns`, for 2 s of wall time at most (a
+    /// clock that never advances fails the caller's assert instead of hanging the test).
+    fn burn(ns: u64) {
+        let t0 = process_cpu_ns();
+        let wall = std::time::Instant::now();
+        let mut x = 0u64;
+        while process_cpu_ns() < t0 + ns && wall.elapsed().as_secs() < 2 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+    }
+
+    #[test]
+    fn process_clock_advances_under_a_busy_loop() {
+        let t0 = process_cpu_ns();
+        burn(20_000_000);
+        let t1 = process_cpu_ns();
+        assert!(t1 - t0 >= 20_000_000, "{t0} → {t1}");
+    }
+
+    // Not testable here: that a sleep adds nothing. The test harness runs other tests on other
+    // threads of this process meanwhile, and their CPU is (rightly) on this clock.
+    #[test]
+    fn process_clock_counts_other_threads() {
+        // A per-thread clock would not move on this thread while another one burns.
+        let t0 = process_cpu_ns();
+        std::thread::spawn(|| burn(30_000_000))
+            .join()
+            .expect("burning thread");
+        assert!(process_cpu_ns() - t0 >= 30_000_000);
+    }
+
+    #[test]
+    fn window_starts_at_the_first_step_and_keeps_its_first_stop() {
+        let mut w = LoopWindow::default();
+        assert_eq!((w.steps(), w.cpu_us()), (0, 0.0));
+        w.stop();
+        assert_eq!(w.cpu_us(), 0.0, "a stop before the first step ends nothing");
+        burn(5_000_000); // before the window: not in it
+        w.step();
+        burn(10_000_000);
+        w.step();
+        w.stop();
+        let us = w.cpu_us();
+        assert!((10_000.0..1_000_000.0).contains(&us), "{us} µs");
+        burn(10_000_000);
+        w.stop();
+        assert_eq!(w.cpu_us(), us, "a second stop moved the window");
+        assert_eq!(
+            w.report(3),
+            LoopCpu {
+                id: 3,
+                steps: 2,
+                loop_cpu_us: us
+            }
+        );
+        assert_eq!(cpu_us_between(5_000, 2_000), 0.0);
+    }
+
+    #[test]
+    fn agent_stats_round_trip_and_read_as_loop_cpu() {
+        let s = AgentStats {
+            window: LoopCpu {
+                id: 7,
+                steps: 3001,
+                loop_cpu_us: 12_345.5,
+            },
+            wakeups: 2990,
+            sleeps_ran_out: 4,
+            late_wakeups: 1,
+            rejected: vec![RejectedCount {
+                service: "formation/r/poses".into(),
+                reason: "stale step".into(),
+                count: 2,
+            }],
+            superseded: 5,
+        };
+        let json = serde_json::to_string(&s).expect("encodes");
+        assert!(json.contains("\"loop_cpu_us\":12345.5"), "{json}");
+        assert_eq!(
+            serde_json::from_str::<AgentStats>(&json).expect("decodes"),
+            s
+        );
+        // The bench reads agents' and echoes' files alike, as LoopCpu.
+        let w: LoopCpu = serde_json::from_str(&json).expect("decodes as LoopCpu");
+        assert_eq!(w, s.window);
+        let echo = serde_json::to_string(&s.window).expect("encodes");
+        let a: AgentStats = serde_json::from_str(&echo).expect("an echo's file as AgentStats");
+        assert_eq!((a.window, a.wakeups, a.rejected.len()), (s.window, 0, 0));
+    }
+
+    #[test]
+    fn loop_stats_without_loop_cpu_still_parse() {
+        let mut v = serde_json::to_value(LoopStats::default()).expect("encodes");
+        v.as_object_mut().expect("object").remove("loop_cpu_us");
+        let s: LoopStats = serde_json::from_value(v).expect("old file parses");
+        assert_eq!(s.loop_cpu_us, None);
+    }
 }

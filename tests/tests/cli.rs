@@ -346,6 +346,7 @@ fn help_of_every_binary_names_every_flag_and_subcommand() {
                 "--prefix",
                 "--plant-timeout",
                 "--start-timeout",
+                "--stats-json",
                 "--version",
             ],
         ),
