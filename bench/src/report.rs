@@ -436,20 +436,22 @@ mod tests {
             row("futex-limit", 10.0, 30_000.0, Some(20_000.0)),
         ];
         add_ratios(&mut rows);
+        let cpu_goal_of = |rows: &[Row]| {
+            goals(rows)
+                .into_iter()
+                .find(|g| g.goal.contains("loop CPU/step"))
+                .expect("CPU goal")
+        };
         let f = &rows[0];
         assert_eq!(f.run_cpu_us_per_step, 900.0);
         assert_eq!(f.loop_cpu_us_per_step, Some(240.0));
         assert_eq!(f.run_cpu_vs_limit, Some(3.0));
         assert_eq!(f.loop_cpu_vs_limit, Some(1.2));
-        let g = goals(&rows);
-        let cpu = g
-            .iter()
-            .find(|g| g.goal.contains("loop CPU/step"))
-            .expect("CPU goal");
+        let cpu = cpu_goal_of(&rows);
         assert_eq!(cpu.verdict, "met", "{cpu:?}");
         assert!(cpu.measured.contains("240.0 against 200.0"), "{cpu:?}");
         assert!(cpu.measured.contains("3.00×"), "{cpu:?}");
-        let t = table(&Machine::probe(), &rows, &g);
+        let t = table(&Machine::probe(), &rows, &goals(&rows));
         assert!(
             t.contains("loop CPU µs/step") && t.contains("run CPU µs/step"),
             "{t}"
@@ -459,11 +461,7 @@ mod tests {
         rows[0] = row("fleet", 20.0, 90_000.0, None);
         add_ratios(&mut rows);
         assert_eq!(rows[0].loop_cpu_vs_limit, None);
-        let g = goals(&rows);
-        let cpu = g
-            .iter()
-            .find(|g| g.goal.contains("loop CPU/step"))
-            .expect("CPU goal");
+        let cpu = cpu_goal_of(&rows);
         assert_eq!(cpu.verdict, "not measured", "{cpu:?}");
     }
 }

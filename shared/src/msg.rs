@@ -23,15 +23,22 @@ use iceoryx2::prelude::ZeroCopySend;
 /// `std::time::Instant` uses the same clock on Linux but does not expose its raw value, and the
 /// raw value is what makes stamps comparable across processes.
 pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+/// Reading of clock `clock` in nanoseconds; `clock` must be one every Linux has
+/// (CLOCK_MONOTONIC, CLOCK_PROCESS_CPUTIME_ID).
+#[inline]
+pub(crate) fn clock_ns(clock: libc::clockid_t) -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, exclusively borrowed timespec; CLOCK_MONOTONIC always exists on
-    // Linux, so the call cannot fail with a valid pointer.
+    // SAFETY: `ts` is a valid, exclusively borrowed timespec; the callers' clocks always exist
+    // on Linux, so the call cannot fail with a valid pointer.
     #[allow(unsafe_code)]
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    debug_assert_eq!(rc, 0, "clock_gettime(CLOCK_MONOTONIC) failed");
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    debug_assert_eq!(rc, 0, "clock_gettime({clock}) failed");
     (ts.tv_sec as u64)
         .saturating_mul(1_000_000_000)
         .saturating_add(ts.tv_nsec as u64)

@@ -113,18 +113,7 @@ pub struct LoopStats {
 /// the start and exit of a process (node creation, listings, teardown) can be left out of a
 /// figure meant to describe its loop.
 pub fn process_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, exclusively borrowed timespec; CLOCK_PROCESS_CPUTIME_ID exists
-    // on every Linux, so with a valid pointer the call cannot fail.
-    #[allow(unsafe_code)]
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
-    debug_assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
+    crate::msg::clock_ns(libc::CLOCK_PROCESS_CPUTIME_ID)
 }
 
 /// µs of CPU between two [`process_cpu_ns`] readings (0 if the clock did not advance).
