@@ -10,6 +10,7 @@ use formation::app::{self, AppError};
 use formation::ipc::shutdown::{self, STOP_GRACE};
 use formation::ipc::{AgentPorts, FleetSpec, IpcError};
 use formation::kinematics::Pose;
+use formation::sim::AgentController;
 
 /// One robot's controller: waits for the poses of each step, computes the command (24) of
 /// robot `--id` from the poses of the whole fleet, and publishes it to the plant.
@@ -97,10 +98,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);
 
     let model = &loaded.model;
-    let mut poses: Vec<Pose> = Vec::with_capacity(n);
-    let mut refs = Vec::with_capacity(n);
-    let mut errors = formation::control::FleetErrors::default();
-    let mut active: Vec<bool> = Vec::with_capacity(n);
+    let mut controller = AgentController::new(i, n);
     let mut epoch = None;
     let mut timeout = start_timeout;
     let mut joined = false;
@@ -156,26 +154,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         timeout = plant_timeout;
         joined = true;
         let k = frame.header.k;
-        poses.clear();
-        poses.extend(
-            frame
-                .poses
-                .iter()
-                .map(|p| Pose::new(p.pose.x, p.pose.y, p.pose.theta)),
-        );
-        // The plant's states, not this agent's own view, decide the set: every agent sums
-        // (25), (26) over the same robots in the same step.
-        active.clear();
-        active.extend(
-            frame
-                .poses
-                .iter()
-                .map(|p| p.state().is_ok_and(|s| s.in_formation())),
-        );
         if epoch != Some(frame.header.epoch) {
             epoch = Some(frame.header.epoch);
             let members: Vec<String> = (0..n)
-                .filter(|&j| active[j])
+                .filter(|&j| in_formation(&frame.poses[j]))
                 .map(|j| (j + 1).to_string())
                 .collect();
             tracing::info!(
@@ -189,8 +171,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             );
         }
-        model.references_for_agent_into(i, k, &mut refs);
-        let cmd = model.command_over_with(i, &poses, &refs, &active, &mut errors);
+        // Straight from the received frame: no pose or flag array of its own.
+        let fleet = frame
+            .poses
+            .iter()
+            .map(|p| (Pose::new(p.pose.x, p.pose.y, p.pose.theta), in_formation(p)));
+        let cmd = controller.command(model, k, fleet);
         ports
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;
@@ -215,6 +201,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             return Ok(());
         }
     }
+}
+
+/// Whether robot `p` counts in the sums (25), (26) of this step. The plant's states, not this
+/// agent's own view, decide the set: every agent sums over the same robots in the same step.
+fn in_formation(p: &formation::msg::PoseStateEntry) -> bool {
+    p.state().is_ok_and(|s| s.in_formation())
 }
 
 /// Logs a termination request and returns when it came.

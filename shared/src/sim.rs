@@ -67,46 +67,135 @@ impl FleetModel {
         v
     }
 
-    /// What agent `i` needs of the references at t_k, into `out`: its own in full, only the
-    /// positions q_r,j of its peers (their other fields are 0). The positions are bit-identical
-    /// to [`Self::references_into`]'s, so the command equals the in-process one; skipping the
-    /// peers' derivatives makes an agent's step cheaper by O(n) jet evaluations.
-    pub fn references_for_agent_into(&self, i: usize, k: u64, out: &mut Vec<RefSample>) {
-        let t = self.t(k);
-        out.clear();
-        out.extend(self.trajectories.iter().enumerate().map(|(j, tr)| {
-            if j == i {
-                tr.sample(t)
-            } else {
-                let [x, y] = tr.position(t);
-                RefSample {
-                    x,
-                    y,
-                    ..RefSample::default()
-                }
-            }
-        }));
-    }
-
-    /// The command (24) of agent `i` over the active set `active` of the step (0 if `i` is
-    /// not in it), with the caller's `errors` buffer: no allocation once the buffer has held n
-    /// agents (the agent process keeps one across steps). What one agent process computes;
-    /// `refs` needs only agent `i`'s in full (see [`Self::references_for_agent_into`]).
-    pub fn command_over_with(
-        &self,
-        i: usize,
-        poses: &[Pose],
-        refs: &[RefSample],
-        active: &[bool],
-        errors: &mut FleetErrors,
-    ) -> Command {
-        errors.update_over(poses, refs, &self.gains, active);
-        control::command(i, &poses[i], &refs[i], errors, &self.gains, &self.limits)
-    }
-
     /// The commands (24) of every agent: the in-process fleet step, O(n).
     pub fn commands(&self, poses: &[Pose], refs: &[RefSample]) -> Vec<Command> {
         control::commands(poses, refs, &self.gains, &self.limits)
+    }
+}
+
+/// Steps of peer reference positions an agent computes at once (see [`PeerPositions`]).
+pub const PEER_BLOCK: usize = 16;
+
+/// The reference positions q_r,j(t_k) of every agent, computed [`PEER_BLOCK`] steps at a
+/// time: all an agent needs of its peers' references (e_j in (25), (26)).
+///
+/// Computing them step by step cost an agent process ≈ 3 µs per step at n = 64, most of it
+/// the first touch of n trajectory objects that the other processes of the fleet had pushed
+/// out of the cache since its last step. A block evaluates each trajectory for many steps
+/// while it is hot; a step then reads one row of n positions. Each value is
+/// [`Trajectory::position`] at t_k = [`FleetModel::t`], bit for bit the x, y of
+/// [`Trajectory::sample`] (tested), so the command equals the in-process one.
+///
+/// Blocks start at steps ≡ `stagger` (mod [`PEER_BLOCK`]): agents given different staggers
+/// refill on different steps, so no step pays every agent's refill at once.
+///
+/// [`Trajectory::position`]: crate::reference::Trajectory::position
+/// [`Trajectory::sample`]: crate::reference::Trajectory::sample
+#[derive(Clone, Debug)]
+pub struct PeerPositions {
+    /// First step of the block, once one is computed.
+    start: Option<u64>,
+    stagger: u64,
+    /// Row s (step start + s) holds agent j's position at index s·n + j.
+    table: Vec<[f64; 2]>,
+}
+
+impl PeerPositions {
+    /// An empty table; the first [`Self::at`] computes a block.
+    pub fn new(stagger: usize) -> Self {
+        Self {
+            start: None,
+            stagger: (stagger % PEER_BLOCK) as u64,
+            table: Vec::new(),
+        }
+    }
+
+    /// q_r,j(t_k) of every agent j of `model`, index = agent.
+    pub fn at(&mut self, model: &FleetModel, k: u64) -> &[[f64; 2]] {
+        let n = model.n();
+        let block = PEER_BLOCK as u64;
+        let start = match self.start {
+            Some(s) if (s..s + block).contains(&k) => s,
+            _ => {
+                let s = k.saturating_sub((k + block - self.stagger) % block);
+                self.fill(model, s);
+                s
+            }
+        };
+        let row = (k - start) as usize * n;
+        &self.table[row..row + n]
+    }
+
+    fn fill(&mut self, model: &FleetModel, start: u64) {
+        let n = model.n();
+        self.table.clear();
+        self.table.resize(PEER_BLOCK * n, [0.0, 0.0]);
+        for (j, tr) in model.trajectories.iter().enumerate() {
+            for s in 0..PEER_BLOCK {
+                self.table[s * n + j] = tr.position(model.t(start + s as u64));
+            }
+        }
+        self.start = Some(start);
+    }
+}
+
+/// One agent's controller: the command (24) of agent `i` from the poses of the whole fleet,
+/// what a `formation-agent` process computes each step. Keeps its buffers: no allocation per
+/// step once it has seen a step.
+#[derive(Clone, Debug)]
+pub struct AgentController {
+    i: usize,
+    peers: PeerPositions,
+    errors: FleetErrors,
+}
+
+impl AgentController {
+    /// The controller of agent `i` (0-based) of a fleet of `n`.
+    pub fn new(i: usize, n: usize) -> Self {
+        Self {
+            i,
+            peers: PeerPositions::new(i),
+            errors: FleetErrors {
+                e: Vec::with_capacity(n),
+                active: Vec::with_capacity(n),
+                ..FleetErrors::default()
+            },
+        }
+    }
+
+    /// The command (24) of this agent at step `k` over the active set: `fleet` gives every
+    /// agent's pose and whether it is in the formation (sums (25), (26)), in agent order,
+    /// one per agent of `model`. 0 if this agent is not in the set. Bit for bit the
+    /// in-process command ([`control::commands_over_into`]): its own reference in full, its
+    /// peers' positions from [`PeerPositions`], the errors by [`FleetErrors::update_from`].
+    pub fn command(
+        &mut self,
+        model: &FleetModel,
+        k: u64,
+        fleet: impl IntoIterator<Item = (Pose, bool)>,
+    ) -> Command {
+        let i = self.i;
+        let own = model.trajectories[i].sample(model.t(k));
+        let peers = self.peers.at(model, k);
+        let mut pose = Pose::default();
+        self.errors.update_from(
+            fleet
+                .into_iter()
+                .zip(peers)
+                .enumerate()
+                .map(|(j, ((p, a), q))| {
+                    let q = if j == i {
+                        pose = p;
+                        [own.x, own.y]
+                    } else {
+                        *q
+                    };
+                    (control::law::error(&p, q), a)
+                }),
+            &model.gains,
+        );
+        assert_eq!(self.errors.n(), model.n(), "one pose per agent");
+        control::command(i, &pose, &own, &self.errors, &model.gains, &model.limits)
     }
 }
 

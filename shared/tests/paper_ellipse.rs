@@ -3,7 +3,7 @@
 use formation::record::errors::{max_formation_error, max_tracking_error};
 use formation::record::{AppliedDisturbance, StepRow, Summary};
 use formation::scenario::Scenario;
-use formation::sim::{run_in_process, FleetModel, PlantState};
+use formation::sim::{run_in_process, FleetModel, PeerPositions, PlantState};
 
 fn scenario() -> Scenario {
     let path = concat!(
@@ -108,30 +108,33 @@ fn a_larger_coupling_restores_the_formation_faster() {
 
 #[test]
 fn reference_positions_equal_the_full_samples_bit_for_bit() {
-    // Agents take their peers' q_r from `position`; the lockstep fleet equals the in-process
-    // run only if those bits are the ones `sample` gives.
+    // Agents take their peers' q_r from `position` (through `PeerPositions`, a block of steps
+    // at a time); the lockstep fleet equals the in-process run only if those bits are the
+    // ones `sample` gives.
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios");
     let mut checked = 0;
     for entry in std::fs::read_dir(dir).expect("scenarios/") {
         let path = entry.expect("entry").path();
         let s = Scenario::load(&path).expect("shipped scenario loads");
         let (model, _) = FleetModel::from_scenario(&s).expect("model");
+        // Agents of different staggers, as the fleet's; every 7th step, so some look-ups fall
+        // in the block of the last and some need a new one.
+        let mut agents: Vec<PeerPositions> = (0..model.n()).map(PeerPositions::new).collect();
         for k in (0..=s.steps()).step_by(7) {
             let full = model.references(k);
-            for i in 0..model.n() {
-                let mut mine = Vec::new();
-                model.references_for_agent_into(i, k, &mut mine);
-                for (j, (a, b)) in full.iter().zip(&mine).enumerate() {
+            for (i, peers) in agents.iter_mut().enumerate() {
+                let mine = peers.at(&model, k);
+                assert_eq!(mine.len(), full.len());
+                for (j, (a, b)) in full.iter().zip(mine).enumerate() {
                     assert_eq!(
                         (a.x.to_bits(), a.y.to_bits()),
-                        (b.x.to_bits(), b.y.to_bits()),
+                        (b[0].to_bits(), b[1].to_bits()),
                         "{}: agent {}, reference {} at step {k}",
                         path.display(),
                         i + 1,
                         j + 1
                     );
                 }
-                assert_eq!(mine[i], full[i]);
                 checked += 1;
             }
         }

@@ -44,9 +44,6 @@ impl FleetErrors {
 
     /// [`FleetErrors::over`] in place: reuses the buffers, so a process that keeps one
     /// `FleetErrors` allocates nothing per step once it has seen n agents.
-    ///
-    /// Σ_{i<j∈A}|e_i − e_j|² = m·Σ_{i∈A}|e_i − ē|²: the two-pass form avoids the cancellation
-    /// of m·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
     pub fn update_over(
         &mut self,
         poses: &[Pose],
@@ -56,19 +53,42 @@ impl FleetErrors {
     ) {
         assert_eq!(poses.len(), refs.len(), "one reference per pose");
         assert_eq!(poses.len(), active.len(), "one active flag per pose");
+        self.update_from(
+            poses
+                .iter()
+                .zip(refs)
+                .zip(active)
+                .map(|((p, r), &a)| (error(p, [r.x, r.y]), a)),
+            gains,
+        );
+    }
+
+    /// [`FleetErrors::update_over`] from every agent's error e_i (11a, see [`error`]) and
+    /// active flag, in agent order: what an agent process computes straight from a poses
+    /// sample, without a pose or reference array of its own. The same sums in the same order
+    /// as `update_over`, so the same bits.
+    ///
+    /// Σ_{i<j∈A}|e_i − e_j|² = m·Σ_{i∈A}|e_i − ē|²: the two-pass form avoids the cancellation
+    /// of m·Σ|e_i|² − |Σe_i|² when the whole fleet is far off but in formation.
+    pub fn update_from(
+        &mut self,
+        errors: impl IntoIterator<Item = ([f64; 2], bool)>,
+        gains: &Gains,
+    ) {
         self.e.clear();
-        self.e
-            .extend(poses.iter().zip(refs).map(|(p, r)| [r.x - p.x, r.y - p.y]));
         self.active.clear();
-        self.active.extend_from_slice(active);
-        let e = &self.e;
-        let members = active.iter().filter(|&&a| a).count();
+        let mut members = 0;
         let mut sum = [0.0, 0.0];
         let mut sq = 0.0;
-        for ei in e.iter().zip(active).filter(|(_, &a)| a).map(|(ei, _)| ei) {
-            sum[0] += ei[0];
-            sum[1] += ei[1];
-            sq += ei[0] * ei[0] + ei[1] * ei[1];
+        for (ei, a) in errors {
+            self.e.push(ei);
+            self.active.push(a);
+            if a {
+                members += 1;
+                sum[0] += ei[0];
+                sum[1] += ei[1];
+                sq += ei[0] * ei[0] + ei[1] * ei[1];
+            }
         }
         let mf = members as f64;
         let mean = if members == 0 {
@@ -77,7 +97,13 @@ impl FleetErrors {
             [sum[0] / mf, sum[1] / mf]
         };
         let mut spread = 0.0;
-        for ei in e.iter().zip(active).filter(|(_, &a)| a).map(|(ei, _)| ei) {
+        for ei in self
+            .e
+            .iter()
+            .zip(&self.active)
+            .filter(|(_, &a)| a)
+            .map(|(ei, _)| ei)
+        {
             let d = [ei[0] - mean[0], ei[1] - mean[1]];
             spread += d[0] * d[0] + d[1] * d[1];
         }
@@ -102,6 +128,11 @@ impl FleetErrors {
         let (s, c) = theta_i.sin_cos();
         [c * w[0] + s * w[1], -s * w[0] + c * w[1]]
     }
+}
+
+/// e = q_r − q (11a), world frame, of a robot at `pose` with reference position `q_r`.
+pub fn error(pose: &Pose, q_r: [f64; 2]) -> [f64; 2] {
+    [q_r[0] - pose.x, q_r[1] - pose.y]
 }
 
 /// The commands (24a,b) of agent `i`, before any actuator clamp; 0 for an agent outside the

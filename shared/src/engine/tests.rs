@@ -1,19 +1,18 @@
 use super::*;
-use crate::control::FleetErrors;
 use crate::scenario::Scenario;
 use crate::sim::run_in_process_members;
+use crate::sim::AgentController;
 
 fn scenario(name: &str) -> Scenario {
     let path = format!("{}/../{name}", env!("CARGO_MANIFEST_DIR"));
     Scenario::load(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
 }
 
-/// Answers the way n agent processes do: each from its own references (its own in full, its
-/// peers' positions only) and its own error buffer, over the announced set.
+/// Answers the way n agent processes do: each with its own [`AgentController`] (its own
+/// reference in full, its peers' positions only), over the announced set.
 struct Agents<'m> {
     model: &'m FleetModel,
-    refs: Vec<Vec<RefSample>>,
-    errors: Vec<FleetErrors>,
+    agents: Vec<AgentController>,
     full: Vec<RefSample>,
     rows: Vec<StepRow>,
     silent: Option<(usize, u64)>,
@@ -26,8 +25,7 @@ impl<'m> Agents<'m> {
         let n = model.n();
         Self {
             model,
-            refs: vec![Vec::new(); n],
-            errors: vec![FleetErrors::default(); n],
+            agents: (0..n).map(|i| AgentController::new(i, n)).collect(),
             full: Vec::new(),
             rows: Vec::new(),
             silent: None,
@@ -61,15 +59,8 @@ impl Driver for Agents<'_> {
                 *a = None;
                 continue;
             }
-            self.model
-                .references_for_agent_into(i, step.k, &mut self.refs[i]);
-            *a = Some(self.model.command_over_with(
-                i,
-                step.poses,
-                &self.refs[i],
-                step.active,
-                &mut self.errors[i],
-            ));
+            let fleet = step.poses.iter().copied().zip(step.active.iter().copied());
+            *a = Some(self.agents[i].command(self.model, step.k, fleet));
         }
         Ok(Flow::Go)
     }
