@@ -168,7 +168,7 @@ impl AgentPorts {
         loop {
             self.follow_gate();
             let token = self.step_gate.token();
-            if self.drain_newest()? {
+            if !self.has_the_newest_step() && self.drain_newest()? {
                 if slept_out {
                     self.late_wakeups += 1;
                     self.trace.record(TraceEvent::LateWakeup);
@@ -284,6 +284,16 @@ impl AgentPorts {
         }
     }
 
+    /// Whether this agent already holds the poses of the last step the plant on this host's
+    /// step gate released (see [`super::wake`]): the plant sends a step's poses before it
+    /// releases the step, so a drain now could find only samples of other senders, which the
+    /// drain after the next release takes (and rejects) as well. The wait then sleeps without
+    /// that `receive`. Called after the token is taken: a release after it changes the token,
+    /// and one before it shows here.
+    fn has_the_newest_step(&self) -> bool {
+        self.joined != 0 && self.last_k.is_some() && self.step_gate.published() == self.last_k
+    }
+
     /// Takes every buffered sample and keeps the newest acceptable one; true if there was one.
     fn drain_newest(&mut self) -> Result<bool, IpcError> {
         let mut found = false;
@@ -320,7 +330,6 @@ impl AgentPorts {
                 self.trace.record(TraceEvent::PosesRejected { k: h.k });
                 continue;
             }
-            self.trace.record(TraceEvent::PosesAccepted { k: h.k });
             if found {
                 // An agent that fell behind acts on the newest poses, not on a backlog.
                 self.stats.superseded += 1;
@@ -329,6 +338,10 @@ impl AgentPorts {
             self.frame.poses.clear();
             self.frame.poses.extend_from_slice(poses);
             self.frame.t_receive_ns = monotonic_ns();
+            self.trace.record_at(
+                self.frame.t_receive_ns,
+                TraceEvent::PosesAccepted { k: h.k },
+            );
             self.last_k = Some(h.k);
             found = true;
         }
@@ -357,6 +370,7 @@ impl AgentPorts {
             agent_id: self.agent_id,
             _reserved: 0,
         };
+        let t_publish_ns = cmd.t_publish_ns;
         let delivered = self
             .cmd_pub
             .send_copy(cmd)
@@ -369,11 +383,14 @@ impl AgentPorts {
                 .notify()
                 .map_err(|e| io_err("notify", &self.commands_name)(boxed(e)))?
         };
-        self.trace.record(TraceEvent::CommandSent {
-            k,
-            delivered: delivered as u32,
-            notified: notified as u32,
-        });
+        self.trace.record_at(
+            t_publish_ns,
+            TraceEvent::CommandSent {
+                k,
+                delivered: delivered as u32,
+                notified: notified as u32,
+            },
+        );
         Ok(())
     }
 

@@ -456,6 +456,10 @@ impl PlantPorts {
         &self.set
     }
 
+    /// Takes every buffered command, filing the open step's into its set. The buffer is
+    /// drained to the end even once the set is complete: iceoryx2 receives from the first
+    /// publisher with data, so a foreign or duplicate sample behind the agents' would
+    /// otherwise wait there, and be judged a late one, or never be seen.
     fn drain_commands(&mut self) -> Result<(), IpcError> {
         while let Some(sample) = self
             .cmd_sub
@@ -468,24 +472,29 @@ impl PlantPorts {
                 iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
             );
             drop(sample);
-            let accepted = self.accept_command(&cmd, from);
-            self.trace.record(if accepted {
-                TraceEvent::CommandAccepted {
-                    k: cmd.k,
-                    agent: cmd.agent_id,
-                }
-            } else {
-                TraceEvent::CommandRejected {
-                    k: cmd.k,
-                    agent: cmd.agent_id,
-                }
-            });
+            // One reading for the command's receive time and its trace event.
+            let now = monotonic_ns();
+            let accepted = self.accept_command(&cmd, from, now);
+            self.trace.record_at(
+                now,
+                if accepted {
+                    TraceEvent::CommandAccepted {
+                        k: cmd.k,
+                        agent: cmd.agent_id,
+                    }
+                } else {
+                    TraceEvent::CommandRejected {
+                        k: cmd.k,
+                        agent: cmd.agent_id,
+                    }
+                },
+            );
         }
         Ok(())
     }
 
-    /// Files `cmd` into the open step's set, or counts and logs why not; returns which.
-    /// `from` is the sample's publisher and node (see [`Senders`]).
+    /// Files `cmd`, taken at `t_receive_ns`, into the open step's set, or counts and logs why
+    /// not; returns which. `from` is the sample's publisher and node (see [`Senders`]).
     fn accept_command(
         &mut self,
         cmd: &CommandMsg,
@@ -493,6 +502,7 @@ impl PlantPorts {
             iceoryx2::identifiers::UniquePublisherId,
             iceoryx2::identifiers::UniqueNodeId,
         ),
+        t_receive_ns: u64,
     ) -> bool {
         let service = self.names.commands.as_str();
         let set = &mut self.set;
@@ -576,7 +586,7 @@ impl PlantPorts {
             return false;
         }
         *slot = Some(*cmd);
-        set.t_receive_ns[i] = monotonic_ns();
+        set.t_receive_ns[i] = t_receive_ns;
         set.received += 1;
         true
     }

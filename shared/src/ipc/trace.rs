@@ -4,7 +4,8 @@
 //! afterwards instead of guessed at.
 //!
 //! Recording is a copy of 32 bytes into a preallocated ring: no allocation, no system call
-//! (the timestamp is a vDSO clock read), so it stays on in every run.
+//! (the timestamp is a vDSO clock read, or one the caller took anyway), so it stays on in
+//! every run.
 
 use crate::msg::monotonic_ns;
 use std::fmt::Write as _;
@@ -39,7 +40,8 @@ pub enum TraceEvent {
         /// Step.
         k: u64,
     },
-    /// A command of step `k` sent by this agent.
+    /// A command of step `k` sent by this agent (stamped with its `t_publish_ns`, taken just
+    /// before the send).
     CommandSent {
         /// Step.
         k: u64,
@@ -112,7 +114,14 @@ impl Default for StepTrace {
 impl StepTrace {
     /// Records `event` now.
     pub fn record(&mut self, event: TraceEvent) {
-        let entry = (monotonic_ns(), event);
+        self.record_at(monotonic_ns(), event);
+    }
+
+    /// Records `event` at `t_ns` [ns, CLOCK_MONOTONIC]: a reading the caller took for the
+    /// same moment anyway (a sample's receive or publish time), which spares a clock read on
+    /// the step's path.
+    pub fn record_at(&mut self, t_ns: u64, event: TraceEvent) {
+        let entry = (t_ns, event);
         if self.ring.len() < TRACE_LEN {
             self.ring.push(entry);
         } else {
