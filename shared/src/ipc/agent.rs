@@ -152,8 +152,9 @@ impl AgentPorts {
     /// is remote (behind the bridge): before its first poses the agent polls every
     /// [`NO_PLANT_POLL`], then it sleeps in a listener on the poses event, which the bridge
     /// notifies. The gate's token (or the listener's pending notify) is taken before the
-    /// buffer is drained, and the plant sends before it releases (notifies), so a sample is
-    /// never missed. No sleep is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost
+    /// buffer is drained (or, on the gate, before the drain is skipped because this agent holds
+    /// the last released step), and the plant sends before it releases (notifies), so a
+    /// sample is never missed. No sleep is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost
     /// on the way delays this agent by one slice at most; poses found only after a slice ran
     /// out are counted in [`Self::late_wakeups`].
     pub fn wait_poses(
