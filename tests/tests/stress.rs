@@ -214,8 +214,10 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
             late += plant_log
                 .lines()
                 .filter_map(|l| {
-                    l.split(" command(s) found only")
-                        .next()?
+                    // Only the plant's line that says so: split() would return every other
+                    // line whole, and sum whatever number ends it.
+                    l.split_once(" command(s) found only")?
+                        .0
                         .split_whitespace()
                         .last()?
                         .parse::<u64>()

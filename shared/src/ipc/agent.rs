@@ -204,8 +204,11 @@ impl AgentPorts {
                     slice
                 };
                 let woke = self.step_gate.wait(token, slice)?;
-                // Without a plant on the gate, running out of the poll slice is the plan.
-                slept_out = woke == Wait::TimedOut && self.joined != 0;
+                // Without a plant on the gate, running out of the poll slice is the plan; and
+                // poses sent but not yet released (the plant releases after its send) owed
+                // this sleep no wake-up.
+                slept_out =
+                    woke == Wait::TimedOut && self.joined != 0 && self.step_gate.token() != token;
                 // Like the listener's: a wait that ran out is no wake-up.
                 if woke == Wait::TimedOut {
                     self.sleeps_ran_out += 1;

@@ -357,17 +357,20 @@ impl PlantPorts {
     /// after a wake-up the plant sleeps at most [`super::PLANT_WAIT_SLICE`], each further
     /// sleep without one doubles up to [`super::PLANT_WAIT_SLICE_MAX`], the buffer is
     /// re-checked after each, and a command found only then is counted in
-    /// [`Self::late_wakeups`] (with the ones whose wake-up was merely late).
+    /// [`Self::late_wakeups`] (with the ones whose wake-up was merely late) if the sleep was
+    /// owed a wake-up: on the gate only when the fan-in had completed (a slice that ran out
+    /// while agents were still answering owed none), on the listener always.
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
         }
-        let mut slept_out = false;
+        // The sleep that ran out was owed a wake-up: what it waited for had happened.
+        let mut owed = false;
         let mut cap = super::PLANT_WAIT_SLICE;
         loop {
             let before = self.set.received;
             self.drain_commands()?;
-            if slept_out && self.set.received > before {
+            if owed && self.set.received > before {
                 self.late_wakeups += 1;
                 self.trace.record(TraceEvent::LateWakeup);
             }
@@ -382,6 +385,7 @@ impl PlantPorts {
                 },
             };
             let events: u64;
+            let slept_out: bool;
             // Before every sleep, on the gate (whose futex is restarted after a signal) and on
             // the listener (which sees only a signal that lands during its syscall).
             if super::termination_requested() {
@@ -392,6 +396,10 @@ impl PlantPorts {
             if !self.step_gate.complete(self.set.k) {
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
                 slept_out = woke == Wait::TimedOut;
+                // The gate wakes the plant only for the last arrival: a slice that ran out
+                // while agents were still answering owed no wake-up (under load that is most
+                // of them), one that ran out with the fan-in complete did.
+                owed = slept_out && self.step_gate.complete(self.set.k);
                 events = u64::from(!slept_out);
             } else {
                 let started = Instant::now();
@@ -399,6 +407,8 @@ impl PlantPorts {
                 events = super::not_a_termination(res, &self.node)
                     .map_err(|e| wait_err(&self.names.commands_event, e))?;
                 slept_out = events == 0 && started.elapsed() >= slice;
+                // Every remote agent notifies: any command found after this ran out was owed.
+                owed = slept_out;
             }
             if slept_out {
                 self.sleeps_ran_out += 1;
@@ -781,9 +791,10 @@ impl PlantPorts {
         self.sleeps_ran_out
     }
 
-    /// Commands found only when a bounded wait ran out (see [`Self::wait_commands`]): their
-    /// wake-up was lost, or was still in flight (the agent preempted between its send and
-    /// its notify) when the wait ended.
+    /// Commands found only when a bounded wait that was owed a wake-up ran out (see
+    /// [`Self::wait_commands`]): their wake-up was lost, or was still in flight (the agent
+    /// preempted between its send and its notify, or the last arrival racing the gate
+    /// wait's timeout) when the wait ended.
     pub fn late_wakeups(&self) -> u64 {
         self.late_wakeups
     }
