@@ -230,8 +230,10 @@ impl AgentPorts {
             };
             let started = Instant::now();
             let mut ended = false;
-            let res =
-                listener.timed_wait(|id| ended |= super::shutdown::is_end_of_run(id.id), slice);
+            let res = listener.timed_wait(
+                |id| ended |= super::shutdown::is_end_of_run(id.id),
+                super::socket_timeout(slice),
+            );
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
             // The plant sent its last poses before the end: the next drain takes them first.

@@ -55,3 +55,12 @@ pub(super) fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitE
         other => io_err("wait", service)(boxed(other)),
     }
 }
+
+/// A timeout for iceoryx2 0.10's socket-based event wait (`Listener::timed_wait`), at least
+/// 1 µs: it sets SO_RCVTIMEO from a timeval in whole microseconds, and a timeval of 0 means
+/// "no timeout", so a slice under 1 µs blocks until the next notify — forever when no one
+/// sends (seen: a real-time plant started without robot 2 hung in `recvfrom` when the last
+/// slice before a deadline was a few hundred ns).
+pub fn socket_timeout(d: Duration) -> Duration {
+    d.max(Duration::from_micros(1))
+}
