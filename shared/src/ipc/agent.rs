@@ -230,9 +230,10 @@ impl AgentPorts {
             };
             let started = Instant::now();
             let mut ended = false;
-            let res = listener.timed_wait(
+            let res = super::timed_wait(
+                listener,
                 |id| ended |= super::shutdown::is_end_of_run(id.id),
-                super::socket_timeout(slice),
+                slice,
             );
             let events = super::not_a_termination(res, &self.node)
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;

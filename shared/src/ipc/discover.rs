@@ -136,11 +136,7 @@ pub fn probe(prefix: &str, run: &str, timeout: Duration) -> Result<Option<FleetI
         }
         // Short slices: the subscriber only connects to the plant's publisher on receive, so
         // the first sample after connecting may come without a wake-up of its own.
-        listener
-            .timed_wait(
-                |_| {},
-                super::socket_timeout(left.min(Duration::from_millis(50))),
-            )
+        super::timed_wait(&listener, |_| {}, left.min(Duration::from_millis(50)))
             .map_err(|e| wait_err(&event, e))?;
     }
 }

@@ -140,9 +140,10 @@ impl MonitorPorts {
     pub fn wait(&mut self, timeout: Duration) -> Result<bool, IpcError> {
         // A SIGCONT after a SIGSTOP interrupts the wait too; only a termination request ends it.
         let mut ended = false;
-        let res = self.telem_listener.timed_wait(
+        let res = super::timed_wait(
+            &self.telem_listener,
             |e| ended |= super::shutdown::is_end_of_run(e.id),
-            super::socket_timeout(timeout),
+            timeout,
         );
         self.ended |= ended;
         let woken = super::not_a_termination(res, &self.node)

@@ -241,10 +241,8 @@ impl PerturbClient {
                 return Ok(None);
             }
             // Bounded: a wake-up can be lost (docs/iceoryx2-notes.md); the samples are the truth.
-            let res = self.listener.timed_wait(
-                |_| {},
-                super::socket_timeout(left.min(Duration::from_millis(50))),
-            );
+            let res =
+                super::timed_wait(&self.listener, |_| {}, left.min(Duration::from_millis(50)));
             super::not_a_termination(res, &self.node).map_err(|e| wait_err(&self.names[1], e))?;
         }
     }

@@ -281,8 +281,7 @@ impl PlantPorts {
                 });
             }
             let slice = (end - now).min(Duration::from_millis(50));
-            self.cmd_listener
-                .timed_wait(|_| {}, super::socket_timeout(slice))
+            super::timed_wait(&self.cmd_listener, |_| {}, slice)
                 .map_err(|e| wait_err(&self.names.commands_event, e))?;
         }
     }
@@ -403,9 +402,7 @@ impl PlantPorts {
                 events = u64::from(!slept_out);
             } else {
                 let started = Instant::now();
-                let res = self
-                    .cmd_listener
-                    .timed_wait(|_| {}, super::socket_timeout(slice));
+                let res = super::timed_wait(&self.cmd_listener, |_| {}, slice);
                 events = super::not_a_termination(res, &self.node)
                     .map_err(|e| wait_err(&self.names.commands_event, e))?;
                 slept_out = events == 0 && started.elapsed() >= slice;

@@ -301,7 +301,7 @@ impl RecorderGate {
             }
             wake()?;
             // Bounded: a recorder that leaves sends nothing, and a wake-up can be lost.
-            let res = self.listener.timed_wait(|_| {}, GATE_SLICE);
+            let res = super::timed_wait(&self.listener, |_| {}, GATE_SLICE);
             super::not_a_termination(res, node).map_err(|e| wait_err(&self.event_name, e))?;
         }
     }

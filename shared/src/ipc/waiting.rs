@@ -3,6 +3,8 @@
 
 use super::{boxed, io_err, IpcError, Service};
 use iceoryx2::node::Node;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::EventActivation;
 use std::time::Duration;
 
 /// Longest sleep of the plant's command wait right after a wake-up. iceoryx2 0.10 can lose a
@@ -56,11 +58,16 @@ pub(super) fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitE
     }
 }
 
-/// A timeout for iceoryx2 0.10's socket-based event wait (`Listener::timed_wait`), at least
-/// 1 µs: it sets SO_RCVTIMEO from a timeval in whole microseconds, and a timeval of 0 means
-/// "no timeout", so a slice under 1 µs blocks until the next notify — forever when no one
-/// sends (seen: a real-time plant started without robot 2 hung in `recvfrom` when the last
-/// slice before a deadline was a few hundred ns).
-pub fn socket_timeout(d: Duration) -> Duration {
-    d.max(Duration::from_micros(1))
+/// `listener.timed_wait(callback, timeout)` with a timeout of at least 1 µs: every listener
+/// wait of the fleet goes through here. iceoryx2 0.10's socket-based event sets SO_RCVTIMEO
+/// from a timeval in whole microseconds, and a timeval of 0 means "no timeout", so a wait
+/// under 1 µs blocks until the next notify — forever when no one sends (seen: a real-time
+/// plant started without robot 2 hung in `recvfrom` when the last slice before a deadline was
+/// a few hundred ns).
+pub(super) fn timed_wait<F: FnMut(EventActivation)>(
+    listener: &Listener<Service>,
+    callback: F,
+    timeout: Duration,
+) -> Result<u64, ListenerWaitError> {
+    listener.timed_wait(callback, timeout.max(Duration::from_micros(1)))
 }
