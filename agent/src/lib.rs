@@ -216,8 +216,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// Writes the agent's [`AgentStats`] to `path` (if asked), ending its loop window now unless
-/// its last step did.
+/// Writes the agent's [`AgentStats`] to `path` (if asked); a window its last step did not
+/// stop counts to now ([`LoopWindow::cpu_us`]).
 fn write_stats(
     path: Option<&Path>,
     id: usize,
@@ -225,9 +225,7 @@ fn write_stats(
     window: &LoopWindow,
 ) -> anyhow::Result<()> {
     let Some(path) = path else { return Ok(()) };
-    let mut window = *window;
-    window.stop();
-    let stats = agent_stats(id, ports, &window);
+    let stats = agent_stats(id, ports, window);
     let json = serde_json::to_string_pretty(&stats).context("encoding the agent's stats")?;
     std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
 }

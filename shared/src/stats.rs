@@ -117,7 +117,7 @@ pub fn process_cpu_ns() -> u64 {
 }
 
 /// µs of CPU between two [`process_cpu_ns`] readings (0 if the clock did not advance).
-pub fn cpu_us_between(start_ns: u64, stop_ns: u64) -> f64 {
+fn cpu_us_between(start_ns: u64, stop_ns: u64) -> f64 {
     stop_ns.saturating_sub(start_ns) as f64 / 1e3
 }
 
@@ -214,7 +214,8 @@ pub struct AgentStats {
     /// Bounded sleeps of the poses wait that ran out without a wake-up.
     #[serde(default)]
     pub sleeps_ran_out: u64,
-    /// Poses found only after a bounded wait ran out (a wake-up lost or late).
+    /// Poses found only after a bounded wait that was owed a wake-up ran out (the plant had
+    /// released a step meanwhile, or a listener sleep): a wake-up lost or late.
     #[serde(default)]
     pub late_wakeups: u64,
     /// Rejected samples per service and reason.
