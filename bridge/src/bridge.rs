@@ -118,9 +118,8 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
     }
     let started = Instant::now();
     let spec = &opts.spec;
+    // Node creation also reclaims the ports a bridge killed mid-run left behind.
     let node = crate::ports::create_node(spec)?;
-    // A bridge killed mid-run left ports behind; reclaim them before taking new ones.
-    formation::ipc::cleanup_dead_nodes(&node);
     let services = Arc::new(
         Services::open(&node, spec)
             .with_context(|| format!("opening the services of fleet '{}'", spec.run))?,

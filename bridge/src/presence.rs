@@ -8,7 +8,7 @@
 use crate::keys::Role;
 use crate::ports::{NodeId, Services, Svc};
 use formation::ipc::Channel;
-use iceoryx2::node::{Node, NodeState, NodeView};
+use iceoryx2::node::Node;
 use iceoryx2::prelude::{CallbackProgression, PortFactory};
 use iceoryx2::service::dynamic_config::publish_subscribe::SubscriberDetails;
 use std::collections::BTreeSet;
@@ -16,22 +16,14 @@ use std::collections::BTreeSet;
 /// The roles held by processes of run `run` on this host, the bridge's own ports excluded.
 pub fn local_roles(node: &Node<Svc>, services: &Services, run: &str) -> BTreeSet<Role> {
     let own = *node.id();
-    let mut names: Vec<(NodeId, String)> = Vec::new();
-    let listed = Node::<Svc>::list(node.config(), |state| {
-        if let NodeState::Alive(view) = &state {
-            if let Some(d) = view.details() {
-                names.push((*view.id(), d.name().as_str().to_owned()));
-            }
-        }
-        CallbackProgression::Continue
+    let names = formation::ipc::live_nodes::<Svc>(node.config()).unwrap_or_else(|e| {
+        tracing::warn!("cannot list the iceoryx2 nodes of this host: {e}");
+        Vec::new()
     });
-    if let Err(e) = listed {
-        tracing::warn!("cannot list the iceoryx2 nodes of this host: {e:?}");
-    }
     let role_of = |id: &NodeId| -> Option<&str> {
         names
             .iter()
-            .find(|(n, _)| n == id)
+            .find(|(n, _)| *n == id.value())
             .and_then(|(_, name)| name.strip_prefix(run)?.strip_prefix('/'))
     };
 

@@ -80,7 +80,10 @@ pub use inject::Injector;
 pub use limits::{ChannelLimits, ServiceLimits, MAX_FLEET, TELEMETRY_BUFFER};
 pub use monitor::MonitorPorts;
 pub use naming::{iox_service_name, node_name, service_name, Channel, FleetSpec, ServiceKind};
-pub use node::{cleanup_dead_nodes, create_node, dead_roles, survey, DeadNodeCleanup, Survey};
+pub use node::{
+    cleanup_dead_nodes, create_node, create_node_cleaned, dead_roles, live_nodes, survey,
+    DeadNodeCleanup, Survey,
+};
 pub use perturb_reply::{reason_of, reply as perturb_reply, wire_refusal, PerturbClient};
 pub use plant::{CommandSet, PlantPorts};
 pub use ports::{open_event, with_limits};

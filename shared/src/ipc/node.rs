@@ -25,11 +25,14 @@ pub struct DeadNodeCleanup {
 /// Without it a crashed agent keeps occupying a publisher slot (and its node file) until
 /// someone cleans up; a restarted fleet could then exceed `max_publishers`. Every fleet process
 /// calls it when its node is created ([`create_node`]; iceoryx2's own cleanups are off, see
-/// [`config`](super::config)) and the plant again at start, so the run begins from a clean slate.
+/// [`config`](super::config)), so the run begins from a clean slate.
 /// Looks for dead nodes at a few system calls per node (see [`super::directory`]); only when
 /// it finds one does it run iceoryx2's cleanup, which lists the whole directory.
 pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> DeadNodeCleanup {
-    let result = remove_dead::<S>(node.config(), Duration::from_secs(1));
+    logged(remove_dead::<S>(node.config(), Duration::from_secs(1)))
+}
+
+fn logged(result: DeadNodeCleanup) -> DeadNodeCleanup {
     if result.removed > 0 || result.failed > 0 {
         tracing::info!(
             removed = result.removed,
@@ -42,10 +45,7 @@ pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> Dead
 
 /// Removes the leftovers of the dead nodes of the prefix of `cfg`, if it has any; `timeout`
 /// bounds the wait for another process cleaning the same node.
-pub(super) fn remove_dead<S: iceoryx2::service::Service>(
-    cfg: &Config,
-    timeout: Duration,
-) -> DeadNodeCleanup {
+fn remove_dead<S: iceoryx2::service::Service>(cfg: &Config, timeout: Duration) -> DeadNodeCleanup {
     let any_dead = directory::node_ids::<S>(cfg)
         .map(|ids| {
             ids.into_iter()
@@ -55,6 +55,14 @@ pub(super) fn remove_dead<S: iceoryx2::service::Service>(
     if !any_dead {
         return DeadNodeCleanup::default();
     }
+    remove_seen_dead::<S>(cfg, timeout)
+}
+
+/// [`remove_dead`] for a caller whose own scan just saw a dead node: iceoryx2's cleanup alone.
+pub(super) fn remove_seen_dead<S: iceoryx2::service::Service>(
+    cfg: &Config,
+    timeout: Duration,
+) -> DeadNodeCleanup {
     let mut out = DeadNodeCleanup::default();
     let listed = Node::<S>::list(cfg, |state| {
         if let iceoryx2::node::NodeState::Dead(view) = state {
@@ -77,25 +85,21 @@ fn is_exclusive(role: &str) -> bool {
     role != "monitor"
 }
 
-/// Live nodes under `cfg` named `name`, other than `except`.
-fn live_nodes_named<S: iceoryx2::service::Service>(
-    cfg: &Config,
+/// Live nodes among `nodes` (a [`directory::scan`] with the live nodes' details) named `name`,
+/// other than `except`.
+fn live_nodes_named(
+    nodes: &[(u128, Life, Option<directory::Details>)],
     name: &str,
     except: &iceoryx2::identifiers::UniqueNodeId,
-) -> Result<usize, IpcError> {
-    let nodes =
-        directory::scan::<S>(cfg, |life| life == Life::Alive).map_err(|e| IpcError::Node {
-            node: name.to_owned(),
-            source: boxed(e),
-        })?;
-    Ok(nodes
+) -> usize {
+    nodes
         .iter()
         .filter(|(id, life, details)| {
             *life == Life::Alive
                 && *id != except.value()
                 && details.as_ref().is_some_and(|d| d.name == name)
         })
-        .count())
+        .count()
 }
 
 /// Creates the node of `role` in the run of `spec`, named by [`node_name`].
@@ -111,6 +115,14 @@ pub fn create_node<S: iceoryx2::service::Service>(
     spec: &FleetSpec,
     role: &str,
 ) -> Result<Node<S>, IpcError> {
+    create_node_cleaned(spec, role).map(|(node, _)| node)
+}
+
+/// [`create_node`], and what its dead-node cleanup removed (the plant reports it at start).
+pub fn create_node_cleaned<S: iceoryx2::service::Service>(
+    spec: &FleetSpec,
+    role: &str,
+) -> Result<(Node<S>, DeadNodeCleanup), IpcError> {
     init_iceoryx2_logging();
     spec.validate()?;
     let cfg = config(&spec.prefix)?;
@@ -127,8 +139,22 @@ pub fn create_node<S: iceoryx2::service::Service>(
         .map_err(|e| node_err(boxed(e)))?;
     shutdown::arm();
     shutdown::secure_prefix(&spec.prefix);
-    cleanup_dead_nodes(&node);
-    if is_exclusive(role) && live_nodes_named::<S>(&cfg, &name, node.id())? > 0 {
+    // One look at the directory serves both the cleanup and the role check.
+    let exclusive = is_exclusive(role);
+    let nodes = match directory::scan::<S>(&cfg, |life| exclusive && life == Life::Alive) {
+        Ok(nodes) => nodes,
+        Err(e) if exclusive => return Err(node_err(boxed(e))),
+        Err(e) => {
+            tracing::debug!("cannot list the iceoryx2 nodes to remove the dead ones: {e:?}");
+            Vec::new()
+        }
+    };
+    let cleaned = if nodes.iter().any(|(_, life, _)| *life == Life::Dead) {
+        logged(remove_seen_dead::<S>(&cfg, Duration::from_secs(1)))
+    } else {
+        DeadNodeCleanup::default()
+    };
+    if exclusive && live_nodes_named(&nodes, &name, node.id()) > 0 {
         return Err(IpcError::RoleTaken {
             role: describe_role(role),
             run: spec.run.clone(),
@@ -136,7 +162,26 @@ pub fn create_node<S: iceoryx2::service::Service>(
             prefix: spec.prefix.clone(),
         });
     }
-    Ok(node)
+    Ok((node, cleaned))
+}
+
+/// The live nodes of the prefix of `cfg` as `(UniqueNodeId::value, name)`, each read on its
+/// own at a few system calls (iceoryx2's `Node::list` parses every node's whole config: ≈ 150
+/// µs per node, 10 ms for a host of 64 agents, which a bridge that looks every 100 ms cannot
+/// spend on its export thread).
+pub fn live_nodes<S: iceoryx2::service::Service>(
+    cfg: &Config,
+) -> Result<Vec<(u128, String)>, IpcError> {
+    let nodes =
+        directory::scan::<S>(cfg, |life| life == Life::Alive).map_err(|e| IpcError::Node {
+            node: format!("the nodes under prefix {}", cfg.global.prefix),
+            source: boxed(e),
+        })?;
+    Ok(nodes
+        .into_iter()
+        .filter(|(_, life, _)| *life == Life::Alive)
+        .filter_map(|(id, _, details)| Some((id, details?.name)))
+        .collect())
 }
 
 /// Names of the dead nodes of run `run` under the prefix of `node` (processes that died
@@ -181,6 +226,7 @@ fn list(cfg: &Config, run: &str, clean: bool) -> Survey {
                 return out;
             }
         };
+    let saw_dead = nodes.iter().any(|(_, life, _)| *life == Life::Dead);
     for (_, life, details) in nodes {
         let role = details.and_then(|d| d.name.strip_prefix(&prefix).map(str::to_owned));
         match life {
@@ -189,8 +235,8 @@ fn list(cfg: &Config, run: &str, clean: bool) -> Survey {
             Life::Absent | Life::Unknown => {}
         }
     }
-    if clean {
-        out.cleaned = remove_dead::<Service>(cfg, Duration::from_secs(1));
+    if clean && saw_dead {
+        out.cleaned = remove_seen_dead::<Service>(cfg, Duration::from_secs(1));
     }
     out.live.sort();
     out.dead.sort();

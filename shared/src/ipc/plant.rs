@@ -6,10 +6,10 @@ use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::wake::{PlantGate, Wait};
 use super::{
-    boxed, cleanup_dead_nodes, create_node, io_err, open_commands, open_perturb, open_poses,
-    open_telemetry, publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel,
-    CommandsFactory, DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats,
-    Service, ServiceKind, ServiceLimits, TelemetryFactory,
+    boxed, create_node_cleaned, io_err, open_commands, open_perturb, open_poses, open_telemetry,
+    publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel, CommandsFactory,
+    DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats, Service, ServiceKind,
+    ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
     monotonic_ns, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry, PoseStateEntry, PosesHeader,
@@ -105,10 +105,9 @@ pub struct PlantPorts {
 }
 
 impl PlantPorts {
-    /// Creates the plant's node and ports; removes dead nodes' leftovers of this prefix first.
+    /// Creates the plant's node (which removes dead nodes' leftovers of this prefix) and ports.
     pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
-        let node = create_node(spec, "plant")?;
-        let cleanup = cleanup_dead_nodes(&node);
+        let (node, cleanup) = create_node_cleaned(spec, "plant")?;
         let lim = ServiceLimits::for_fleet(spec.n);
         let n = spec.n as usize;
         let name = |c, k| spec.name(c, k);

@@ -123,7 +123,7 @@ pub fn release_prefix(prefix: &str) -> Result<(), IpcError> {
     };
     if nodes.contains(&Life::Dead) {
         // Without waiting: another leaving process may be cleaning the same node.
-        super::node::remove_dead::<Service>(&cfg, Duration::ZERO);
+        super::node::remove_seen_dead::<Service>(&cfg, Duration::ZERO);
         nodes = lives(&cfg).unwrap_or_else(|| vec![Life::Unknown]);
     }
     if !nodes.is_empty() {
