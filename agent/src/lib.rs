@@ -106,6 +106,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
     let model = &loaded.model;
     let mut controller = AgentController::new(i, n);
+    // The peers' positions of the current step, when the plant shared them on the step gate.
+    let mut peers = vec![[0.0; 2]; n];
+    let mut rows = PeerRows::default();
     let mut epoch = None;
     let mut timeout = start_timeout;
     let mut joined = false;
@@ -115,8 +118,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let mut stopping: Option<std::time::Instant> = None;
     // Its CPU from the first poses taken to the last command: start and exit left out.
     let mut window = LoopWindow::default();
-    let done = |ports: &AgentPorts, window: &LoopWindow| {
-        write_stats(cli.stats_json.as_deref(), cli.id, ports, window)
+    let done = |ports: &AgentPorts, window: &LoopWindow, rows: &PeerRows| {
+        write_stats(cli.stats_json.as_deref(), cli.id, ports, window, rows)
     };
     loop {
         if stopping.is_none() && shutdown::take_request() {
@@ -132,7 +135,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                         format!("after step {}", f.header.k)
                     });
                 tracing::info!("agent {}: the plant ended the run {after}; leaving", cli.id);
-                return done(&ports, &window);
+                return done(&ports, &window, &rows);
             }
             Wait::Timeout if stopping.is_some() => {
                 tracing::info!(
@@ -141,7 +144,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     cli.id,
                     STOP_GRACE.as_secs_f64()
                 );
-                return done(&ports, &window);
+                return done(&ports, &window, &rows);
             }
             Wait::Interrupted => {
                 stopping.get_or_insert_with(|| asked_to_stop(cli.id));
@@ -188,7 +191,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             .poses
             .iter()
             .map(|p| (Pose::new(p.pose.x, p.pose.y, p.pose.theta), in_formation(p)));
-        let cmd = controller.command(model, k, fleet);
+        let cmd = if ports.peer_positions(k, &mut peers) {
+            rows.shared += 1;
+            controller.command_given(model, k, fleet, &peers)
+        } else {
+            rows.computed += 1;
+            controller.command(model, k, fleet)
+        };
         ports
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;
@@ -211,7 +220,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             // take the last command away before the plant has read it (a miss at step N). The
             // plant's end of run says it has; without one (a remote plant), the linger ends it.
             let _ = ports.wait_poses(Some(LAST_STEP_LINGER));
-            return done(&ports, &window);
+            return done(&ports, &window, &rows);
         }
     }
 }
@@ -223,15 +232,16 @@ fn write_stats(
     id: usize,
     ports: &AgentPorts,
     window: &LoopWindow,
+    rows: &PeerRows,
 ) -> anyhow::Result<()> {
     let Some(path) = path else { return Ok(()) };
-    let stats = agent_stats(id, ports, window);
+    let stats = agent_stats(id, ports, window, rows);
     let json = serde_json::to_string_pretty(&stats).context("encoding the agent's stats")?;
     std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))
 }
 
 /// What agent `id` reports of its run.
-fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow) -> AgentStats {
+fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow, rows: &PeerRows) -> AgentStats {
     let rejects = ports.stats();
     AgentStats {
         window: window.report(id),
@@ -247,7 +257,16 @@ fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow) -> AgentStats
             })
             .collect(),
         superseded: rejects.superseded,
+        peer_rows_shared: rows.shared,
+        peer_rows_computed: rows.computed,
     }
+}
+
+/// Steps whose peers' positions came from the plant's rows, and steps that computed them.
+#[derive(Debug, Default)]
+struct PeerRows {
+    shared: u64,
+    computed: u64,
 }
 
 /// Whether robot `p` counts in the sums (25), (26) of this step. The plant's states, not this

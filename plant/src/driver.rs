@@ -14,6 +14,7 @@ use formation::msg::{
     PerturbKind, PerturbMsg, PerturbStatus, PoseEntry, PoseStateEntry, StepRobotEntry,
     FLAG_CLAMPED_V, FLAG_CLAMPED_W, FLAG_REPOSITIONED, FLAG_STOPPED,
 };
+use formation::sim::FleetModel;
 use formation::stats::{LatencyHistogram, LoopWindow};
 use formation::ticks::Schedule;
 
@@ -44,6 +45,8 @@ pub struct Stats {
 pub struct Fleet<'p> {
     ports: &'p mut PlantPorts,
     opts: &'p FleetOptions,
+    /// The scenario's model: its peers' positions go to the agents through the step gate.
+    model: &'p FleetModel,
     doctor: Doctor,
     t0: Instant,
     /// The real-time schedule; unused in lockstep.
@@ -70,13 +73,15 @@ impl<'p> Fleet<'p> {
     pub fn new(
         ports: &'p mut PlantPorts,
         opts: &'p FleetOptions,
-        n: usize,
+        model: &'p FleetModel,
     ) -> anyhow::Result<Self> {
+        let n = model.n();
         let doctor = Doctor::start(&opts.spec.prefix, &opts.spec.run)?;
         let now = Instant::now();
         Ok(Self {
             ports,
             opts,
+            model,
             doctor,
             t0: now,
             schedule: Schedule::new(opts.period),
@@ -310,6 +315,8 @@ impl Driver for Fleet<'_> {
             .ports
             .publish_poses(k, step.t, step.epoch, &self.entries)
             .context("publishing poses")?;
+        // After the release: the agents wake while the plant computes the rows they will need.
+        self.ports.share_peer_positions(k, self.model);
         let deadline = if self.opts.lockstep {
             Instant::now() + self.opts.lockstep_timeout
         } else {

@@ -117,7 +117,7 @@ fn serve(loaded: Loaded, opts: &FleetOptions, ports: &mut PlantPorts) -> anyhow:
         members,
     )
     .with_log(true);
-    let mut fleet = Fleet::new(ports, opts, n)?;
+    let mut fleet = Fleet::new(ports, opts, &model)?;
     let ended = engine::run(&mut engine, &mut fleet, steps)?;
     fleet.stop_loop_cpu();
     fleet.close().context("waking the monitors")?;

@@ -53,6 +53,14 @@ impl FleetModel {
         k as f64 * self.h
     }
 
+    /// q_r,j(t_k): the position of agent j's reference at step k, the one value every
+    /// process uses for its peers (bit for bit the x, y of [`Trajectory::sample`], tested).
+    ///
+    /// [`Trajectory::sample`]: crate::reference::Trajectory::sample
+    pub fn reference_position(&self, j: usize, k: u64) -> [f64; 2] {
+        self.trajectories[j].position(self.t(k))
+    }
+
     /// References of every agent at t_k, into `out` (reused to keep the loop allocation-free).
     pub fn references_into(&self, k: u64, out: &mut Vec<RefSample>) {
         let t = self.t(k);
@@ -130,9 +138,9 @@ impl PeerPositions {
         let n = model.n();
         self.table.clear();
         self.table.resize(PEER_BLOCK * n, [0.0, 0.0]);
-        for (j, tr) in model.trajectories.iter().enumerate() {
+        for j in 0..n {
             for s in 0..PEER_BLOCK {
-                self.table[s * n + j] = tr.position(model.t(start + s as u64));
+                self.table[s * n + j] = model.reference_position(j, start + s as u64);
             }
         }
         self.start = Some(start);
@@ -174,29 +182,55 @@ impl AgentController {
         k: u64,
         fleet: impl IntoIterator<Item = (Pose, bool)>,
     ) -> Command {
-        let i = self.i;
-        let own = model.trajectories[i].sample(model.t(k));
         let peers = self.peers.at(model, k);
-        let mut pose = Pose::default();
-        self.errors.update_from(
-            fleet
-                .into_iter()
-                .zip(peers)
-                .enumerate()
-                .map(|(j, ((p, a), q))| {
-                    let q = if j == i {
-                        pose = p;
-                        [own.x, own.y]
-                    } else {
-                        *q
-                    };
-                    (control::law::error(&p, q), a)
-                }),
-            &model.gains,
-        );
-        assert_eq!(self.errors.n(), model.n(), "one pose per agent");
-        control::command(i, &pose, &own, &self.errors, &model.gains, &model.limits)
+        law(self.i, model, k, fleet, peers, &mut self.errors)
     }
+
+    /// [`Self::command`] with the peers' positions of step `k` given, one per agent: the
+    /// plant's [`FleetModel::reference_position`] rows that a fleet's agents read from the
+    /// step gate instead of computing them (the same bits, so the same command).
+    pub fn command_given(
+        &mut self,
+        model: &FleetModel,
+        k: u64,
+        fleet: impl IntoIterator<Item = (Pose, bool)>,
+        peers: &[[f64; 2]],
+    ) -> Command {
+        assert_eq!(peers.len(), model.n(), "one position per agent");
+        law(self.i, model, k, fleet, peers, &mut self.errors)
+    }
+}
+
+/// The command (24) of agent `i` at step `k` from the fleet's poses and the peers' reference
+/// positions `peers` (agent i's own comes from its full reference sample).
+fn law(
+    i: usize,
+    model: &FleetModel,
+    k: u64,
+    fleet: impl IntoIterator<Item = (Pose, bool)>,
+    peers: &[[f64; 2]],
+    errors: &mut FleetErrors,
+) -> Command {
+    let own = model.trajectories[i].sample(model.t(k));
+    let mut pose = Pose::default();
+    errors.update_from(
+        fleet
+            .into_iter()
+            .zip(peers)
+            .enumerate()
+            .map(|(j, ((p, a), q))| {
+                let q = if j == i {
+                    pose = p;
+                    [own.x, own.y]
+                } else {
+                    *q
+                };
+                (control::law::error(&p, q), a)
+            }),
+        &model.gains,
+    );
+    assert_eq!(errors.n(), model.n(), "one pose per agent");
+    control::command(i, &pose, &own, errors, &model.gains, &model.limits)
 }
 
 /// The plant's side: the robots' poses and the actuator-clamp counters.

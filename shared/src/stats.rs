@@ -224,6 +224,13 @@ pub struct AgentStats {
     /// Samples skipped because a newer one was already buffered (not rejections).
     #[serde(default)]
     pub superseded: u64,
+    /// Steps whose peers' reference positions came from the plant's rows on the step gate.
+    #[serde(default)]
+    pub peer_rows_shared: u64,
+    /// Steps whose peers' positions the agent computed itself (no row for the step: the
+    /// first step, a plant that writes none, a remote plant, a reader that lagged).
+    #[serde(default)]
+    pub peer_rows_computed: u64,
 }
 
 #[cfg(test)]
@@ -305,6 +312,8 @@ mod tests {
                 count: 2,
             }],
             superseded: 5,
+            peer_rows_shared: 2990,
+            peer_rows_computed: 11,
         };
         let json = serde_json::to_string(&s).expect("encodes");
         assert!(json.contains("\"loop_cpu_us\":12345.5"), "{json}");

@@ -241,3 +241,49 @@ fn a_fleet_of_64_robot_processes_starts_and_matches_the_in_process_run() {
     );
     assert_clean(&prefix, &run);
 }
+
+/// The agents take their peers' reference positions from the plant's rows on the step gate
+/// (every step but the first, whose rows the plant writes only after releasing it), and the
+/// run is still the in-process run byte for byte: the rows hold the very bits an agent
+/// would compute.
+#[test]
+fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
+    watchdog(Duration::from_secs(240));
+    let dir = temp_dir("peer-rows");
+    let s = scenario("paper-ellipse.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let fleet = Fleet::start(
+        "peer-rows",
+        "paper-ellipse.toml",
+        &["--lockstep", "--only", "plant,monitor"],
+    );
+    let stats: Vec<_> = (1..=4)
+        .map(|i| dir.join(format!("agent-{i}.json")))
+        .collect();
+    let agents: Vec<Proc> = stats
+        .iter()
+        .enumerate()
+        .map(|(i, f)| fleet.agent(i + 1, &["--stats-json", f.to_str().expect("utf-8 path")]))
+        .collect();
+    let (prefix, run) = (fleet.prefix.clone(), fleet.run.clone());
+    // The agents first: they end with the plant's run, and `finish` wants no process left.
+    for a in agents {
+        let a = a.wait_output(Duration::from_secs(180));
+        assert!(a.status.success(), "an agent failed:\n{}", text(&a));
+    }
+    let (res, log, out) = fleet.finish(Duration::from_secs(60));
+    assert!(res.status.success(), "launch.sh failed:\n{log}");
+    let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
+    assert!(got == expected, "run.csv differs from the in-process run");
+    for f in &stats {
+        let json = std::fs::read_to_string(f).expect("agent stats written");
+        let st: formation::stats::AgentStats = serde_json::from_str(&json).expect("agent stats");
+        assert_eq!(
+            (st.peer_rows_shared, st.peer_rows_computed),
+            (6000, 1),
+            "{}: steps 1..=6000 from the plant's rows, step 0 computed",
+            f.display()
+        );
+    }
+    assert_clean(&prefix, &run);
+}

@@ -2,7 +2,7 @@
 
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
-use super::wake::{AgentGate, Arrival, Wait};
+use super::wake::{AgentGate, Arrival, FleetPayload, Wait};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
     open_poses, port_err, publisher_with_notifier, wait_err, Channel, FleetSpec, IpcError,
@@ -36,7 +36,7 @@ pub struct AgentPorts {
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,
     poses_event: EventFactory<Service>,
-    step_gate: AgentGate,
+    step_gate: AgentGate<FleetPayload>,
     joined: u32,
     poses_service: PosesFactory,
     node: Node<Service>,
@@ -82,7 +82,7 @@ impl AgentPorts {
             .create()
             .map_err(|e| port_err("subscriber", &poses_name)(boxed(e)))?;
         let poses_event = open_event(&node, &poses_event_name, &lim.poses, lim.max_nodes)?;
-        let step_gate = AgentGate::open(&spec.prefix, &spec.run, agent_id)?;
+        let step_gate = AgentGate::<FleetPayload>::open(&spec.prefix, &spec.run, agent_id)?;
         // Before the command port, whose appearance starts time.
         let mut plant = Senders::new(1);
         plant.prime(&Senders::publishers_of(&poses_service), &node);
@@ -121,6 +121,15 @@ impl AgentPorts {
             trace: StepTrace::default(),
             ended: false,
         })
+    }
+
+    /// Copies the peers' reference positions of step `k` that the plant wrote to the step
+    /// gate into `out` (one per robot); false if the gate holds no valid row for k of this
+    /// scenario and fleet size (see [`super::PeerTable`]): the caller computes them then.
+    pub fn peer_positions(&self, k: u64, out: &mut [[f64; 2]]) -> bool {
+        self.step_gate
+            .payload()
+            .read(k, self.spec.scenario_hash, out)
     }
 
     /// Busy-polls the poses buffer instead of sleeping in the listener (`formation-agent

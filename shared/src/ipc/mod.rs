@@ -43,6 +43,7 @@
 //! | `progress.rs` | recorders' back-pressure on a lockstep plant ([`RecorderGate`]) |
 //! | `perturb_reply.rs` | the plant's answer to each perturb request ([`PerturbClient`]) |
 //! | `wake.rs` | the step gate: futex words in shared memory, one wake-up each way a step |
+//! | `peer_table.rs` | [`PeerTable`], the gate's payload: every robot's q_r(t_k), written once by the plant |
 //! | `discover.rs` | which runs exist under a prefix, and what one runs ([`probe`]) |
 //! | `inject.rs` | [`Injector`]: raw samples for tests of the receivers' defences |
 //! | `shutdown.rs` | the ordered stop (signals, end-of-run event), a prefix's leftovers |
@@ -60,6 +61,7 @@ mod limits;
 mod monitor;
 mod naming;
 mod node;
+mod peer_table;
 mod perturb_reply;
 mod plant;
 mod ports;
@@ -84,6 +86,7 @@ pub use node::{
     cleanup_dead_nodes, create_node, create_node_cleaned, dead_roles, live_nodes, survey,
     DeadNodeCleanup, Survey,
 };
+pub use peer_table::{PeerTable, AHEAD as PEER_ROWS_AHEAD};
 pub use perturb_reply::{reason_of, reply as perturb_reply, wire_refusal, PerturbClient};
 pub use plant::{CommandSet, PlantPorts};
 pub use ports::{open_event, with_limits};

@@ -1,10 +1,11 @@
 //! The plant's side: owns time, publishes poses, collects commands, serves the monitor.
 
+use super::peer_table::AHEAD;
 use super::perturb_reply::PerturbReplies;
 use super::progress::{Gate, RecorderGate};
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
-use super::wake::{PlantGate, Wait};
+use super::wake::{FleetPayload, PlantGate, Wait};
 use super::{
     boxed, create_node_cleaned, io_err, open_commands, open_perturb, open_poses, open_telemetry,
     publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel, CommandsFactory,
@@ -83,7 +84,9 @@ pub struct PlantPorts {
     perturb_listener: Listener<Service>,
     telem_pub: Publisher<Service, [StepRobotEntry], StepRecordHeader>,
     telem_notifier: Notifier<Service>,
-    step_gate: PlantGate,
+    step_gate: PlantGate<FleetPayload>,
+    /// Next row of the peers' positions to write (see [`Self::share_peer_positions`]).
+    peer_rows_next: Option<u64>,
     poses_service: PosesFactory,
     commands_service: CommandsFactory,
     telemetry_service: TelemetryFactory,
@@ -159,7 +162,8 @@ impl PlantPorts {
         )?;
 
         let gate = RecorderGate::create(&node, spec)?;
-        let step_gate = PlantGate::create(&spec.prefix, &spec.run, spec.n)?;
+        let step_gate = PlantGate::<FleetPayload>::create(&spec.prefix, &spec.run, spec.n)?;
+        step_gate.payload().reset(spec.scenario_hash, spec.n);
         let replies = PerturbReplies::create(&node, spec)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
@@ -173,6 +177,7 @@ impl PlantPorts {
             telem_pub,
             telem_notifier,
             step_gate,
+            peer_rows_next: None,
             poses_service,
             commands_service,
             telemetry_service,
@@ -338,6 +343,26 @@ impl PlantPorts {
             notified: notified as u32,
         });
         Ok(t_publish_ns)
+    }
+
+    /// After [`Self::publish_poses`] of step `k`: writes the peers' reference positions of
+    /// the steps up to k + [`AHEAD`] that are not written yet (one row a step once running) to
+    /// the step gate, where the agents read them instead of computing them. `model` must be
+    /// the scenario this plant runs (its hash is the one the agents check).
+    pub fn share_peer_positions(&mut self, k: u64, model: &crate::sim::FleetModel) {
+        let last = k.saturating_add(AHEAD);
+        let first = match self.peer_rows_next {
+            Some(next) if (k + 1..=last + 1).contains(&next) => next,
+            _ => k + 1,
+        };
+        let table = self.step_gate.payload();
+        for row in first..=last {
+            table.write(
+                row,
+                (0..model.n()).map(|j| model.reference_position(j, row)),
+            );
+        }
+        self.peer_rows_next = Some(last + 1);
     }
 
     /// Collects the commands of the step opened by the last [`Self::publish_poses`] until all

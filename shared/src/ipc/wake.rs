@@ -86,7 +86,11 @@ use iceoryx2_cal::named_concept::{
 use rustix::io::Errno;
 use rustix::thread::futex;
 
+use super::peer_table::PeerTable;
 use super::MAX_FLEET;
+
+/// The payload of the fleet's gate (the plant's and agents' ports): the peers' positions.
+pub(crate) type FleetPayload = PeerTable;
 
 /// Agents one gate can hold (the fleet's largest size).
 pub const GATE_MAX_AGENTS: u32 = MAX_FLEET;
@@ -276,14 +280,16 @@ fn segment_config<T: GatePayload>(
 /// fleet's would otherwise stay in `/dev/shm` (the next launch's cleanup of dead nodes only
 /// knows iceoryx2's own files). Returns how many it removed.
 pub(crate) fn remove_unused_segments(prefix: &str) -> Result<usize, WakeError> {
-    let (_, cfg) = segment_config::<()>(prefix, "any")?;
-    let names = <Storage<Shared<()>> as NamedConceptMgmt>::list_cfg(&cfg).unwrap_or_default();
+    let (_, cfg) = segment_config::<FleetPayload>(prefix, "any")?;
+    let names =
+        <Storage<Shared<FleetPayload>> as NamedConceptMgmt>::list_cfg(&cfg).unwrap_or_default();
     let mut removed = 0;
     for name in &names {
         // SAFETY: no node of the prefix exists (the caller checked), so no process of it has
         // the segment mapped; removal only unlinks its name.
         #[allow(unsafe_code)]
-        let res = unsafe { <Storage<Shared<()>> as NamedConceptMgmt>::remove_cfg(name, &cfg) };
+        let res =
+            unsafe { <Storage<Shared<FleetPayload>> as NamedConceptMgmt>::remove_cfg(name, &cfg) };
         if res.unwrap_or(false) {
             removed += 1;
         }
