@@ -73,7 +73,8 @@ pub struct Cli {
 
     /// Write this agent's statistics as JSON to FILE at the end of the run: steps answered,
     /// the process's CPU time from its first poses to its last command (`loop_cpu_us`),
-    /// wake-ups, sleeps that ran out, late wake-ups and rejected samples.
+    /// wake-ups, sleeps that ran out, late wake-ups, rejected samples, and how many steps took
+    /// their peers' positions from the plant's rows on the step gate or computed them.
     #[arg(long, value_name = "FILE")]
     pub stats_json: Option<PathBuf>,
 }
