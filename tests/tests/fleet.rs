@@ -265,12 +265,12 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
         .enumerate()
         .map(|(i, f)| fleet.agent(i + 1, &["--stats-json", f.to_str().expect("utf-8 path")]))
         .collect();
-    let (prefix, run) = (fleet.prefix.clone(), fleet.run.clone());
     // The agents first: they end with the plant's run, and `finish` wants no process left.
     for a in agents {
         let a = a.wait_output(Duration::from_secs(180));
         assert!(a.status.success(), "an agent failed:\n{}", text(&a));
     }
+    // `finish` asserts that no process and no iceoryx2 file of the fleet is left.
     let (res, log, out) = fleet.finish(Duration::from_secs(60));
     assert!(res.status.success(), "launch.sh failed:\n{log}");
     let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
@@ -285,5 +285,4 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
             f.display()
         );
     }
-    assert_clean(&prefix, &run);
 }

@@ -86,7 +86,7 @@ pub use node::{
     cleanup_dead_nodes, create_node, create_node_cleaned, dead_roles, live_nodes, survey,
     DeadNodeCleanup, Survey,
 };
-pub use peer_table::{PeerTable, AHEAD as PEER_ROWS_AHEAD};
+pub use peer_table::PeerTable;
 pub use perturb_reply::{reason_of, reply as perturb_reply, wire_refusal, PerturbClient};
 pub use plant::{CommandSet, PlantPorts};
 pub use ports::{open_event, with_limits};
