@@ -47,9 +47,12 @@
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
 # tracking error, deadline misses); with output to a file or pipe it stays off.
 #
-# Environment: FORMATION_BIN_DIR (use these binaries, do not build), CARGO_TARGET_DIR (where
-# cargo builds, honoured like any cargo setting), FORMATION_PREFIX (iceoryx2 resource prefix,
-# default formation_), FORMATION_LOG (log filter, default info).
+# Environment: FORMATION_BIN_DIR (use these binaries, do not build), FORMATION_PROFILE (the
+# cargo profile it builds them with, default release; `fleet` is the whole-program-optimised
+# one of Cargo.toml: about 0.8 x the loop latency and CPU of release at 64 robots, a longer
+# first build), CARGO_TARGET_DIR (where cargo builds, honoured like any cargo setting),
+# FORMATION_PREFIX (iceoryx2 resource prefix, default formation_), FORMATION_LOG (log filter,
+# default info).
 set -uo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -141,22 +144,30 @@ for list in "$export_list" "$import_list"; do
 done
 export IOX2_LOG_LEVEL=${IOX2_LOG_LEVEL:-Error}
 
-if [[ -n ${FORMATION_BIN_DIR:-} ]]; then
-  bin=$FORMATION_BIN_DIR
-else
-  # cargo's own progress is shown: the first build takes minutes.
-  echo "launch.sh: building (cargo build --release --bins)…" >&2
-  (cd "$here" && cargo build --release --bins) || { echo "launch.sh: build failed" >&2; exit 1; }
-  # Where cargo put them: CARGO_TARGET_DIR, build.target-dir of a config, or ./target.
-  target=$(cd "$here" && cargo metadata --format-version 1 --no-deps 2>/dev/null \
-    | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')
-  bin=${target:-$here/target}/release
-fi
 # formation-plant is always needed: it vets the scenario (and tells n) before anything starts.
 needed=(formation-plant)
 [[ $start_agents == all || ${#only_ids[@]} -gt 0 ]] && needed+=(formation-agent)
 ((record)) && needed+=(formation-monitor)
 ((bridge)) && needed+=(formation-bridge)
+if [[ -n ${FORMATION_BIN_DIR:-} ]]; then
+  bin=$FORMATION_BIN_DIR
+else
+  profile=${FORMATION_PROFILE:-release}
+  [[ $profile =~ ^[A-Za-z0-9_-]+$ ]] || die "FORMATION_PROFILE '$profile': not a cargo profile name"
+  # The monitor too: the commands printed below watch and push the fleet with it.
+  build=(--bin formation-monitor)
+  for b in "${needed[@]}"; do [[ $b == formation-monitor ]] || build+=(--bin "$b"); done
+  # cargo's own progress is shown: the first build takes minutes.
+  echo "launch.sh: building (cargo build --profile $profile ${build[*]})…" >&2
+  (cd "$here" && cargo build --profile "$profile" "${build[@]}") \
+    || { echo "launch.sh: build failed (FORMATION_PROFILE=$profile)" >&2; exit 1; }
+  # Where cargo put them: CARGO_TARGET_DIR, build.target-dir of a config, or ./target; the dev
+  # profile's folder is called debug.
+  target=$(cd "$here" && cargo metadata --format-version 1 --no-deps 2>/dev/null \
+    | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')
+  [[ $profile == dev ]] && profile=debug
+  bin=${target:-$here/target}/$profile
+fi
 for b in "${needed[@]}"; do
   [[ -x $bin/$b ]] || { echo "launch.sh: missing binary $bin/$b" >&2; exit 1; }
 done
