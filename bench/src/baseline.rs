@@ -56,6 +56,10 @@ pub struct GateArgs {
     /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
     #[arg(long = "gate")]
     pub on: bool,
+    /// With --gate: the data moves on iceoryx2 blackboards (one for the poses, one per echo
+    /// for its command) instead of pub-sub samples (iox only).
+    #[arg(long, requires = "on")]
+    pub board: bool,
     /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
     #[arg(long, default_value_t = 0)]
     pub gate_spin_us: u64,

@@ -149,6 +149,9 @@ enum DriverWake {
 
 /// The "plant" side: publishes `n` poses per step, collects `n` commands.
 pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
+    if a.gate.board {
+        return crate::board::driver(a);
+    }
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
     let sv = open(&a.prefix, n, "driver")?;
@@ -304,6 +307,9 @@ enum EchoWake {
 
 /// One "agent": answers each poses sample with one command, no law.
 pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
+    if a.gate.board {
+        return crate::board::echo(a);
+    }
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
     let sv = open(&a.prefix, n, &format!("echo-{}", a.id))?;

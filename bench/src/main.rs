@@ -3,6 +3,7 @@
 //! two hosts by formation-bridge. See `formation-bench --help`.
 
 mod baseline;
+mod board;
 mod bridged;
 mod futex;
 mod iox;
@@ -119,7 +120,7 @@ struct Cli {
     #[arg(long)]
     no_bridged: bool,
 
-    /// How long the step-gate rows ("futex-limit", "iox2-gate") poll before they sleep on
+    /// How long the step-gate rows ("futex-limit", "iox2-gate", "iox2-board") poll before they sleep on
     /// the futex, µs.
     #[arg(long, value_name = "US", default_value_t = 0)]
     gate_spin_us: u64,
@@ -166,6 +167,8 @@ enum Transport {
     BareIox,
     /// Bare iceoryx2 samples, wake-ups through the step gate.
     IoxGate,
+    /// Bare iceoryx2 blackboards, wake-ups through the step gate.
+    IoxBoard,
     /// The futex limit: data and wake-ups in one step-gate segment.
     Futex,
     Uds,
@@ -179,6 +182,7 @@ impl Transport {
             Transport::FleetBridged => "fleet-bridged",
             Transport::BareIox => "bare-iox2",
             Transport::IoxGate => "iox2-gate",
+            Transport::IoxBoard => "iox2-board",
             Transport::Futex => "futex-limit",
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
@@ -255,6 +259,7 @@ fn configs(cli: &Cli) -> Vec<Config> {
             Transport::Fleet,
             Transport::BareIox,
             Transport::IoxGate,
+            Transport::IoxBoard,
             Transport::Uds,
             Transport::Futex,
         ] {
@@ -297,6 +302,7 @@ fn configs(cli: &Cli) -> Vec<Config> {
                 Transport::Fleet,
                 Transport::BareIox,
                 Transport::IoxGate,
+                Transport::IoxBoard,
                 Transport::Uds,
                 Transport::Futex,
             ] {
@@ -577,9 +583,13 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
             }
             kids.spawn("plant", c, &log("plant"))?;
         }
-        Transport::BareIox | Transport::IoxGate | Transport::Futex | Transport::Uds => {
+        Transport::BareIox
+        | Transport::IoxGate
+        | Transport::IoxBoard
+        | Transport::Futex
+        | Transport::Uds => {
             let (driver, echo, addr) = match cfg.transport {
-                Transport::BareIox | Transport::IoxGate => {
+                Transport::BareIox | Transport::IoxGate | Transport::IoxBoard => {
                     ("iox-driver", "iox-echo", prefix.clone())
                 }
                 Transport::Futex => ("futex-driver", "futex-echo", prefix.clone()),
@@ -589,10 +599,16 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 }
             };
             let gate_args = |c: &mut Command| {
-                if cfg.transport == Transport::IoxGate {
+                if matches!(cfg.transport, Transport::IoxGate | Transport::IoxBoard) {
                     c.arg("--gate");
                 }
-                if matches!(cfg.transport, Transport::IoxGate | Transport::Futex) {
+                if cfg.transport == Transport::IoxBoard {
+                    c.arg("--board");
+                }
+                if matches!(
+                    cfg.transport,
+                    Transport::IoxGate | Transport::IoxBoard | Transport::Futex
+                ) {
                     c.args(["--gate-spin-us", &env.gate_spin_us.to_string()]);
                 }
             };
@@ -660,7 +676,11 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let cpu = procs::children_cpu_us() - cpu0;
     let iox = matches!(
         cfg.transport,
-        Transport::Fleet | Transport::FleetBridged | Transport::BareIox | Transport::IoxGate
+        Transport::Fleet
+            | Transport::FleetBridged
+            | Transport::BareIox
+            | Transport::IoxGate
+            | Transport::IoxBoard
     );
     let hops = iox || cfg.transport == Transport::Futex;
     if iox && (waited.is_err() || stopped.is_err()) {

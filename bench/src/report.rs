@@ -11,8 +11,8 @@ use crate::machine::Machine;
 /// One measured config.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
-    /// "fleet", "fleet-bridged", "bare-iox2", "iox2-gate", "futex-limit", "uds" or
-    /// "in-process".
+    /// "fleet", "fleet-bridged", "bare-iox2", "iox2-gate", "iox2-board", "futex-limit", "uds"
+    /// or "in-process".
     pub transport: String,
     /// "lockstep" or "realtime".
     pub mode: String,
@@ -114,7 +114,15 @@ pub fn add_ratios(rows: &mut [Row]) {
                 .zip(l.loop_cpu_us_per_step)
                 .map(|(a, b)| a / b);
         }
-        if ["fleet", "fleet-bridged", "bare-iox2", "iox2-gate"].contains(&r.transport.as_str()) {
+        if [
+            "fleet",
+            "fleet-bridged",
+            "bare-iox2",
+            "iox2-gate",
+            "iox2-board",
+        ]
+        .contains(&r.transport.as_str())
+        {
             r.vs_bare = snapshot
                 .iter()
                 .find(|b| b.transport == "bare-iox2" && b.same_loop(r) && b.wait == r.wait)

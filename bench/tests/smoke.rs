@@ -81,6 +81,7 @@ fn quick_run_has_every_row_and_no_nan() {
             "fleet",
             "bare-iox2",
             "iox2-gate",
+            "iox2-board",
             "uds",
             "futex-limit",
         ] {
@@ -96,7 +97,14 @@ fn quick_run_has_every_row_and_no_nan() {
     }
     for rate in [100.0, 1000.0] {
         for n in [1, 4] {
-            for t in ["fleet", "bare-iox2", "iox2-gate", "uds", "futex-limit"] {
+            for t in [
+                "fleet",
+                "bare-iox2",
+                "iox2-gate",
+                "iox2-board",
+                "uds",
+                "futex-limit",
+            ] {
                 if !has(t, "realtime", "block", n, Some(rate)) {
                     missing.push(format!("{t} realtime {rate} Hz n={n}"));
                 }

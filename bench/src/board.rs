@@ -1,0 +1,275 @@
+//! The step gate's wake-ups with the data on iceoryx2 blackboards instead of pub-sub samples:
+//! how much of the gap between the "iox2-gate" row and the futex limit is the samples' queues
+//! (loan, send, receive, release) rather than iceoryx2's shared memory itself.
+//!
+//! The driver writes the poses into one blackboard (key i: robot i, key n: the header with
+//! the step k), each echo writes its command into a blackboard of its own (a blackboard has
+//! one writer). The step gate orders the two sides: the driver writes step k's poses before
+//! it releases k and reads the commands after the last echo arrived, so every read sees one
+//! step's values, and a value's own step number shows that it is that step's.
+
+use anyhow::{anyhow, bail, Context};
+use formation::ipc::{AgentGate, PlantGate, Wait};
+use formation::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
+use formation::stats::LoopWindow;
+use iceoryx2::port::reader::EntryHandle;
+use iceoryx2::port::writer::EntryHandleMut;
+use iceoryx2::prelude::*;
+use iceoryx2::service::ipc;
+
+use crate::baseline::{DriverArgs, EchoArgs, Ticker};
+
+type S = ipc::Service;
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<S, u64>;
+
+/// Run name of the step gate under the config's prefix (not the iox loop's: both may run).
+const GATE_RUN: &str = "bench-board";
+
+fn node(prefix: &str, name: &str) -> anyhow::Result<Node<S>> {
+    formation::ipc::init_iceoryx2_logging();
+    let cfg = formation::ipc::config(prefix)?;
+    NodeBuilder::new()
+        .name(&NodeName::new(name).map_err(|e| anyhow!("node name {name}: {e:?}"))?)
+        .config(&cfg)
+        .create::<S>()
+        .context("creating the iceoryx2 node")
+}
+
+fn service_name(s: &str) -> anyhow::Result<ServiceName> {
+    ServiceName::new(s).map_err(|e| anyhow!("service name {s}: {e:?}"))
+}
+
+fn poses_name() -> &'static str {
+    "bench/board/poses"
+}
+
+fn command_name(id: usize) -> String {
+    format!("bench/board/command/{id}")
+}
+
+/// The "plant" side: creates every board, so that the echoes only open them.
+pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
+    formation::sched::apply(a.pin_cpu, None, None);
+    let n = a.n;
+    let node = node(&a.prefix, "board-driver")?;
+    let mut creator = node
+        .service_builder(&service_name(poses_name())?)
+        .blackboard_creator::<u64>()
+        .max_readers(n)
+        .max_nodes(n + 1);
+    for i in 0..n as u64 {
+        creator = creator.add_with_default::<PoseStateEntry>(i);
+    }
+    let poses_board: Board = creator
+        .add_with_default::<PosesHeader>(n as u64)
+        .create()
+        .context("creating the poses blackboard")?;
+    let writer = poses_board
+        .writer_builder()
+        .create()
+        .context("poses writer")?;
+    let pose_entries: Vec<EntryHandleMut<S, u64, PoseStateEntry>> = (0..n as u64)
+        .map(|i| writer.entry::<PoseStateEntry>(&i))
+        .collect::<Result<_, _>>()
+        .context("poses entries")?;
+    let header = writer
+        .entry::<PosesHeader>(&(n as u64))
+        .context("poses header entry")?;
+    let mut command_boards = Vec::with_capacity(n);
+    let mut commands: Vec<EntryHandle<S, u64, CommandMsg>> = Vec::with_capacity(n);
+    for i in 0..n {
+        let board: Board = node
+            .service_builder(&service_name(&command_name(i))?)
+            .blackboard_creator::<u64>()
+            .max_readers(1)
+            .max_nodes(2)
+            .add::<CommandMsg>(
+                0,
+                CommandMsg {
+                    k: u64::MAX,
+                    ..CommandMsg::default()
+                },
+            )
+            .create()
+            .with_context(|| format!("creating command blackboard {i}"))?;
+        let reader = board
+            .reader_builder()
+            .create()
+            .with_context(|| format!("command reader {i}"))?;
+        commands.push(
+            reader
+                .entry::<CommandMsg>(&0)
+                .with_context(|| format!("command entry {i}"))?,
+        );
+        command_boards.push((board, reader));
+    }
+    let mut gate = PlantGate::<()>::create(&a.prefix, GATE_RUN, n as u32)
+        .context("creating the step gate")?
+        .with_spin(a.gate.spin());
+    // Each echo opens its command writer last: once all exist, every echo reads the poses.
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while command_boards
+        .iter()
+        .any(|(b, _)| b.dynamic_config().number_of_writers() == 0)
+    {
+        if std::time::Instant::now() >= end {
+            bail!("the {n} echoes did not open their boards within 60 s");
+        }
+        node.wait(std::time::Duration::from_millis(2))
+            .map_err(|e| anyhow!("interrupted: {e:?}"))?;
+    }
+
+    let poses: Vec<PoseStateEntry> = crate::baseline::poses(n)
+        .into_iter()
+        .map(|pose| PoseStateEntry {
+            pose,
+            ..PoseStateEntry::default()
+        })
+        .collect();
+    let mut stats = crate::baseline::DriverStats::new(n, a);
+    let mut ticker = Ticker::new(a.rate_hz);
+    let mut cmd_rx = Vec::with_capacity(n);
+    for k in 0..a.warmup + a.steps {
+        stats.begin(k);
+        let tick = ticker.wait(&mut stats);
+        gate.arm(k, 0..n as u32).context("arming the fan-in")?;
+        let t_pub = monotonic_ns();
+        for (e, p) in pose_entries.iter().zip(&poses) {
+            e.update_with_copy(*p);
+        }
+        header.update_with_copy(PosesHeader {
+            k,
+            scenario_hash: 0,
+            t: 0.0,
+            t_publish_ns: t_pub,
+            epoch: 0,
+            n: n as u32,
+            _reserved: 0,
+        });
+        gate.release(k).context("releasing the step")?;
+        loop {
+            stats.wakeups += 1;
+            match gate
+                .wait_arrivals(k, a.timeout())
+                .context("waiting for the echoes")?
+            {
+                Wait::Ready => break,
+                Wait::Interrupted => {}
+                Wait::TimedOut => bail!(
+                    "step {k}: echoes {:?} did not arrive within {:.0} s",
+                    gate.missing(k),
+                    a.timeout().as_secs_f64()
+                ),
+            }
+        }
+        cmd_rx.clear();
+        let mut last = t_pub;
+        // Every echo wrote its command before it arrived.
+        for (i, e) in commands.iter().enumerate() {
+            let c = *e.get();
+            if c.k != k {
+                bail!(
+                    "step {k}: echo {i} arrived, but its board holds step {}",
+                    c.k
+                );
+            }
+            let rx = monotonic_ns();
+            last = last.max(rx);
+            cmd_rx.push((c, rx));
+        }
+        if k >= a.warmup {
+            stats.record(t_pub, last, tick, &cmd_rx);
+        }
+    }
+    stats.write(a)
+}
+
+/// One "agent": answers each step's poses with one command, no law.
+pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
+    formation::sched::apply(a.pin_cpu, None, None);
+    let n = a.n;
+    let node = node(&a.prefix, &format!("board-echo-{}", a.id))?;
+    let gate = AgentGate::<()>::open(&a.prefix, GATE_RUN, a.id as u32)
+        .context("opening the step gate")?
+        .with_spin(a.gate.spin());
+    // The driver creates the boards; it may not have yet.
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let open = |name: &str, readers: usize, nodes: usize| -> anyhow::Result<Board> {
+        loop {
+            match node
+                .service_builder(&service_name(name)?)
+                .blackboard_opener::<u64>()
+                .max_readers(readers)
+                .max_nodes(nodes)
+                .open()
+            {
+                Ok(b) => return Ok(b),
+                Err(e) if std::time::Instant::now() >= end => {
+                    bail!("opening blackboard {name}: {e:?}")
+                }
+                Err(_) => std::thread::sleep(std::time::Duration::from_millis(5)),
+            }
+        }
+    };
+    let poses_board = open(poses_name(), n, n + 1)?;
+    let reader = poses_board
+        .reader_builder()
+        .create()
+        .context("poses reader")?;
+    let pose_entries: Vec<EntryHandle<S, u64, PoseStateEntry>> = (0..n as u64)
+        .map(|i| reader.entry::<PoseStateEntry>(&i))
+        .collect::<Result<_, _>>()
+        .context("poses entries")?;
+    let header = reader
+        .entry::<PosesHeader>(&(n as u64))
+        .context("poses header entry")?;
+    let command_board = open(&command_name(a.id), 1, 2)?;
+    let writer = command_board
+        .writer_builder()
+        .create()
+        .context("command writer")?;
+    let command = writer.entry::<CommandMsg>(&0).context("command entry")?;
+    let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
+    let mut last_k = None;
+    let total = a.total_steps;
+    let mut window = LoopWindow::default();
+    loop {
+        let (k, t_wake) = loop {
+            // The token before the check: a release after it ends the wait at once.
+            let token = gate.token();
+            let h = *header.get();
+            if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
+                // A consumer reads the poses; copying them out is the least it does.
+                copy.clear();
+                copy.extend(pose_entries.iter().map(|e| *e.get()));
+                break (h.k, monotonic_ns());
+            }
+            if gate
+                .wait(token, a.timeout())
+                .context("waiting for a step")?
+                == Wait::TimedOut
+            {
+                bail!(
+                    "no step on the poses board for {:.0} s",
+                    a.timeout().as_secs_f64()
+                );
+            }
+        };
+        window.step();
+        last_k = Some(k);
+        command.update_with_copy(CommandMsg {
+            k,
+            scenario_hash: 0,
+            v: copy.first().map_or(0.0, |p| p.pose.x),
+            w: 0.0,
+            t_wake_ns: t_wake,
+            t_publish_ns: monotonic_ns(),
+            agent_id: a.id as u32,
+            _reserved: 0,
+        });
+        gate.arrive(k).context("arriving")?;
+        if k + 1 >= total {
+            return a.write_stats(&mut window);
+        }
+    }
+}
