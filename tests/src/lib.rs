@@ -303,6 +303,15 @@ pub fn temp_dir(test: &str) -> PathBuf {
     d
 }
 
+/// A command that runs `program` with SIGINT at its default disposition, as a shell starts
+/// its foreground job: coreutils `env --default-signal=INT` (8.31 and later), which execs it,
+/// so the child's pid is the program's.
+pub fn default_sigint(program: &Path) -> Command {
+    let mut cmd = Command::new("env");
+    cmd.arg("--default-signal=INT").arg(program);
+    cmd
+}
+
 /// Path of a scenario file: `scenarios/NAME` of the repository, or `tests/scenarios/NAME`.
 pub fn scenario(name: &str) -> PathBuf {
     let shipped = repo_root().join("scenarios").join(name);
@@ -313,8 +322,13 @@ pub fn scenario(name: &str) -> PathBuf {
 }
 
 /// `launch.sh ARGS` with this test's prefix and prebuilt binaries (no cargo inside the test).
+///
+/// Started as a terminal's foreground job is: with SIGINT at its default, through
+/// [`default_sigint`]. A test run that inherited "ignore SIGINT" (from a `cmd &` of a script,
+/// or `nohup … &`) would otherwise pass it on, bash cannot trap a signal ignored at its start,
+/// and launch.sh would never hear the SIGINT the tests send it.
 pub fn launch(prefix: &str, args: &[&str]) -> Command {
-    let mut cmd = Command::new(repo_root().join("launch.sh"));
+    let mut cmd = default_sigint(&repo_root().join("launch.sh"));
     cmd.args(args)
         .env("FORMATION_PREFIX", prefix)
         .env("FORMATION_BIN_DIR", bin_dir())

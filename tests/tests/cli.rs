@@ -491,7 +491,11 @@ fn ctrl_c_through_a_terminal(tag: &str, pipe: bool) {
     if pipe {
         line = format!("{} | tee {}", &line[5..], dir.join("log").display());
     }
-    let mut cmd = Command::new("script");
+    // SIGINT at its default for script and all it starts, as for a terminal's foreground job:
+    // a test run that inherited "ignore SIGINT" would pass that on to launch.sh (and tee),
+    // which would then never see the ^C (reproduced: run under `nohup … &`, this test failed
+    // every time; see `launch`).
+    let mut cmd = default_sigint(Path::new("script"));
     cmd.args(["-qefc", &line, "/dev/null"])
         .env("FORMATION_PREFIX", &prefix)
         .env("FORMATION_BIN_DIR", &bin_dir)
