@@ -56,13 +56,41 @@ pub struct GateArgs {
     /// iceoryx2 events; the data still moves in iceoryx2 samples (iox only).
     #[arg(long = "gate")]
     pub on: bool,
-    /// With --gate: the data moves on iceoryx2 blackboards (one for the poses, one per echo
+    /// With --gate: which data moves on iceoryx2 blackboards (one for the poses, one per echo
     /// for its command) instead of pub-sub samples (iox only).
-    #[arg(long, requires = "on")]
-    pub board: bool,
+    #[arg(long, value_enum, requires = "on")]
+    pub board: Option<BoardData>,
     /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
     #[arg(long, default_value_t = 0)]
     pub gate_spin_us: u64,
+}
+
+/// What the `iox2-board` loop moves on blackboards; the rest stays in samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BoardData {
+    /// The poses only; the commands stay in samples.
+    Poses,
+    /// The commands only; the poses stay in samples.
+    Commands,
+    /// Both.
+    Both,
+}
+
+impl BoardData {
+    pub fn poses(self) -> bool {
+        self != BoardData::Commands
+    }
+    pub fn commands(self) -> bool {
+        self != BoardData::Poses
+    }
+    /// The value of `--board`.
+    pub fn arg(self) -> &'static str {
+        match self {
+            BoardData::Poses => "poses",
+            BoardData::Commands => "commands",
+            BoardData::Both => "both",
+        }
+    }
 }
 
 impl GateArgs {

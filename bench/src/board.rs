@@ -7,6 +7,9 @@
 //! one writer). The step gate orders the two sides: the driver writes step k's poses before
 //! it releases k and reads the commands after the last echo arrived, so every read sees one
 //! step's values, and a value's own step number shows that it is that step's.
+//!
+//! `--board poses` or `--board commands` moves only that half on blackboards and the other in
+//! the `iox2-gate` loop's samples: which of the two paths costs what.
 
 use anyhow::{anyhow, bail, Context};
 use formation::ipc::{AgentGate, PlantGate, Wait};
@@ -17,23 +20,13 @@ use iceoryx2::port::writer::EntryHandleMut;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 
-use crate::baseline::{DriverArgs, EchoArgs, Ticker};
+use crate::baseline::{BoardData, DriverArgs, EchoArgs, Ticker};
 
 type S = ipc::Service;
 type Board = iceoryx2::service::port_factory::blackboard::PortFactory<S, u64>;
 
 /// Run name of the step gate under the config's prefix (not the iox loop's: both may run).
 const GATE_RUN: &str = "bench-board";
-
-fn node(prefix: &str, name: &str) -> anyhow::Result<Node<S>> {
-    formation::ipc::init_iceoryx2_logging();
-    let cfg = formation::ipc::config(prefix)?;
-    NodeBuilder::new()
-        .name(&NodeName::new(name).map_err(|e| anyhow!("node name {name}: {e:?}"))?)
-        .config(&cfg)
-        .create::<S>()
-        .context("creating the iceoryx2 node")
-}
 
 fn service_name(s: &str) -> anyhow::Result<ServiceName> {
     ServiceName::new(s).map_err(|e| anyhow!("service name {s}: {e:?}"))
@@ -48,10 +41,13 @@ fn command_name(id: usize) -> String {
 }
 
 /// The "plant" side: creates every board, so that the echoes only open them.
-pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
+pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
-    let node = node(&a.prefix, "board-driver")?;
+    // The sample services of the half that stays in samples (both are opened: unused ones
+    // cost nothing per step).
+    let sv = crate::iox::open(&a.prefix, n, "board-driver")?;
+    let node = &sv.node;
     let mut creator = node
         .service_builder(&service_name(poses_name())?)
         .blackboard_creator::<u64>()
@@ -75,6 +71,18 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let header = writer
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
+    let publisher = sv
+        .poses
+        .publisher_builder()
+        .initial_max_slice_len(n)
+        .create()
+        .context("poses publisher")?;
+    let sub = sv
+        .cmds
+        .subscriber_builder()
+        .buffer_size(4)
+        .create()
+        .context("commands subscriber")?;
     let mut command_boards = Vec::with_capacity(n);
     let mut commands: Vec<EntryHandle<S, u64, CommandMsg>> = Vec::with_capacity(n);
     for i in 0..n {
@@ -106,14 +114,21 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut gate = PlantGate::<()>::create(&a.prefix, GATE_RUN, n as u32)
         .context("creating the step gate")?
         .with_spin(a.gate.spin());
-    // Each echo opens its command writer last: once all exist, every echo reads the poses.
+    // Each echo opens its poses port first and its command port last: once all command ports
+    // exist, every echo reads the poses.
     let end = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while command_boards
-        .iter()
-        .any(|(b, _)| b.dynamic_config().number_of_writers() == 0)
-    {
+    let connected = || {
+        if data.commands() {
+            command_boards
+                .iter()
+                .all(|(b, _)| b.dynamic_config().number_of_writers() == 1)
+        } else {
+            sv.cmds.dynamic_config().number_of_publishers() >= n
+        }
+    };
+    while !connected() {
         if std::time::Instant::now() >= end {
-            bail!("the {n} echoes did not open their boards within 60 s");
+            bail!("the {n} echoes did not open their ports within 60 s");
         }
         node.wait(std::time::Duration::from_millis(2))
             .map_err(|e| anyhow!("interrupted: {e:?}"))?;
@@ -129,15 +144,13 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmd_rx = Vec::with_capacity(n);
+    let mut seen = vec![false; n];
     for k in 0..a.warmup + a.steps {
         stats.begin(k);
         let tick = ticker.wait(&mut stats);
         gate.arm(k, 0..n as u32).context("arming the fan-in")?;
         let t_pub = monotonic_ns();
-        for (e, p) in pose_entries.iter().zip(&poses) {
-            e.update_with_copy(*p);
-        }
-        header.update_with_copy(PosesHeader {
+        let head = PosesHeader {
             k,
             scenario_hash: 0,
             t: 0.0,
@@ -145,7 +158,22 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             epoch: 0,
             n: n as u32,
             _reserved: 0,
-        });
+        };
+        if data.poses() {
+            for (e, p) in pose_entries.iter().zip(&poses) {
+                e.update_with_copy(*p);
+            }
+            header.update_with_copy(head);
+        } else {
+            let mut sample = publisher
+                .loan_slice_uninit(n)
+                .context("loaning a poses sample")?;
+            *sample.user_header_mut() = head;
+            sample
+                .write_from_slice(&poses)
+                .send()
+                .context("sending poses")?;
+        }
         gate.release(k).context("releasing the step")?;
         loop {
             stats.wakeups += 1;
@@ -165,17 +193,37 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
         cmd_rx.clear();
         let mut last = t_pub;
         // Every echo wrote its command before it arrived.
-        for (i, e) in commands.iter().enumerate() {
-            let c = *e.get();
-            if c.k != k {
+        if data.commands() {
+            for (i, e) in commands.iter().enumerate() {
+                let c = *e.get();
+                if c.k != k {
+                    bail!(
+                        "step {k}: echo {i} arrived, but its board holds step {}",
+                        c.k
+                    );
+                }
+                let rx = monotonic_ns();
+                last = last.max(rx);
+                cmd_rx.push((c, rx));
+            }
+        } else {
+            seen.iter_mut().for_each(|s| *s = false);
+            while let Some(s) = sub.receive().context("receiving a command")? {
+                let c = *s.payload();
+                let id = c.agent_id as usize;
+                if c.k == k && id < n && !seen[id] {
+                    seen[id] = true;
+                    let rx = monotonic_ns();
+                    last = last.max(rx);
+                    cmd_rx.push((c, rx));
+                }
+            }
+            if cmd_rx.len() < n {
                 bail!(
-                    "step {k}: echo {i} arrived, but its board holds step {}",
-                    c.k
+                    "step {k}: all {n} echoes arrived, but only {} commands came",
+                    cmd_rx.len()
                 );
             }
-            let rx = monotonic_ns();
-            last = last.max(rx);
-            cmd_rx.push((c, rx));
         }
         if k >= a.warmup {
             stats.record(t_pub, last, tick, &cmd_rx);
@@ -185,10 +233,11 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
 }
 
 /// One "agent": answers each step's poses with one command, no law.
-pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
+pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
-    let node = node(&a.prefix, &format!("board-echo-{}", a.id))?;
+    let sv = crate::iox::open(&a.prefix, n, &format!("board-echo-{}", a.id))?;
+    let node = &sv.node;
     let gate = AgentGate::<()>::open(&a.prefix, GATE_RUN, a.id as u32)
         .context("opening the step gate")?
         .with_spin(a.gate.spin());
@@ -211,6 +260,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             }
         }
     };
+    // The poses side first, the command side last (the driver waits for the command ports).
     let poses_board = open(poses_name(), n, n + 1)?;
     let reader = poses_board
         .reader_builder()
@@ -223,12 +273,33 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let header = reader
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
+    let sub = if data.poses() {
+        None
+    } else {
+        Some(
+            sv.poses
+                .subscriber_builder()
+                .buffer_size(2)
+                .create()
+                .context("poses subscriber")?,
+        )
+    };
     let command_board = open(&command_name(a.id), 1, 2)?;
-    let writer = command_board
-        .writer_builder()
-        .create()
-        .context("command writer")?;
-    let command = writer.entry::<CommandMsg>(&0).context("command entry")?;
+    let (command, publisher) = if data.commands() {
+        let writer = command_board
+            .writer_builder()
+            .create()
+            .context("command writer")?;
+        let entry = writer.entry::<CommandMsg>(&0).context("command entry")?;
+        (Some((writer, entry)), None)
+    } else {
+        let publisher = sv
+            .cmds
+            .publisher_builder()
+            .create()
+            .context("commands publisher")?;
+        (None, Some(publisher))
+    };
     let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
     let mut last_k = None;
     let total = a.total_steps;
@@ -237,12 +308,28 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         let (k, t_wake) = loop {
             // The token before the check: a release after it ends the wait at once.
             let token = gate.token();
-            let h = *header.get();
-            if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
-                // A consumer reads the poses; copying them out is the least it does.
-                copy.clear();
-                copy.extend(pose_entries.iter().map(|e| *e.get()));
-                break (h.k, monotonic_ns());
+            let newer = |k: u64| last_k.is_none_or(|l| k > l);
+            if let Some(sub) = &sub {
+                let mut newest = None;
+                while let Some(s) = sub.receive().context("receiving poses")? {
+                    let k = s.user_header().k;
+                    if newer(k) {
+                        // A consumer reads the poses; copying them out is the least it does.
+                        copy.clear();
+                        copy.extend_from_slice(s.payload());
+                        newest = Some((k, monotonic_ns()));
+                    }
+                }
+                if let Some(v) = newest {
+                    break v;
+                }
+            } else {
+                let h = *header.get();
+                if h.n as usize == n && newer(h.k) {
+                    copy.clear();
+                    copy.extend(pose_entries.iter().map(|e| *e.get()));
+                    break (h.k, monotonic_ns());
+                }
             }
             if gate
                 .wait(token, a.timeout())
@@ -250,14 +337,14 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
                 == Wait::TimedOut
             {
                 bail!(
-                    "no step on the poses board for {:.0} s",
+                    "no step in the poses for {:.0} s",
                     a.timeout().as_secs_f64()
                 );
             }
         };
         window.step();
         last_k = Some(k);
-        command.update_with_copy(CommandMsg {
+        let cmd = CommandMsg {
             k,
             scenario_hash: 0,
             v: copy.first().map_or(0.0, |p| p.pose.x),
@@ -266,7 +353,14 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             t_publish_ns: monotonic_ns(),
             agent_id: a.id as u32,
             _reserved: 0,
-        });
+        };
+        match (&command, &publisher) {
+            (Some((_, entry)), _) => entry.update_with_copy(cmd),
+            (None, Some(p)) => {
+                p.send_copy(cmd).context("sending a command")?;
+            }
+            (None, None) => bail!("an echo needs a command board or a publisher"),
+        }
         gate.arrive(k).context("arriving")?;
         if k + 1 >= total {
             return a.write_stats(&mut window);

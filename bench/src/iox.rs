@@ -28,15 +28,15 @@ type Poses = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
 type Cmds = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, CommandMsg, ()>;
 type Events = iceoryx2::service::port_factory::event::PortFactory<S>;
 
-struct Services {
-    node: Node<S>,
-    poses: Poses,
+pub(crate) struct Services {
+    pub(crate) node: Node<S>,
+    pub(crate) poses: Poses,
     poses_ev: Events,
-    cmds: Cmds,
+    pub(crate) cmds: Cmds,
     cmds_ev: Events,
 }
 
-fn open(prefix: &str, n: usize, name: &str) -> anyhow::Result<Services> {
+pub(crate) fn open(prefix: &str, n: usize, name: &str) -> anyhow::Result<Services> {
     formation::ipc::init_iceoryx2_logging();
     let cfg = formation::ipc::config(prefix)?;
     let node = NodeBuilder::new()
@@ -149,8 +149,8 @@ enum DriverWake {
 
 /// The "plant" side: publishes `n` poses per step, collects `n` commands.
 pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
-    if a.gate.board {
-        return crate::board::driver(a);
+    if let Some(data) = a.gate.board {
+        return crate::board::driver(a, data);
     }
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
@@ -307,8 +307,8 @@ enum EchoWake {
 
 /// One "agent": answers each poses sample with one command, no law.
 pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
-    if a.gate.board {
-        return crate::board::echo(a);
+    if let Some(data) = a.gate.board {
+        return crate::board::echo(a, data);
     }
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;

@@ -120,10 +120,15 @@ struct Cli {
     #[arg(long)]
     no_bridged: bool,
 
-    /// How long the step-gate rows ("futex-limit", "iox2-gate", "iox2-board") poll before they sleep on
-    /// the futex, µs.
+    /// How long the step-gate rows ("futex-limit", "iox2-gate", "iox2-board") poll before
+    /// they sleep on the futex, µs.
     #[arg(long, value_name = "US", default_value_t = 0)]
     gate_spin_us: u64,
+
+    /// What the "iox2-board" row moves on iceoryx2 blackboards; the rest moves in samples as
+    /// in "iox2-gate".
+    #[arg(long, value_enum, default_value = "both")]
+    board_data: baseline::BoardData,
 
     /// Pass `--yield-poll-us US` to the fleet's plant (sched_yield polling before it sleeps on
     /// the step gate) [default: not passed, the plant's own default].
@@ -356,6 +361,7 @@ struct Env {
     rt_priority: Option<i32>,
     quick: bool,
     gate_spin_us: u64,
+    board_data: baseline::BoardData,
     plant_yield_poll_us: Option<u64>,
     agent_yield_poll_us: Option<u64>,
     /// Whether the fleet's formation-agent writes `--stats-json` (older builds do not: their
@@ -417,6 +423,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         rt_priority: cli.rt_priority,
         quick: cli.quick,
         gate_spin_us: cli.gate_spin_us,
+        board_data: cli.board_data,
         plant_yield_poll_us: cli.plant_yield_poll_us,
         agent_yield_poll_us: cli.agent_yield_poll_us,
         agent_stats,
@@ -603,7 +610,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                     c.arg("--gate");
                 }
                 if cfg.transport == Transport::IoxBoard {
-                    c.arg("--board");
+                    c.args(["--board", env.board_data.arg()]);
                 }
                 if matches!(
                     cfg.transport,
