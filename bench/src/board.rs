@@ -134,13 +134,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
             .map_err(|e| anyhow!("interrupted: {e:?}"))?;
     }
 
-    let poses: Vec<PoseStateEntry> = crate::baseline::poses(n)
-        .into_iter()
-        .map(|pose| PoseStateEntry {
-            pose,
-            ..PoseStateEntry::default()
-        })
-        .collect();
+    let poses = crate::iox::pose_states(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmd_rx = Vec::with_capacity(n);
@@ -174,22 +168,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
                 .send()
                 .context("sending poses")?;
         }
-        gate.release(k).context("releasing the step")?;
-        loop {
-            stats.wakeups += 1;
-            match gate
-                .wait_arrivals(k, a.timeout())
-                .context("waiting for the echoes")?
-            {
-                Wait::Ready => break,
-                Wait::Interrupted => {}
-                Wait::TimedOut => bail!(
-                    "step {k}: echoes {:?} did not arrive within {:.0} s",
-                    gate.missing(k),
-                    a.timeout().as_secs_f64()
-                ),
-            }
-        }
+        crate::iox::release_and_wait(&gate, k, a.timeout(), &mut stats.wakeups)?;
         cmd_rx.clear();
         let mut last = t_pub;
         // Every echo wrote its command before it arrived.
@@ -208,21 +187,9 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
             }
         } else {
             seen.iter_mut().for_each(|s| *s = false);
-            while let Some(s) = sub.receive().context("receiving a command")? {
-                let c = *s.payload();
-                let id = c.agent_id as usize;
-                if c.k == k && id < n && !seen[id] {
-                    seen[id] = true;
-                    let rx = monotonic_ns();
-                    last = last.max(rx);
-                    cmd_rx.push((c, rx));
-                }
-            }
-            if cmd_rx.len() < n {
-                bail!(
-                    "step {k}: all {n} echoes arrived, but only {} commands came",
-                    cmd_rx.len()
-                );
+            let got = crate::iox::take_commands(&sub, k, &mut seen, &mut cmd_rx, &mut last)?;
+            if got < n {
+                bail!("step {k}: all {n} echoes arrived, but only {got} commands came");
             }
         }
         if k >= a.warmup {
@@ -308,24 +275,13 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         let (k, t_wake) = loop {
             // The token before the check: a release after it ends the wait at once.
             let token = gate.token();
-            let newer = |k: u64| last_k.is_none_or(|l| k > l);
             if let Some(sub) = &sub {
-                let mut newest = None;
-                while let Some(s) = sub.receive().context("receiving poses")? {
-                    let k = s.user_header().k;
-                    if newer(k) {
-                        // A consumer reads the poses; copying them out is the least it does.
-                        copy.clear();
-                        copy.extend_from_slice(s.payload());
-                        newest = Some((k, monotonic_ns()));
-                    }
-                }
-                if let Some(v) = newest {
+                if let Some(v) = crate::iox::newest_poses(sub, last_k, &mut copy)? {
                     break v;
                 }
             } else {
                 let h = *header.get();
-                if h.n as usize == n && newer(h.k) {
+                if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
                     copy.clear();
                     copy.extend(pose_entries.iter().map(|e| *e.get()));
                     break (h.k, monotonic_ns());
@@ -344,16 +300,7 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         };
         window.step();
         last_k = Some(k);
-        let cmd = CommandMsg {
-            k,
-            scenario_hash: 0,
-            v: copy.first().map_or(0.0, |p| p.pose.x),
-            w: 0.0,
-            t_wake_ns: t_wake,
-            t_publish_ns: monotonic_ns(),
-            agent_id: a.id as u32,
-            _reserved: 0,
-        };
+        let cmd = crate::iox::echo_command(k, a.id, &copy, t_wake);
         match (&command, &publisher) {
             (Some((_, entry)), _) => entry.update_with_copy(cmd),
             (None, Some(p)) => {

@@ -14,6 +14,7 @@ use formation::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use formation::stats::LoopWindow;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
 
@@ -205,13 +206,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow!("interrupted: {e:?}"))?;
     }
 
-    let poses: Vec<PoseStateEntry> = crate::baseline::poses(n)
-        .into_iter()
-        .map(|pose| PoseStateEntry {
-            pose,
-            ..PoseStateEntry::default()
-        })
-        .collect();
+    let poses = pose_states(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut seen = vec![false; n];
     let mut ticker = Ticker::new(a.rate_hz);
@@ -245,17 +240,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
         let mut last = t_pub;
         cmd_rx.clear();
         let mut drain = |got: &mut usize| -> anyhow::Result<bool> {
-            while let Some(s) = sub.receive().context("receiving a command")? {
-                let c = *s.payload();
-                let id = c.agent_id as usize;
-                if c.k == k && id < n && !seen[id] {
-                    seen[id] = true;
-                    *got += 1;
-                    let rx = monotonic_ns();
-                    last = last.max(rx);
-                    cmd_rx.push((c, rx));
-                }
-            }
+            *got = take_commands(&sub, k, &mut seen, &mut cmd_rx, &mut last)?;
             Ok(*got >= n)
         };
         match &wake {
@@ -269,22 +254,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
                 }
             }
             DriverWake::Gate(gate) => {
-                gate.release(k).context("releasing the step")?;
-                loop {
-                    stats.wakeups += 1;
-                    match gate
-                        .wait_arrivals(k, a.timeout())
-                        .context("waiting for the echoes")?
-                    {
-                        Wait::Ready => break,
-                        Wait::Interrupted => {}
-                        Wait::TimedOut => bail!(
-                            "step {k}: echoes {:?} did not arrive within {:.0} s",
-                            gate.missing(k),
-                            a.timeout().as_secs_f64()
-                        ),
-                    }
-                }
+                release_and_wait(gate, k, a.timeout(), &mut stats.wakeups)?;
                 // Every echo sent its command before it arrived.
                 if !drain(&mut got)? {
                     bail!("step {k}: all {n} echoes arrived, but only {got} commands came");
@@ -357,20 +327,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let total = a.total_steps;
     let mut window = LoopWindow::default();
     loop {
-        let mut poll = || -> anyhow::Result<Option<(u64, u64)>> {
-            let mut newest = None;
-            while let Some(s) = sub.receive().context("receiving poses")? {
-                let k = s.user_header().k;
-                if last_k.is_some_and(|l| k <= l) {
-                    continue;
-                }
-                // A consumer reads the poses; copying them out is the least it does.
-                copy.clear();
-                copy.extend_from_slice(s.payload());
-                newest = Some((k, monotonic_ns()));
-            }
-            Ok(newest)
-        };
+        let mut poll = || newest_poses(&sub, last_k, &mut copy);
         let (k, t_wake) = match &wake {
             EchoWake::Events(listener, _) => {
                 wait_for(listener, a.spin, a.timeout(), "poses", poll)?.0
@@ -392,16 +349,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         };
         window.step();
         last_k = Some(k);
-        let cmd = CommandMsg {
-            k,
-            scenario_hash: 0,
-            v: copy.first().map_or(0.0, |p| p.pose.x),
-            w: 0.0,
-            t_wake_ns: t_wake,
-            t_publish_ns: monotonic_ns(),
-            agent_id: a.id as u32,
-            _reserved: 0,
-        };
+        let cmd = echo_command(k, a.id, &copy, t_wake);
         publisher.send_copy(cmd).context("sending a command")?;
         match &wake {
             EchoWake::Events(_, notifier) => {
@@ -414,5 +362,103 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         if k + 1 >= total {
             return a.write_stats(&mut window);
         }
+    }
+}
+
+/// The poses every iceoryx2 driver sends, as the fleet's entries.
+pub(crate) fn pose_states(n: usize) -> Vec<PoseStateEntry> {
+    crate::baseline::poses(n)
+        .into_iter()
+        .map(|pose| PoseStateEntry {
+            pose,
+            ..PoseStateEntry::default()
+        })
+        .collect()
+}
+
+/// Releases step `k` on the gate and sleeps until every echo has arrived, counting wake-ups.
+pub(crate) fn release_and_wait(
+    gate: &PlantGate,
+    k: u64,
+    timeout: Duration,
+    wakeups: &mut u64,
+) -> anyhow::Result<()> {
+    gate.release(k).context("releasing the step")?;
+    loop {
+        *wakeups += 1;
+        match gate
+            .wait_arrivals(k, timeout)
+            .context("waiting for the echoes")?
+        {
+            Wait::Ready => return Ok(()),
+            Wait::Interrupted => {}
+            Wait::TimedOut => bail!(
+                "step {k}: echoes {:?} did not arrive within {:.0} s",
+                gate.missing(k),
+                timeout.as_secs_f64()
+            ),
+        }
+    }
+}
+
+/// Takes every buffered command, keeping the first of each echo for step `k` in `cmd_rx` with
+/// its receive time (`last`: the latest); returns how many echoes have answered.
+pub(crate) fn take_commands(
+    sub: &Subscriber<S, CommandMsg, ()>,
+    k: u64,
+    seen: &mut [bool],
+    cmd_rx: &mut Vec<(CommandMsg, u64)>,
+    last: &mut u64,
+) -> anyhow::Result<usize> {
+    while let Some(s) = sub.receive().context("receiving a command")? {
+        let c = *s.payload();
+        let id = c.agent_id as usize;
+        if c.k == k && id < seen.len() && !seen[id] {
+            seen[id] = true;
+            let rx = monotonic_ns();
+            *last = (*last).max(rx);
+            cmd_rx.push((c, rx));
+        }
+    }
+    Ok(cmd_rx.len())
+}
+
+/// Takes every buffered poses sample and copies the newest one after `last_k` into `copy`;
+/// its step and the time it was taken.
+pub(crate) fn newest_poses(
+    sub: &Subscriber<S, [PoseStateEntry], PosesHeader>,
+    last_k: Option<u64>,
+    copy: &mut Vec<PoseStateEntry>,
+) -> anyhow::Result<Option<(u64, u64)>> {
+    let mut newest = None;
+    while let Some(s) = sub.receive().context("receiving poses")? {
+        let k = s.user_header().k;
+        if last_k.is_some_and(|l| k <= l) {
+            continue;
+        }
+        // A consumer reads the poses; copying them out is the least it does.
+        copy.clear();
+        copy.extend_from_slice(s.payload());
+        newest = Some((k, monotonic_ns()));
+    }
+    Ok(newest)
+}
+
+/// An echo's answer to step `k`: no law, the first pose's x as its speed.
+pub(crate) fn echo_command(
+    k: u64,
+    id: usize,
+    poses: &[PoseStateEntry],
+    t_wake_ns: u64,
+) -> CommandMsg {
+    CommandMsg {
+        k,
+        scenario_hash: 0,
+        v: poses.first().map_or(0.0, |p| p.pose.x),
+        w: 0.0,
+        t_wake_ns,
+        t_publish_ns: monotonic_ns(),
+        agent_id: id as u32,
+        _reserved: 0,
     }
 }
