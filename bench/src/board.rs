@@ -71,18 +71,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     let header = writer
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
-    let publisher = sv
-        .poses
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .create()
-        .context("poses publisher")?;
-    let sub = sv
-        .cmds
-        .subscriber_builder()
-        .buffer_size(4)
-        .create()
-        .context("commands subscriber")?;
+    let (publisher, sub) = sv.driver_ports(n)?;
     let mut command_boards = Vec::with_capacity(n);
     let mut commands: Vec<EntryHandle<S, u64, CommandMsg>> = Vec::with_capacity(n);
     for i in 0..n {
@@ -243,13 +232,7 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     let sub = if data.poses() {
         None
     } else {
-        Some(
-            sv.poses
-                .subscriber_builder()
-                .buffer_size(2)
-                .create()
-                .context("poses subscriber")?,
-        )
+        Some(sv.echo_subscriber()?)
     };
     let command_board = open(&command_name(a.id), 1, 2)?;
     let (command, publisher) = if data.commands() {
@@ -260,12 +243,7 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         let entry = writer.entry::<CommandMsg>(&0).context("command entry")?;
         (Some((writer, entry)), None)
     } else {
-        let publisher = sv
-            .cmds
-            .publisher_builder()
-            .create()
-            .context("commands publisher")?;
-        (None, Some(publisher))
+        (None, Some(sv.echo_publisher()?))
     };
     let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
     let mut last_k = None;

@@ -14,6 +14,7 @@ use formation::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use formation::stats::LoopWindow;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc;
@@ -35,6 +36,51 @@ pub(crate) struct Services {
     poses_ev: Events,
     pub(crate) cmds: Cmds,
     cmds_ev: Events,
+}
+
+impl Services {
+    /// The driver's poses publisher and commands subscriber.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn driver_ports(
+        &self,
+        n: usize,
+    ) -> anyhow::Result<(
+        Publisher<S, [PoseStateEntry], PosesHeader>,
+        Subscriber<S, CommandMsg, ()>,
+    )> {
+        let publisher = self
+            .poses
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .context("poses publisher")?;
+        let sub = self
+            .cmds
+            .subscriber_builder()
+            .buffer_size(4)
+            .create()
+            .context("commands subscriber")?;
+        Ok((publisher, sub))
+    }
+
+    /// An echo's poses subscriber.
+    pub(crate) fn echo_subscriber(
+        &self,
+    ) -> anyhow::Result<Subscriber<S, [PoseStateEntry], PosesHeader>> {
+        self.poses
+            .subscriber_builder()
+            .buffer_size(2)
+            .create()
+            .context("poses subscriber")
+    }
+
+    /// An echo's commands publisher.
+    pub(crate) fn echo_publisher(&self) -> anyhow::Result<Publisher<S, CommandMsg, ()>> {
+        self.cmds
+            .publisher_builder()
+            .create()
+            .context("commands publisher")
+    }
 }
 
 pub(crate) fn open(prefix: &str, n: usize, name: &str) -> anyhow::Result<Services> {
@@ -156,18 +202,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
     let sv = open(&a.prefix, n, "driver")?;
-    let publisher = sv
-        .poses
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .create()
-        .context("poses publisher")?;
-    let sub = sv
-        .cmds
-        .subscriber_builder()
-        .buffer_size(4)
-        .create()
-        .context("commands subscriber")?;
+    let (publisher, sub) = sv.driver_ports(n)?;
     let mut wake = if a.gate.on {
         let gate = PlantGate::create(&a.prefix, GATE_RUN, n as u32)
             .context("creating the step gate")?
@@ -300,17 +335,8 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
         ),
         Some(_) => None,
     };
-    let sub = sv
-        .poses
-        .subscriber_builder()
-        .buffer_size(2)
-        .create()
-        .context("poses subscriber")?;
-    let publisher = sv
-        .cmds
-        .publisher_builder()
-        .create()
-        .context("commands publisher")?;
+    let sub = sv.echo_subscriber()?;
+    let publisher = sv.echo_publisher()?;
     let wake = match (gate, listener) {
         (Some(gate), _) => EchoWake::Gate(gate),
         (None, Some(listener)) => EchoWake::Events(

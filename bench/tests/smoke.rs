@@ -75,16 +75,17 @@ fn quick_run_has_every_row_and_no_nan() {
         }
     }
     let mut missing = Vec::new();
+    // Every loop but the in-process step, which has no real-time rows.
+    let loops = [
+        "fleet",
+        "bare-iox2",
+        "iox2-gate",
+        "iox2-board",
+        "uds",
+        "futex-limit",
+    ];
     for n in [1, 4, 16] {
-        for t in [
-            "in-process",
-            "fleet",
-            "bare-iox2",
-            "iox2-gate",
-            "iox2-board",
-            "uds",
-            "futex-limit",
-        ] {
+        for t in std::iter::once("in-process").chain(loops) {
             if !has(t, "lockstep", "block", n, None) {
                 missing.push(format!("{t} lockstep n={n}"));
             }
@@ -97,14 +98,7 @@ fn quick_run_has_every_row_and_no_nan() {
     }
     for rate in [100.0, 1000.0] {
         for n in [1, 4] {
-            for t in [
-                "fleet",
-                "bare-iox2",
-                "iox2-gate",
-                "iox2-board",
-                "uds",
-                "futex-limit",
-            ] {
+            for t in loops {
                 if !has(t, "realtime", "block", n, Some(rate)) {
                     missing.push(format!("{t} realtime {rate} Hz n={n}"));
                 }
