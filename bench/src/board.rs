@@ -133,15 +133,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
         let tick = ticker.wait(&mut stats);
         gate.arm(k, 0..n as u32).context("arming the fan-in")?;
         let t_pub = monotonic_ns();
-        let head = PosesHeader {
-            k,
-            scenario_hash: 0,
-            t: 0.0,
-            t_publish_ns: t_pub,
-            epoch: 0,
-            n: n as u32,
-            _reserved: 0,
-        };
+        let head = crate::iox::poses_header(k, n, t_pub);
         if data.poses() {
             for (e, p) in pose_entries.iter().zip(&poses) {
                 e.update_with_copy(*p);

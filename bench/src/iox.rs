@@ -257,15 +257,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             .loan_slice_uninit(n)
             .context("loaning a poses sample")?;
         let t_pub = monotonic_ns();
-        *sample.user_header_mut() = PosesHeader {
-            k,
-            scenario_hash: 0,
-            t: 0.0,
-            t_publish_ns: t_pub,
-            epoch: 0,
-            n: n as u32,
-            _reserved: 0,
-        };
+        *sample.user_header_mut() = poses_header(k, n, t_pub);
         sample
             .write_from_slice(&poses)
             .send()
@@ -400,6 +392,19 @@ pub(crate) fn pose_states(n: usize) -> Vec<PoseStateEntry> {
             ..PoseStateEntry::default()
         })
         .collect()
+}
+
+/// The header of step `k`'s poses of `n` robots, published at `t_publish_ns`.
+pub(crate) fn poses_header(k: u64, n: usize, t_publish_ns: u64) -> PosesHeader {
+    PosesHeader {
+        k,
+        scenario_hash: 0,
+        t: 0.0,
+        t_publish_ns,
+        epoch: 0,
+        n: n as u32,
+        _reserved: 0,
+    }
 }
 
 /// Releases step `k` on the gate and sleeps until every echo has arrived, counting wake-ups.
