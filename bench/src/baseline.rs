@@ -83,13 +83,12 @@ impl BoardData {
     pub fn commands(self) -> bool {
         self != BoardData::Poses
     }
-    /// The value of `--board`.
-    pub fn arg(self) -> &'static str {
-        match self {
-            BoardData::Poses => "poses",
-            BoardData::Commands => "commands",
-            BoardData::Both => "both",
-        }
+    /// The value of `--board`, as clap spells it.
+    pub fn arg(self) -> String {
+        clap::ValueEnum::to_possible_value(&self)
+            .expect("no variant is skipped")
+            .get_name()
+            .to_owned()
     }
 }
 

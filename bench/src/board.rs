@@ -180,6 +180,19 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     stats.write(a)
 }
 
+/// Where an echo's command goes.
+// One value per process, never moved in a loop: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+enum CommandOut {
+    /// Its own board; the writer port is held for as long as the entry is used.
+    Board {
+        _writer: iceoryx2::port::writer::Writer<S, u64>,
+        entry: EntryHandleMut<S, u64, CommandMsg>,
+    },
+    /// The commands service, as in the iox2-gate loop.
+    Sample(iceoryx2::port::publisher::Publisher<S, CommandMsg, ()>),
+}
+
 /// One "agent": answers each step's poses with one command, no law.
 pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
@@ -227,15 +240,18 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         Some(sv.echo_subscriber()?)
     };
     let command_board = open(&command_name(a.id), 1, 2)?;
-    let (command, publisher) = if data.commands() {
+    let out = if data.commands() {
         let writer = command_board
             .writer_builder()
             .create()
             .context("command writer")?;
         let entry = writer.entry::<CommandMsg>(&0).context("command entry")?;
-        (Some((writer, entry)), None)
+        CommandOut::Board {
+            _writer: writer,
+            entry,
+        }
     } else {
-        (None, Some(sv.echo_publisher()?))
+        CommandOut::Sample(sv.echo_publisher()?)
     };
     let mut copy: Vec<PoseStateEntry> = Vec::with_capacity(n);
     let mut last_k = None;
@@ -271,12 +287,11 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         window.step();
         last_k = Some(k);
         let cmd = crate::iox::echo_command(k, a.id, &copy, t_wake);
-        match (&command, &publisher) {
-            (Some((_, entry)), _) => entry.update_with_copy(cmd),
-            (None, Some(p)) => {
+        match &out {
+            CommandOut::Board { entry, .. } => entry.update_with_copy(cmd),
+            CommandOut::Sample(p) => {
                 p.send_copy(cmd).context("sending a command")?;
             }
-            (None, None) => bail!("an echo needs a command board or a publisher"),
         }
         gate.arrive(k).context("arriving")?;
         if k + 1 >= total {

@@ -32,7 +32,7 @@ type Events = iceoryx2::service::port_factory::event::PortFactory<S>;
 
 pub(crate) struct Services {
     pub(crate) node: Node<S>,
-    pub(crate) poses: Poses,
+    poses: Poses,
     poses_ev: Events,
     pub(crate) cmds: Cmds,
     cmds_ev: Events,

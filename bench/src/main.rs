@@ -610,7 +610,7 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                     c.arg("--gate");
                 }
                 if cfg.transport == Transport::IoxBoard {
-                    c.args(["--board", env.board_data.arg()]);
+                    c.args(["--board", &env.board_data.arg()]);
                 }
                 if matches!(
                     cfg.transport,
