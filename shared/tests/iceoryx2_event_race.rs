@@ -18,7 +18,8 @@
 //! on the 2-vCPU guest passed, while fleets of processes hit it about once in 150 runs (the
 //! evidence is the fleet's step trace, docs/iceoryx2-notes.md). It is kept as the smallest
 //! shape of the race, to run with more load or more notifiers:
-//! `RACE_SECONDS=240 cargo test --release -p formation --test iceoryx2_event_race -- --ignored --nocapture`.
+//! `RACE_SECONDS=240 cargo test --release -p formation --test ipc iceoryx2_event_race -- --ignored
+//! --nocapture`.
 
 use iceoryx2::prelude::*;
 use iceoryx2::service::ipc_threadsafe;

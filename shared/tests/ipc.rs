@@ -1,0 +1,16 @@
+//! The transport's tests (the `ipc` feature) in one test binary. Each file below was its own
+//! binary, and each linked iceoryx2 and the fleet's ports on its own: 75 s of compile time
+//! (cargo --timings, 2026-12-22) for what now compiles once. The files keep their names and
+//! paths; run one with a filter, e.g. `cargo test --release -p formation --test ipc
+//! service_limits`.
+
+#[path = "iceoryx2_event_race.rs"]
+mod iceoryx2_event_race;
+#[path = "ipc_roundtrip.rs"]
+mod ipc_roundtrip;
+#[path = "message_contract.rs"]
+mod message_contract;
+#[path = "service_limits.rs"]
+mod service_limits;
+#[path = "wake_gate.rs"]
+mod wake_gate;
