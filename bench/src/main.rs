@@ -130,6 +130,11 @@ struct Cli {
     #[arg(long, value_enum, default_value = "both")]
     board_data: baseline::BoardData,
 
+    /// The "iox2-board" row's poses as one blackboard entry (header and robots, n <= 64)
+    /// instead of one entry per robot and one for the header.
+    #[arg(long)]
+    board_poses_block: bool,
+
     /// Pass `--yield-poll-us US` to the fleet's plant (sched_yield polling before it sleeps on
     /// the step gate) [default: not passed, the plant's own default].
     #[arg(long, value_name = "US")]
@@ -160,7 +165,8 @@ fn main() {
     };
     if let Err(e) = result {
         eprintln!("formation-bench: error: {e:#}");
-        std::process::exit(1);
+        // 128 + SIGINT, as a shell reports a job stopped by Ctrl-C.
+        std::process::exit(if procs::interrupted() { 130 } else { 1 });
     }
 }
 
@@ -362,6 +368,7 @@ struct Env {
     quick: bool,
     gate_spin_us: u64,
     board_data: baseline::BoardData,
+    board_poses_block: bool,
     plant_yield_poll_us: Option<u64>,
     agent_yield_poll_us: Option<u64>,
     /// Whether the fleet's formation-agent writes `--stats-json` (older builds do not: their
@@ -379,6 +386,7 @@ impl Drop for TmpDir {
 }
 
 fn bench(cli: &Cli) -> anyhow::Result<()> {
+    procs::watch_signals();
     let self_exe = std::env::current_exe().context("locating formation-bench")?;
     let bin_dir = match &cli.bin_dir {
         Some(d) => d.clone(),
@@ -424,6 +432,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         quick: cli.quick,
         gate_spin_us: cli.gate_spin_us,
         board_data: cli.board_data,
+        board_poses_block: cli.board_poses_block,
         plant_yield_poll_us: cli.plant_yield_poll_us,
         agent_yield_poll_us: cli.agent_yield_poll_us,
         agent_stats,
@@ -451,15 +460,31 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     let mut failed = Vec::new();
     for (idx, cfg) in configs.iter().enumerate() {
+        if procs::interrupted() {
+            break;
+        }
         tracing::info!("[{}/{}] {}", idx + 1, configs.len(), cfg.label());
         match run_config(&env, idx, cfg) {
             Ok(row) => rows.push(row),
+            Err(e) if procs::interrupted() => {
+                tracing::warn!("{}: {e:#}", cfg.label());
+                break;
+            }
             Err(e) => {
                 tracing::error!("{} failed: {e:#}", cfg.label());
                 failed.push(cfg.label());
             }
         }
     }
+    // The rows measured before a Ctrl-C or SIGTERM are still reported.
+    let interrupted = procs::interrupted().then(|| {
+        format!(
+            "interrupted after {} of {} configs had run ({} measured, in the table above)",
+            rows.len() + failed.len(),
+            configs.len(),
+            rows.len()
+        )
+    });
     machine.load_end = machine::load1();
     report::add_ratios(&mut rows);
     let goals = report::goals(&rows);
@@ -475,6 +500,9 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         );
     } else {
         println!("{table}");
+    }
+    if let Some(why) = interrupted {
+        bail!("{why}");
     }
     if !failed.is_empty() {
         bail!("{} config(s) failed: {}", failed.len(), failed.join("; "));
@@ -611,6 +639,9 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                 }
                 if cfg.transport == Transport::IoxBoard {
                     c.args(["--board", &env.board_data.arg()]);
+                    if env.board_poses_block {
+                        c.arg("--poses-block");
+                    }
                 }
                 if matches!(
                     cfg.transport,

@@ -4,10 +4,31 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use formation::stats::LoopCpu;
+
+/// Set once a SIGINT or SIGTERM reached the bench; sticky, unlike iceoryx2's flag, which is
+/// cleared when read.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Turns SIGINT and SIGTERM into an ordered stop of the bench (its children killed and reaped,
+/// their iceoryx2 files and the bench's temporary folder removed) instead of the default
+/// action, which killed the bench alone and left its config's files in /dev/shm. Not for the
+/// roles: their parent kills them.
+pub fn watch_signals() {
+    formation::ipc::shutdown::arm();
+}
+
+/// Whether a SIGINT or SIGTERM reached the bench since [`watch_signals`].
+pub fn interrupted() -> bool {
+    if formation::ipc::shutdown::take_request() {
+        INTERRUPTED.store(true, Ordering::Relaxed);
+    }
+    INTERRUPTED.load(Ordering::Relaxed)
+}
 
 /// One child: its label, the process, its log, and whether it is a service (runs until
 /// stopped, see [`Children::spawn_service`]).
@@ -89,6 +110,12 @@ impl Children {
         let end = Instant::now() + timeout;
         let mut done: Vec<bool> = self.procs.iter().map(|p| p.service != services).collect();
         while done.iter().any(|d| !d) {
+            // Before the children's statuses: a terminal's Ctrl-C reaches them too, and their
+            // exit is then the interruption's, not a failure of theirs.
+            if interrupted() {
+                self.terminate(Duration::from_secs(3));
+                bail!("interrupted by SIGINT or SIGTERM");
+            }
             for (i, p) in self.procs.iter_mut().enumerate() {
                 let label = &p.label;
                 let exited = |what: &str, status| {
@@ -133,6 +160,27 @@ impl Children {
         }
         self.procs.retain(|p| p.service != services);
         Ok(())
+    }
+
+    /// SIGTERM to every child still running (the fleet's processes then stop in order and
+    /// remove their own files), and up to `grace` for them to exit; [`Drop`] kills the rest.
+    fn terminate(&mut self, grace: Duration) {
+        for p in &mut self.procs {
+            if matches!(p.child.try_wait(), Ok(None)) {
+                if let Err(e) = sigterm(p.child.id()) {
+                    tracing::debug!("stopping {}: {e:#}", p.label);
+                }
+            }
+        }
+        let end = Instant::now() + grace;
+        while Instant::now() < end
+            && self
+                .procs
+                .iter_mut()
+                .any(|p| matches!(p.child.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 }
 

@@ -169,3 +169,63 @@ fn quick_run_has_every_row_and_no_nan() {
     assert!(!doc["goals"].as_array().expect("goals").is_empty());
     assert!(doc["machine"]["cpus"].as_u64().is_some_and(|c| c > 0));
 }
+
+/// SIGTERM (what `timeout` sends) mid-run: the bench stops its fleet, removes every iceoryx2
+/// file of its configs and its temporary folder, reports the interruption and exits with 130.
+/// Before, the default action killed the bench alone and its config's files stayed in
+/// /dev/shm.
+#[test]
+fn sigterm_stops_the_bench_and_leaves_nothing_behind() {
+    use formation_tests::{iox2_files, processes_mentioning, Proc};
+    use std::time::{Duration, Instant};
+    let dir = formation_tests::bin("formation-plant")
+        .parent()
+        .expect("bin dir")
+        .to_owned();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_formation-bench"));
+    // A lockstep fleet far longer than the test: only the signal ends it.
+    cmd.args([
+        "--ns",
+        "4",
+        "--only",
+        "fleet lockstep",
+        "--no-bridged",
+        "--no-spin",
+        "--lockstep-steps",
+        "100000000",
+        "--bin-dir",
+    ])
+    .arg(&dir);
+    let bench = Proc::spawn("formation-bench", &mut cmd);
+    // Its configs' prefixes (main.rs, run_config): fbench<pid>_<config>_.
+    let prefix = format!("fbench{}_", bench.pid());
+    let tmp = std::env::temp_dir().join(format!("formation-bench-{}", bench.pid()));
+    let end = Instant::now() + Duration::from_secs(60);
+    // Running: the fleet's processes are up and have their iceoryx2 files.
+    while processes_mentioning(&prefix).len() < 5 || iox2_files(&prefix).is_empty() {
+        assert!(
+            Instant::now() < end,
+            "the fleet did not start within 60 s: {:?}",
+            processes_mentioning(&prefix)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    bench.signal(15);
+    let out = bench.wait_output(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "exit status; stderr:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("interrupted after 0 of 1 configs"),
+        "no interruption report; stderr:\n{stderr}"
+    );
+    let left = processes_mentioning(&prefix);
+    assert!(left.is_empty(), "processes left running: {left:#?}");
+    let files = iox2_files(&prefix);
+    assert!(files.is_empty(), "iceoryx2 files left: {files:#?}");
+    assert!(!tmp.exists(), "{} left behind", tmp.display());
+}
