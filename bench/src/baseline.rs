@@ -60,6 +60,11 @@ pub struct GateArgs {
     /// for its command) instead of pub-sub samples (iox only).
     #[arg(long, value_enum, requires = "on")]
     pub board: Option<BoardData>,
+    /// With --board poses or both: all of a step's poses in one blackboard entry (the header
+    /// and up to 64 robots, one read per echo) instead of one entry per robot and one for the
+    /// header.
+    #[arg(long, requires = "board")]
+    pub poses_block: bool,
     /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
     #[arg(long, default_value_t = 0)]
     pub gate_spin_us: u64,

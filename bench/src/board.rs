@@ -9,7 +9,8 @@
 //! step's values, and a value's own step number shows that it is that step's.
 //!
 //! `--board poses` or `--board commands` moves only that half on blackboards and the other in
-//! the `iox2-gate` loop's samples: which of the two paths costs what.
+//! the `iox2-gate` loop's samples: which of the two paths costs what. `--poses-block` puts the
+//! header and every robot in one entry (key n + 1): one read per echo instead of n + 1.
 
 use anyhow::{anyhow, bail, Context};
 use formation::ipc::{AgentGate, PlantGate, Wait};
@@ -28,6 +29,28 @@ type Board = iceoryx2::service::port_factory::blackboard::PortFactory<S, u64>;
 /// Run name of the step gate under the config's prefix (not the iox loop's: both may run).
 const GATE_RUN: &str = "bench-board";
 
+/// Robots one [`PosesBlock`] holds: the fleet's largest size.
+const BLOCK_MAX: usize = formation::ipc::MAX_FLEET as usize;
+
+/// A step's poses in one blackboard entry: the header, then robots 0..header.n.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("formation_bench::PosesBlock")]
+#[repr(C)]
+struct PosesBlock {
+    header: PosesHeader,
+    poses: [PoseStateEntry; BLOCK_MAX],
+}
+
+impl PosesBlock {
+    /// No step yet (`header.n` is 0).
+    fn empty() -> Self {
+        Self {
+            header: PosesHeader::default(),
+            poses: [PoseStateEntry::default(); BLOCK_MAX],
+        }
+    }
+}
+
 fn service_name(s: &str) -> anyhow::Result<ServiceName> {
     ServiceName::new(s).map_err(|e| anyhow!("service name {s}: {e:?}"))
 }
@@ -44,6 +67,10 @@ fn command_name(id: usize) -> String {
 pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
+    let block = a.gate.poses_block && data.poses();
+    if block && n > BLOCK_MAX {
+        bail!("--poses-block holds at most {BLOCK_MAX} robots, not {n}");
+    }
     // The sample services of the half that stays in samples (both are opened: unused ones
     // cost nothing per step).
     let sv = crate::iox::open(&a.prefix, n, "board-driver")?;
@@ -58,6 +85,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     }
     let poses_board: Board = creator
         .add_with_default::<PosesHeader>(n as u64)
+        .add::<PosesBlock>(n as u64 + 1, PosesBlock::empty())
         .create()
         .context("creating the poses blackboard")?;
     let writer = poses_board
@@ -71,6 +99,9 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     let header = writer
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
+    let block_entry = writer
+        .entry::<PosesBlock>(&(n as u64 + 1))
+        .context("poses block entry")?;
     let (publisher, sub) = sv.driver_ports(n)?;
     let mut command_boards = Vec::with_capacity(n);
     let mut commands: Vec<EntryHandle<S, u64, CommandMsg>> = Vec::with_capacity(n);
@@ -128,13 +159,18 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     let mut ticker = Ticker::new(a.rate_hz);
     let mut cmd_rx = Vec::with_capacity(n);
     let mut seen = vec![false; n];
+    let mut out_block = PosesBlock::empty();
     for k in 0..a.warmup + a.steps {
         stats.begin(k);
         let tick = ticker.wait(&mut stats);
         gate.arm(k, 0..n as u32).context("arming the fan-in")?;
         let t_pub = monotonic_ns();
         let head = crate::iox::poses_header(k, n, t_pub);
-        if data.poses() {
+        if block {
+            out_block.header = head;
+            out_block.poses[..n].copy_from_slice(&poses);
+            block_entry.update_with_copy(out_block);
+        } else if data.poses() {
             for (e, p) in pose_entries.iter().zip(&poses) {
                 e.update_with_copy(*p);
             }
@@ -234,6 +270,10 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     let header = reader
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
+    let block = a.gate.poses_block && data.poses();
+    let block_entry = reader
+        .entry::<PosesBlock>(&(n as u64 + 1))
+        .context("poses block entry")?;
     let sub = if data.poses() {
         None
     } else {
@@ -264,6 +304,14 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
             if let Some(sub) = &sub {
                 if let Some(v) = crate::iox::newest_poses(sub, last_k, &mut copy)? {
                     break v;
+                }
+            } else if block {
+                let b = *block_entry.get();
+                let h = b.header;
+                if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
+                    copy.clear();
+                    copy.extend_from_slice(&b.poses[..n]);
+                    break (h.k, monotonic_ns());
                 }
             } else {
                 let h = *header.get();

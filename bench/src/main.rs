@@ -301,7 +301,8 @@ fn configs(cli: &Cli) -> Vec<Config> {
             // loop's distribution, for which a few seconds are plenty.
             let steps = |t: Transport| {
                 let seconds = if cli.quick {
-                    (300.0 / rate).max(0.2)
+                    // 100 steps at 100 Hz: the smoke run checks rows, not distributions.
+                    (100.0 / rate).max(0.2)
                 } else if goal && matches!(t, Transport::Fleet | Transport::Futex) {
                     cli.goal_seconds
                 } else {
