@@ -480,7 +480,7 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
     // The rows measured before a Ctrl-C or SIGTERM are still reported.
     let interrupted = procs::interrupted().then(|| {
         format!(
-            "interrupted after {} of {} configs had run ({} measured, in the table above)",
+            "interrupted after {} of {} configs had run ({} measured, in the report)",
             rows.len() + failed.len(),
             configs.len(),
             rows.len()
