@@ -98,6 +98,12 @@ impl BoardData {
 }
 
 impl GateArgs {
+    /// Whether the poses move as one blackboard entry: `--poses-block` with the poses on
+    /// boards (`--board poses` or `both`).
+    pub fn poses_in_one_entry(&self) -> bool {
+        self.poses_block && self.board.is_some_and(BoardData::poses)
+    }
+
     /// How long the gate and futex loops poll before they sleep.
     pub fn spin(&self) -> Duration {
         Duration::from_micros(self.gate_spin_us)

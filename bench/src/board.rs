@@ -67,7 +67,7 @@ fn command_name(id: usize) -> String {
 pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n;
-    let block = a.gate.poses_block && data.poses();
+    let block = a.gate.poses_in_one_entry();
     if block && n > BLOCK_MAX {
         bail!("--poses-block holds at most {BLOCK_MAX} robots, not {n}");
     }
@@ -164,27 +164,23 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
         stats.begin(k);
         let tick = ticker.wait(&mut stats);
         gate.arm(k, 0..n as u32).context("arming the fan-in")?;
-        let t_pub = monotonic_ns();
-        let head = crate::iox::poses_header(k, n, t_pub);
-        if block {
-            out_block.header = head;
-            out_block.poses[..n].copy_from_slice(&poses);
-            block_entry.update_with_copy(out_block);
-        } else if data.poses() {
-            for (e, p) in pose_entries.iter().zip(&poses) {
-                e.update_with_copy(*p);
+        let t_pub = if data.poses() {
+            let t_pub = monotonic_ns();
+            let head = crate::iox::poses_header(k, n, t_pub);
+            if block {
+                out_block.header = head;
+                out_block.poses[..n].copy_from_slice(&poses);
+                block_entry.update_with_copy(out_block);
+            } else {
+                for (e, p) in pose_entries.iter().zip(&poses) {
+                    e.update_with_copy(*p);
+                }
+                header.update_with_copy(head);
             }
-            header.update_with_copy(head);
+            t_pub
         } else {
-            let mut sample = publisher
-                .loan_slice_uninit(n)
-                .context("loaning a poses sample")?;
-            *sample.user_header_mut() = head;
-            sample
-                .write_from_slice(&poses)
-                .send()
-                .context("sending poses")?;
-        }
+            crate::iox::send_poses(&publisher, k, &poses)?
+        };
         crate::iox::release_and_wait(&gate, k, a.timeout(), &mut stats.wakeups)?;
         cmd_rx.clear();
         let mut last = t_pub;
@@ -270,7 +266,7 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     let header = reader
         .entry::<PosesHeader>(&(n as u64))
         .context("poses header entry")?;
-    let block = a.gate.poses_block && data.poses();
+    let block = a.gate.poses_in_one_entry();
     let block_entry = reader
         .entry::<PosesBlock>(&(n as u64 + 1))
         .context("poses block entry")?;

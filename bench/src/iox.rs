@@ -253,15 +253,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
             // Before the sample can reach an echo, so that its arrival counts.
             gate.arm(k, 0..n as u32).context("arming the fan-in")?;
         }
-        let mut sample = publisher
-            .loan_slice_uninit(n)
-            .context("loaning a poses sample")?;
-        let t_pub = monotonic_ns();
-        *sample.user_header_mut() = poses_header(k, n, t_pub);
-        sample
-            .write_from_slice(&poses)
-            .send()
-            .context("sending poses")?;
+        let t_pub = send_poses(&publisher, k, &poses)?;
         seen.iter_mut().for_each(|s| *s = false);
         let mut got = 0;
         let mut last = t_pub;
@@ -405,6 +397,25 @@ pub(crate) fn poses_header(k: u64, n: usize, t_publish_ns: u64) -> PosesHeader {
         n: n as u32,
         _reserved: 0,
     }
+}
+
+/// Publishes step `k`'s `poses`; returns their publish time, taken once the sample is loaned
+/// (the loan is not part of the loop latency).
+pub(crate) fn send_poses(
+    publisher: &Publisher<S, [PoseStateEntry], PosesHeader>,
+    k: u64,
+    poses: &[PoseStateEntry],
+) -> anyhow::Result<u64> {
+    let mut sample = publisher
+        .loan_slice_uninit(poses.len())
+        .context("loaning a poses sample")?;
+    let t_pub = monotonic_ns();
+    *sample.user_header_mut() = poses_header(k, poses.len(), t_pub);
+    sample
+        .write_from_slice(poses)
+        .send()
+        .context("sending poses")?;
+    Ok(t_pub)
 }
 
 /// Releases step `k` on the gate and sleeps until every echo has arrived, counting wake-ups.

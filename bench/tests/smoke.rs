@@ -28,10 +28,7 @@ fn numbers_are_finite(v: &serde_json::Value, path: &str) {
 #[test]
 fn quick_run_has_every_row_and_no_nan() {
     // Always (re)built: a stale formation-agent from an older commit would be benchmarked.
-    let dir = formation_tests::bin("formation-plant")
-        .parent()
-        .expect("bin dir")
-        .to_owned();
+    let dir = formation_tests::bin_dir();
     let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
         .args(["--quick", "--json", "--bin-dir"])
         .arg(&dir)
@@ -178,10 +175,7 @@ fn quick_run_has_every_row_and_no_nan() {
 fn sigterm_stops_the_bench_and_leaves_nothing_behind() {
     use formation_tests::{iox2_files, processes_mentioning, Proc};
     use std::time::{Duration, Instant};
-    let dir = formation_tests::bin("formation-plant")
-        .parent()
-        .expect("bin dir")
-        .to_owned();
+    let dir = formation_tests::bin_dir();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_formation-bench"));
     // A lockstep fleet far longer than the test: only the signal ends it.
     cmd.args([
