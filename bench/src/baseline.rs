@@ -299,6 +299,7 @@ impl DriverStats {
             overruns: self.overruns,
             plant_wakeups: self.wakeups,
             loop_cpu_us: Some(self.window.cpu_us()),
+            loop_allocations: self.window.allocations(),
         };
         write_stats(&a.stats_json, &report)
     }

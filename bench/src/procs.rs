@@ -236,23 +236,47 @@ pub fn children_cpu_us() -> f64 {
     tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
+/// Every agent's or echo's loop window, read from the files `peers`; an empty window fails.
+pub fn peer_windows(peers: &[PathBuf]) -> anyhow::Result<Vec<LoopCpu>> {
+    peers
+        .iter()
+        .map(|p| {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let w: LoopCpu =
+                serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+            if w.steps == 0 {
+                bail!("{}: no step in the loop window", p.display());
+            }
+            Ok(w)
+        })
+        .collect()
+}
+
 /// The loop CPU of a config, µs: `own` (the plant's or driver's [`LoopStats::loop_cpu_us`])
-/// plus every agent's or echo's [`LoopCpu::loop_cpu_us`] read from `peers`; None if `own` is.
+/// plus every agent's or echo's [`LoopCpu::loop_cpu_us`]; None if `own` is.
 ///
 /// [`LoopStats::loop_cpu_us`]: formation::stats::LoopStats::loop_cpu_us
-pub fn loop_cpu_us(own: Option<f64>, peers: &[PathBuf]) -> anyhow::Result<Option<f64>> {
-    let Some(mut sum) = own else { return Ok(None) };
-    for p in peers {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let w: LoopCpu =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-        if w.steps == 0 {
-            bail!("{}: no step in the loop window", p.display());
-        }
-        sum += w.loop_cpu_us;
-    }
-    Ok(Some(sum))
+pub fn loop_cpu_us(own: Option<f64>, peers: &[LoopCpu]) -> Option<f64> {
+    own.map(|own| own + peers.iter().map(|w| w.loop_cpu_us).sum::<f64>())
+}
+
+/// Heap allocations per step in the loop windows: the plant's (`own` over `steps`) and the
+/// mean of every agent's over its own steps; None where a process did not count them.
+pub fn allocations_per_step(
+    own: Option<u64>,
+    steps: u64,
+    peers: &[LoopCpu],
+) -> (Option<f64>, Option<f64>) {
+    let plant = own.map(|a| a as f64 / steps.max(1) as f64);
+    let per_agent: Option<Vec<f64>> = peers
+        .iter()
+        .map(|w| w.loop_allocations.map(|a| a as f64 / w.steps.max(1) as f64))
+        .collect();
+    let agents = per_agent
+        .filter(|v| !v.is_empty())
+        .map(|v| v.iter().sum::<f64>() / v.len() as f64);
+    (plant, agents)
 }
 
 /// Whether `bin --help` names `flag`: binaries built before a flag existed (an older

@@ -35,6 +35,12 @@ pub struct Row {
     /// CLOCK_PROCESS_CPUTIME_ID from its first step to its last, summed) per step, µs; None
     /// where a process has no window (the bridges of fleet-bridged rows, an older agent).
     pub loop_cpu_us_per_step: Option<f64>,
+    /// Heap allocations of the plant (driver) per step in its loop window; None where its
+    /// binary does not count them.
+    pub allocs_per_step_plant: Option<f64>,
+    /// Heap allocations per step of an agent in its loop window, the mean over the agents;
+    /// None where they are not counted (the echoes, an older agent).
+    pub allocs_per_step_agent: Option<f64>,
     /// Steps per second of wall time.
     pub steps_per_s: f64,
     /// Wake-ups of the plant's (driver's) command wait per step.
@@ -81,6 +87,8 @@ impl Row {
             misses: s.misses.iter().sum(),
             run_cpu_us_per_step: run_cpu_us / steps as f64,
             loop_cpu_us_per_step: loop_cpu_us.map(|us| us / steps as f64),
+            allocs_per_step_plant: None,
+            allocs_per_step_agent: None,
             steps_per_s: s.steps_per_s,
             plant_wakeups_per_step: s.plant_wakeups as f64 / steps as f64,
             hops_us: hops.then_some([s.hop_wake_us, s.hop_compute_us, s.hop_return_us]),
@@ -364,6 +372,28 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             );
         }
     }
+    let counted: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.allocs_per_step_plant.is_some() || r.allocs_per_step_agent.is_some())
+        .collect();
+    if !counted.is_empty() {
+        s.push_str("
+heap allocations per step in the loop windows (all threads of each process; an agent's: the mean over the agents)
+");
+    }
+    for r in counted {
+        let _ = writeln!(
+            s,
+            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>6}   agent {:>6}",
+            r.transport,
+            r.mode,
+            r.wait,
+            r.n,
+            opt(r.rate_hz, 0),
+            opt(r.allocs_per_step_plant, 2),
+            opt(r.allocs_per_step_agent, 2),
+        );
+    }
     let bridged: Vec<&Row> = rows.iter().filter(|r| r.bridge.is_some()).collect();
     if let Some(b) = bridged.first().and_then(|r| r.bridge.as_ref()) {
         let _ = writeln!(
@@ -471,5 +501,38 @@ mod tests {
         assert_eq!(rows[0].loop_cpu_vs_limit, None);
         let cpu = cpu_goal_of(&rows);
         assert_eq!(cpu.verdict, "not measured", "{cpu:?}");
+    }
+
+    #[test]
+    fn allocations_are_printed_only_where_counted() {
+        let win = |steps, allocs| formation::stats::LoopCpu {
+            id: 1,
+            steps,
+            loop_cpu_us: 1.0,
+            loop_allocations: allocs,
+        };
+        let peers = [win(100, Some(100)), win(50, Some(100))];
+        assert_eq!(
+            crate::procs::allocations_per_step(Some(200), 100, &peers),
+            (Some(2.0), Some(1.5))
+        );
+        // One agent that does not count leaves the agents' mean unknown, not smaller.
+        let some_uncounted = [win(100, Some(100)), win(100, None)];
+        assert_eq!(
+            crate::procs::allocations_per_step(None, 100, &some_uncounted),
+            (None, None)
+        );
+        assert_eq!(
+            crate::procs::allocations_per_step(Some(5), 0, &[]),
+            (Some(5.0), None)
+        );
+        let mut rows = vec![
+            row("fleet", 20.0, 900.0, Some(240.0)),
+            row("uds", 30.0, 1.0, None),
+        ];
+        (rows[0].allocs_per_step_plant, rows[0].allocs_per_step_agent) = (Some(2.0), Some(1.0));
+        let t = table(&Machine::probe(), &rows, &[]);
+        assert!(t.contains("plant   2.00   agent   1.00"), "{t}");
+        assert_eq!(t.matches("plant   ").count(), 1, "{t}");
     }
 }

@@ -70,6 +70,12 @@ fn quick_run_has_every_row_and_no_nan() {
         } else {
             assert!(loop_cpu.is_some_and(|c| c > 0.0), "loop CPU of {r}");
         }
+        // The fleet's plant and agents count their heap allocations (one per loan at least).
+        if r["transport"] == "fleet" {
+            for k in ["allocs_per_step_plant", "allocs_per_step_agent"] {
+                assert!(r[k].as_f64().is_some_and(|a| a >= 1.0), "{k} of {r}");
+            }
+        }
     }
     let mut missing = Vec::new();
     // Every loop but the in-process step, which has no real-time rows.

@@ -114,6 +114,11 @@ impl<'p> Fleet<'p> {
         self.cpu.cpu_us()
     }
 
+    /// Heap allocations of the plant process in the same window (None: not counted).
+    pub fn loop_allocations(&self) -> Option<u64> {
+        self.cpu.allocations()
+    }
+
     /// After the last step: lets the doctor finish its reports, and wakes the monitors for the
     /// last telemetry samples (they are woken only every few steps while time runs).
     pub fn close(&mut self) -> Result<(), IpcError> {

@@ -6,6 +6,11 @@ use formation_plant::cli::Cli;
 use formation_plant::fleet::FleetOptions;
 use std::time::Duration;
 
+// Counts the process's heap allocations for its loop window's report (--stats-json).
+#[global_allocator]
+static ALLOCATOR: &formation::stats::StatsAlloc<std::alloc::System> =
+    &formation::stats::INSTRUMENTED_SYSTEM;
+
 fn main() {
     app::init_logging();
     let cli = Cli::parse();

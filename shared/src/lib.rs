@@ -17,7 +17,7 @@
 //!
 //! | feature (default: both) | modules | dependencies |
 //! |---|---|---|
-//! | `ipc` | `ipc`, `msg`, `stats`, `sched`, `app`, and `membership::{flags_of, state_of_flags}` | iceoryx2, iceoryx2-cal, iceoryx2-bb-concurrency, iceoryx2-bb-posix, rustix, libc, hdrhistogram, tracing-subscriber |
+//! | `ipc` | `ipc`, `msg`, `stats`, `sched`, `app`, and `membership::{flags_of, state_of_flags}` | iceoryx2, iceoryx2-cal, iceoryx2-bb-concurrency, iceoryx2-bb-posix, rustix, libc, hdrhistogram, tracing-subscriber, stats_alloc |
 //! | `record` | `record::plot`, `record::output` (the run directory with its figures) | plotters, dejavu |
 //!
 //! `cargo run --release -p formation --no-default-features --example own_loop` runs the law on

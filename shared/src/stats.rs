@@ -105,6 +105,10 @@ pub struct LoopStats {
     /// µs (see [`LoopWindow`]); None in a file written before it was measured.
     #[serde(default)]
     pub loop_cpu_us: Option<f64>,
+    /// Heap allocations of the plant process (all threads) in the same window; None when not
+    /// counted (a file written before they were).
+    #[serde(default)]
+    pub loop_allocations: Option<u64>,
 }
 
 /// CPU time of this process so far, all threads (`CLOCK_PROCESS_CPUTIME_ID`), ns.
@@ -116,34 +120,56 @@ pub fn process_cpu_ns() -> u64 {
     crate::msg::clock_ns(libc::CLOCK_PROCESS_CPUTIME_ID)
 }
 
+/// The counting allocator a binary of the fleet installs, so that its loop window can tell how
+/// often the process allocated (`#[global_allocator] static A: &StatsAlloc<System> =
+/// &INSTRUMENTED_SYSTEM;` in `formation-agent` and `formation-plant`): a few relaxed atomic
+/// adds per allocation.
+pub use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
+
+/// Heap allocations (alloc and realloc calls) of this process so far, all threads; None when
+/// its binary does not install [`INSTRUMENTED_SYSTEM`] as the global allocator (its counters
+/// then stay 0, while a process that installed it has allocated long before any loop starts:
+/// its argument parsing alone does).
+pub fn process_allocations() -> Option<u64> {
+    let s = INSTRUMENTED_SYSTEM.stats();
+    let n = (s.allocations + s.reallocations) as u64;
+    (n > 0).then_some(n)
+}
+
 /// µs of CPU between two [`process_cpu_ns`] readings (0 if the clock did not advance).
 fn cpu_us_between(start_ns: u64, stop_ns: u64) -> f64 {
     stop_ns.saturating_sub(start_ns) as f64 / 1e3
 }
 
-/// A process's loop window: its CPU time ([`process_cpu_ns`]) from the start of its first step
-/// to the end of its last, and the steps in it. Two clock reads in all (start and stop): the
-/// counting in between is an add.
+/// A process's loop window: its CPU time ([`process_cpu_ns`]) and its heap allocations
+/// ([`process_allocations`]) from the start of its first step to the end of its last, and the
+/// steps in it. Two clock reads in all (start and stop): the counting in between is an add.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct LoopWindow {
     start_ns: Option<u64>,
     stop_ns: Option<u64>,
+    allocs_start: Option<u64>,
+    allocs_stop: Option<u64>,
     steps: u64,
 }
 
 impl LoopWindow {
     /// A window that starts now (the plant: time starts), with no step counted.
     pub fn started() -> Self {
-        Self {
-            start_ns: Some(process_cpu_ns()),
-            ..Self::default()
-        }
+        let mut w = Self::default();
+        w.start();
+        w
+    }
+
+    fn start(&mut self) {
+        self.allocs_start = process_allocations();
+        self.start_ns = Some(process_cpu_ns());
     }
 
     /// A step begins (or was taken): the first one starts the window; each is counted.
     pub fn step(&mut self) {
         if self.start_ns.is_none() {
-            self.start_ns = Some(process_cpu_ns());
+            self.start();
         }
         self.steps += 1;
     }
@@ -153,6 +179,7 @@ impl LoopWindow {
     pub fn stop(&mut self) {
         if self.start_ns.is_some() && self.stop_ns.is_none() {
             self.stop_ns = Some(process_cpu_ns());
+            self.allocs_stop = process_allocations();
         }
     }
 
@@ -168,12 +195,24 @@ impl LoopWindow {
         })
     }
 
+    /// Heap allocations from the start to the stop (to now if not stopped yet); None if it
+    /// never started or the binary does not count them ([`process_allocations`]).
+    pub fn allocations(&self) -> Option<u64> {
+        let start = self.allocs_start?;
+        let stop = match self.stop_ns {
+            Some(_) => self.allocs_stop?,
+            None => process_allocations()?,
+        };
+        Some(stop.saturating_sub(start))
+    }
+
     /// What an agent or echo reports of the window, as process `id`.
     pub fn report(&self, id: usize) -> LoopCpu {
         LoopCpu {
             id,
             steps: self.steps,
             loop_cpu_us: self.cpu_us(),
+            loop_allocations: self.allocations(),
         }
     }
 }
@@ -189,6 +228,10 @@ pub struct LoopCpu {
     /// CPU time of the process (all threads) from its first poses taken to its last command
     /// published, µs.
     pub loop_cpu_us: f64,
+    /// Heap allocations of the process (all threads) in the same window; None from a binary
+    /// that does not count them (the bench's echoes, an older agent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loop_allocations: Option<u64>,
 }
 
 /// One (service, reason) count of rejected samples.
@@ -289,7 +332,8 @@ mod tests {
             LoopCpu {
                 id: 3,
                 steps: 2,
-                loop_cpu_us: us
+                loop_cpu_us: us,
+                loop_allocations: None,
             }
         );
         assert_eq!(cpu_us_between(5_000, 2_000), 0.0);
@@ -302,6 +346,7 @@ mod tests {
                 id: 7,
                 steps: 3001,
                 loop_cpu_us: 12_345.5,
+                loop_allocations: Some(3001),
             },
             wakeups: 2990,
             sleeps_ran_out: 4,
@@ -329,11 +374,26 @@ mod tests {
         assert_eq!((a.window, a.wakeups, a.rejected.len()), (s.window, 0, 0));
     }
 
+    // This test binary does not install the counting allocator: nothing may pass for a count.
+    #[test]
+    fn allocations_are_none_where_the_allocator_is_not_installed() {
+        let _v = std::hint::black_box(vec![0u8; 64]);
+        assert_eq!(process_allocations(), None);
+        let mut w = LoopWindow::started();
+        w.step();
+        w.stop();
+        assert_eq!(w.allocations(), None);
+        let json = serde_json::to_string(&w.report(1)).expect("encodes");
+        assert!(!json.contains("loop_allocations"), "{json}");
+    }
+
     #[test]
     fn loop_stats_without_loop_cpu_still_parse() {
         let mut v = serde_json::to_value(LoopStats::default()).expect("encodes");
-        v.as_object_mut().expect("object").remove("loop_cpu_us");
+        let o = v.as_object_mut().expect("object");
+        o.remove("loop_cpu_us");
+        o.remove("loop_allocations");
         let s: LoopStats = serde_json::from_value(v).expect("old file parses");
-        assert_eq!(s.loop_cpu_us, None);
+        assert_eq!((s.loop_cpu_us, s.loop_allocations), (None, None));
     }
 }

@@ -284,5 +284,22 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
             "{}: steps 1..=6000 from the plant's rows, step 0 computed",
             f.display()
         );
+        // iceoryx2 0.10 allocates one block per loan (the sample's shared state,
+        // `SampleMutUninit::new`), and the agent loans one command sample per step; its own step
+        // allocates nothing. The rest comes once, in step 0 (the poses' sender looked up in the
+        // node directory, the membership log): 7-93 here, more when other fleets' nodes are in
+        // the directory. An allocation in every step would add 6 001.
+        let (steps, allocs) = (st.window.steps, st.window.loop_allocations);
+        let allocs = allocs.expect("formation-agent counts its heap allocations");
+        eprintln!(
+            "measured: {}: {allocs} heap allocations in {steps} steps",
+            f.display()
+        );
+        assert!(
+            (steps..steps + steps / 2).contains(&allocs),
+            "{}: {allocs} heap allocations in {steps} steps, expected one per step (the \
+             command's loan) and a few once",
+            f.display()
+        );
     }
 }
