@@ -263,7 +263,7 @@ pub fn send_and_confirm(
         n: info.n,
         scenario_hash: info.scenario_hash,
     };
-    let mut ports = MonitorPorts::create(&spec)?;
+    let mut ports = MonitorPorts::create_telemetry(&spec)?;
     let sent_ns = monotonic_ns();
     ports.perturb(msg)?;
     tracing::info!("sent the request for robot {agent} to fleet {run:?}");

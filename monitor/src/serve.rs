@@ -211,7 +211,7 @@ pub fn serve(opts: &ServeOptions) -> Result<ServeReport, MonitorError> {
     let scenario = &loaded.scenario;
     let spec = crate::fleet::spec_for(&opts.prefix, opts.run.as_deref(), scenario)?;
     let (run, n, steps) = (spec.run.clone(), scenario.n(), scenario.steps());
-    let mut ports = MonitorPorts::create(&spec)?;
+    let mut ports = MonitorPorts::create_telemetry(&spec)?;
 
     let encoder = StepEncoder::new(&loaded.model, steps);
     let ctx = foxglove::Context::new();

@@ -190,7 +190,7 @@ pub fn watch(opts: &WatchOptions) -> Result<WatchEnd, MonitorError> {
     let scenario = &loaded.scenario;
     let spec = crate::fleet::spec_for(&opts.prefix, opts.run.as_deref(), scenario)?;
     let (run, n) = (spec.run.clone(), scenario.n());
-    let mut ports = MonitorPorts::create(&spec)?;
+    let mut ports = MonitorPorts::create_telemetry(&spec)?;
     let mut view = View::new(&run, &opts.prefix, n, scenario.steps());
     let tty = std::io::stdout().is_terminal();
     let period = Duration::from_secs_f64(1.0 / hz);

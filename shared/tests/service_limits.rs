@@ -2,7 +2,8 @@
 //! opening ports until iceoryx2 refuses one, against the table of docs/messages.md.
 
 use formation::ipc::{
-    config, service_name, AgentPorts, Channel, FleetSpec, MonitorPorts, PlantPorts, ServiceKind,
+    config, service_name, AgentPorts, Channel, FleetSpec, IpcError, MonitorPorts, PlantPorts,
+    ServiceKind,
 };
 use formation::msg::{
     CommandMsg, PerturbMsg, PerturbReply, PoseStateEntry, PosesHeader, ProgressMsg,
@@ -84,7 +85,17 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
         let agents: Vec<AgentPorts> = (0..n)
             .map(|i| AgentPorts::create(&spec, i).expect("agent"))
             .collect();
-        let recorder = MonitorPorts::create_recorder(&spec).expect("recorder");
+        let mut recorder = MonitorPorts::create_recorder(&spec).expect("recorder");
+        // A recorder reads telemetry alone: it takes no subscriber on poses or commands, where
+        // each would cost the plant or every agent one more delivery per step.
+        let not_subscribed = |r: Result<(), IpcError>, channel| match r {
+            Err(IpcError::NotSubscribed { service }) => {
+                assert_eq!(service, service_name(&spec.run, channel, ServiceKind::Data));
+            }
+            other => panic!("{channel:?} read by a recorder: {other:?}"),
+        };
+        not_subscribed(recorder.try_recv_poses().map(|_| ()), Channel::Poses);
+        not_subscribed(recorder.try_recv_command().map(|_| ()), Channel::Commands);
         let cfg = config(&prefix).expect("prefix");
         let node: Node = NodeBuilder::new()
             .name(&NodeName::new("limits/client").expect("node name"))
@@ -135,8 +146,9 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
         eprintln!("measured: n = {n}, room (service, publishers, subscribers): {measured:?}");
         assert_eq!(measured, documented(), "n = {n}: the page's room table");
 
-        // Nodes: the fleet's n + 2 and our client node are there; count how many more open
-        // the poses service (iceoryx2 admits one more than the configured n + 5).
+        // Nodes: the plant, the n agents and our client node have opened poses (the recorder
+        // has not); count how many more open it (iceoryx2 admits one more than the configured
+        // n + 5).
         let extra_nodes = until_refused(|| -> Result<(Node, _), ()> {
             let node: Node = NodeBuilder::new().config(&cfg).create().map_err(|_| ())?;
             let svc = node
@@ -147,9 +159,10 @@ fn each_service_leaves_the_documented_room_beyond_the_fleet() {
                 .map_err(|_| ())?;
             Ok((node, svc))
         });
-        // +1: the client node above is a client too.
-        eprintln!("measured: n = {n}, {} more nodes", extra_nodes + 1);
-        assert_eq!(extra_nodes + 1, 4, "n = {n}: the page's '4 more nodes'");
+        // +1: the client node above is a client too. 5, not 4: the recorder's node does not
+        // open poses.
+        eprintln!("measured: n = {n}, {} more nodes on poses", extra_nodes + 1);
+        assert_eq!(extra_nodes + 1, 5, "n = {n}: the page's '5 on poses'");
         drop((recorder, agents, plant));
     }
     let cfg = config(&prefix).expect("prefix");

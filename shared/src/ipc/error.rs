@@ -108,6 +108,15 @@ pub enum IpcError {
         /// Fleet size.
         n: u32,
     },
+    /// A monitor read a service its ports were not created to subscribe to.
+    #[error(
+        "this monitor does not subscribe to {service:?}: MonitorPorts::create subscribes to \
+         poses, commands and telemetry, create_telemetry and create_recorder to telemetry only"
+    )]
+    NotSubscribed {
+        /// The service.
+        service: String,
+    },
 }
 
 /// Boxes any iceoryx2 error into [`Iox2Error`].

@@ -30,10 +30,14 @@ struct Names {
 ///
 /// All its subscriptions overflow: when the monitor falls more than its buffer behind, it
 /// loses the oldest samples (visible as gaps in `k`), and the plant never waits for it.
+///
+/// Only a monitor made by [`Self::create`] subscribes to poses and commands: every subscriber
+/// there costs the plant (poses) or every agent (commands) one more delivery per step, read or
+/// not, and the recorder, `watch`, `serve` and `perturb` read telemetry alone.
 pub struct MonitorPorts {
     // Ports before the node: fields drop in declaration order.
-    poses_sub: Subscriber<Service, [PoseStateEntry], PosesHeader>,
-    cmd_sub: Subscriber<Service, CommandMsg, ()>,
+    poses_sub: Option<Subscriber<Service, [PoseStateEntry], PosesHeader>>,
+    cmd_sub: Option<Subscriber<Service, CommandMsg, ()>>,
     telem_sub: Subscriber<Service, [StepRobotEntry], StepRecordHeader>,
     telem_listener: Listener<Service>,
     perturb_pub: Publisher<Service, PerturbMsg, ()>,
@@ -52,21 +56,29 @@ pub struct MonitorPorts {
 }
 
 impl MonitorPorts {
-    /// Creates the monitor's node and ports: a watcher, which the plant never waits for.
+    /// Creates the monitor's node and ports: a watcher of poses, commands and telemetry, which
+    /// the plant never waits for.
     pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
-        Self::create_with(spec, false)
+        Self::create_with(spec, false, true)
     }
 
-    /// Creates a recorder's node and ports: like [`Self::create`], plus the progress channel
-    /// through which a lockstep plant holds back for it (see [`super::RecorderGate`]). The
-    /// progress publisher exists before the telemetry subscriber, and the first
-    /// acknowledgement is sent after it, so the plant cannot start time before this recorder
-    /// is connected. Call [`Self::ack_progress`] as frames arrive.
+    /// Like [`Self::create`], subscribed to telemetry alone (its records hold every robot's
+    /// pose and applied command): [`Self::try_recv_poses`] and [`Self::try_recv_command`] are
+    /// [`IpcError::NotSubscribed`].
+    pub fn create_telemetry(spec: &FleetSpec) -> Result<Self, IpcError> {
+        Self::create_with(spec, false, false)
+    }
+
+    /// Creates a recorder's node and ports: like [`Self::create_telemetry`], plus the progress
+    /// channel through which a lockstep plant holds back for it (see
+    /// [`super::RecorderGate`]). The progress publisher exists before the telemetry
+    /// subscriber, and the first acknowledgement is sent after it, so the plant cannot start
+    /// time before this recorder is connected. Call [`Self::ack_progress`] as frames arrive.
     pub fn create_recorder(spec: &FleetSpec) -> Result<Self, IpcError> {
-        Self::create_with(spec, true)
+        Self::create_with(spec, true, false)
     }
 
-    fn create_with(spec: &FleetSpec, recorder: bool) -> Result<Self, IpcError> {
+    fn create_with(spec: &FleetSpec, recorder: bool, everything: bool) -> Result<Self, IpcError> {
         let node = create_node(spec, "monitor")?;
         let progress = if recorder {
             Some(ProgressPublisher::create(&node, spec)?)
@@ -81,16 +93,21 @@ impl MonitorPorts {
             telemetry: spec.name(Channel::Telemetry, ServiceKind::Data),
             telemetry_event: spec.name(Channel::Telemetry, ServiceKind::Event),
         };
-        let poses_sub = open_poses(&node, &names.poses, &lim)?
-            .subscriber_builder()
-            .buffer_size(lim.monitor_buffer)
-            .create()
-            .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))?;
-        let cmd_sub = open_commands(&node, &names.commands, &lim)?
-            .subscriber_builder()
-            .buffer_size(lim.monitor_buffer)
-            .create()
-            .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
+        let (poses_sub, cmd_sub) = if everything {
+            let poses = open_poses(&node, &names.poses, &lim)?
+                .subscriber_builder()
+                .buffer_size(lim.monitor_buffer)
+                .create()
+                .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))?;
+            let commands = open_commands(&node, &names.commands, &lim)?
+                .subscriber_builder()
+                .buffer_size(lim.monitor_buffer)
+                .create()
+                .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
+            (Some(poses), Some(commands))
+        } else {
+            (None, None)
+        };
         let (telem_sub, telem_listener) = subscriber_with_listener(
             &node,
             spec,
@@ -160,8 +177,12 @@ impl MonitorPorts {
 
     /// The next in-order poses sample, if any.
     pub fn try_recv_poses(&mut self) -> Result<Option<&PosesFrame>, IpcError> {
-        while let Some(sample) = self
-            .poses_sub
+        let Some(poses_sub) = &self.poses_sub else {
+            return Err(IpcError::NotSubscribed {
+                service: self.names.poses.clone(),
+            });
+        };
+        while let Some(sample) = poses_sub
             .receive()
             .map_err(|e| io_err("receive", &self.names.poses)(boxed(e)))?
         {
@@ -214,8 +235,12 @@ impl MonitorPorts {
     /// The next command, in order per agent, if any.
     pub fn try_recv_command(&mut self) -> Result<Option<CommandMsg>, IpcError> {
         let service = self.names.commands.as_str();
-        while let Some(sample) = self
-            .cmd_sub
+        let Some(cmd_sub) = &self.cmd_sub else {
+            return Err(IpcError::NotSubscribed {
+                service: service.to_owned(),
+            });
+        };
+        while let Some(sample) = cmd_sub
             .receive()
             .map_err(|e| io_err("receive", service)(boxed(e)))?
         {
