@@ -12,7 +12,7 @@ use crate::node::{open_session, Graph, RosPublisher, ZenohOptions};
 use crate::rmw;
 use anyhow::Context;
 use formation::app::Loaded;
-use formation::ipc::{AgentPorts, FleetSpec, IpcError, MonitorPorts};
+use formation::ipc::{AgentPorts, FleetSpec, IpcError, MonitorPorts, Reads};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -174,7 +174,12 @@ fn publish_odometry(
     last_step: u64,
     report: &mut ExposeReport,
 ) -> anyhow::Result<()> {
-    let mut ports = MonitorPorts::create(&opts.spec)
+    // Poses and telemetry: a commands subscriber would cost every agent a delivery per step.
+    let reads = Reads {
+        poses: true,
+        commands: false,
+    };
+    let mut ports = MonitorPorts::create_reading(&opts.spec, reads)
         .with_context(|| format!("watching fleet '{}'", opts.spec.run))?;
     let n = odom.len();
     let mut speeds = vec![(0.0, 0.0); n];

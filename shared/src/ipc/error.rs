@@ -111,7 +111,8 @@ pub enum IpcError {
     /// A monitor read a service its ports were not created to subscribe to.
     #[error(
         "this monitor does not subscribe to {service:?}: MonitorPorts::create subscribes to \
-         poses, commands and telemetry, create_telemetry and create_recorder to telemetry only"
+         poses, commands and telemetry, create_reading to telemetry and what its Reads name, \
+         create_telemetry and create_recorder to telemetry only"
     )]
     NotSubscribed {
         /// The service.

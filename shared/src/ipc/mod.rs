@@ -80,7 +80,7 @@ pub use frame::{PosesFrame, StepRecordFrame};
 pub use iceoryx::{config, init_iceoryx2_logging, Service, CREATION_TIMEOUT};
 pub use inject::Injector;
 pub use limits::{ChannelLimits, ServiceLimits, MAX_FLEET, TELEMETRY_BUFFER};
-pub use monitor::MonitorPorts;
+pub use monitor::{MonitorPorts, Reads};
 pub use naming::{iox_service_name, node_name, service_name, Channel, FleetSpec, ServiceKind};
 pub use node::{
     cleanup_dead_nodes, create_node, create_node_cleaned, dead_roles, live_nodes, survey,

@@ -55,18 +55,39 @@ pub struct MonitorPorts {
     ended: bool,
 }
 
+/// What a monitor subscribes to besides telemetry (see [`MonitorPorts`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Reads {
+    /// The plant's poses ([`MonitorPorts::try_recv_poses`]).
+    pub poses: bool,
+    /// The agents' commands ([`MonitorPorts::try_recv_command`]).
+    pub commands: bool,
+}
+
 impl MonitorPorts {
     /// Creates the monitor's node and ports: a watcher of poses, commands and telemetry, which
     /// the plant never waits for.
     pub fn create(spec: &FleetSpec) -> Result<Self, IpcError> {
-        Self::create_with(spec, false, true)
+        Self::create_reading(
+            spec,
+            Reads {
+                poses: true,
+                commands: true,
+            },
+        )
     }
 
     /// Like [`Self::create`], subscribed to telemetry alone (its records hold every robot's
     /// pose and applied command): [`Self::try_recv_poses`] and [`Self::try_recv_command`] are
     /// [`IpcError::NotSubscribed`].
     pub fn create_telemetry(spec: &FleetSpec) -> Result<Self, IpcError> {
-        Self::create_with(spec, false, false)
+        Self::create_reading(spec, Reads::default())
+    }
+
+    /// Like [`Self::create`], subscribed to telemetry and to what `reads` names; reading
+    /// anything else is [`IpcError::NotSubscribed`].
+    pub fn create_reading(spec: &FleetSpec, reads: Reads) -> Result<Self, IpcError> {
+        Self::create_with(spec, false, reads)
     }
 
     /// Creates a recorder's node and ports: like [`Self::create_telemetry`], plus the progress
@@ -75,10 +96,10 @@ impl MonitorPorts {
     /// subscriber, and the first acknowledgement is sent after it, so the plant cannot start
     /// time before this recorder is connected. Call [`Self::ack_progress`] as frames arrive.
     pub fn create_recorder(spec: &FleetSpec) -> Result<Self, IpcError> {
-        Self::create_with(spec, true, false)
+        Self::create_with(spec, true, Reads::default())
     }
 
-    fn create_with(spec: &FleetSpec, recorder: bool, everything: bool) -> Result<Self, IpcError> {
+    fn create_with(spec: &FleetSpec, recorder: bool, reads: Reads) -> Result<Self, IpcError> {
         let node = create_node(spec, "monitor")?;
         let progress = if recorder {
             Some(ProgressPublisher::create(&node, spec)?)
@@ -93,20 +114,25 @@ impl MonitorPorts {
             telemetry: spec.name(Channel::Telemetry, ServiceKind::Data),
             telemetry_event: spec.name(Channel::Telemetry, ServiceKind::Event),
         };
-        let (poses_sub, cmd_sub) = if everything {
-            let poses = open_poses(&node, &names.poses, &lim)?
+        let poses_sub = if reads.poses {
+            let sub = open_poses(&node, &names.poses, &lim)?
                 .subscriber_builder()
                 .buffer_size(lim.monitor_buffer)
                 .create()
                 .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))?;
-            let commands = open_commands(&node, &names.commands, &lim)?
+            Some(sub)
+        } else {
+            None
+        };
+        let cmd_sub = if reads.commands {
+            let sub = open_commands(&node, &names.commands, &lim)?
                 .subscriber_builder()
                 .buffer_size(lim.monitor_buffer)
                 .create()
                 .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
-            (Some(poses), Some(commands))
+            Some(sub)
         } else {
-            (None, None)
+            None
         };
         let (telem_sub, telem_listener) = subscriber_with_listener(
             &node,
