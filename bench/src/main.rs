@@ -156,6 +156,12 @@ enum RoleCmd {
     },
 }
 
+// Counts heap allocations, so that the baselines' drivers and echoes and the in-process step
+// report them per step beside the fleet's (the rows' allocations).
+#[global_allocator]
+static ALLOCATOR: &formation::stats::StatsAlloc<std::alloc::System> =
+    &formation::stats::INSTRUMENTED_SYSTEM;
+
 fn main() {
     formation::app::init_logging();
     let cli = Cli::parse();

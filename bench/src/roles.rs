@@ -95,6 +95,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         loop_latency_us: hist.percentiles(),
         misses: vec![0; n],
         loop_cpu_us: Some(window.cpu_us()),
+        loop_allocations: window.allocations(),
         ..LoopStats::default()
     };
     write_stats(&a.stats_json, &report)
