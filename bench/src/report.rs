@@ -38,8 +38,8 @@ pub struct Row {
     /// Heap allocations of the plant (driver) per step in its loop window; None where its
     /// binary does not count them.
     pub allocs_per_step_plant: Option<f64>,
-    /// Heap allocations per step of an agent in its loop window, the mean over the agents;
-    /// None where they are not counted (the echoes, an older agent).
+    /// Heap allocations per step of an agent (echo) in its loop window, the mean over them;
+    /// None where one is not counted (an older agent) or there is none (in-process).
     pub allocs_per_step_agent: Option<f64>,
     /// Steps per second of wall time.
     pub steps_per_s: f64,
@@ -378,7 +378,7 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
         .collect();
     if !counted.is_empty() {
         s.push_str("
-heap allocations per step in the loop windows (all threads of each process; an agent's: the mean over the agents)
+heap allocations per step in the loop windows (all threads of each process): the plant or driver, and an agent or echo (the mean over them)
 ");
     }
     for r in counted {
