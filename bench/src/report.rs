@@ -377,9 +377,10 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
         .filter(|r| r.allocs_per_step_plant.is_some() || r.allocs_per_step_agent.is_some())
         .collect();
     if !counted.is_empty() {
-        s.push_str("
-heap allocations per step in the loop windows (all threads of each process): the plant or driver, and an agent or echo (the mean over them)
-");
+        s.push_str(
+            "\nheap allocations per step in the loop windows (all threads of each process): \
+             the plant or driver, and an agent or echo (the mean over them)\n",
+        );
     }
     for r in counted {
         let _ = writeln!(
