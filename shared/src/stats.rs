@@ -122,8 +122,8 @@ pub fn process_cpu_ns() -> u64 {
 
 /// The counting allocator a binary of the fleet installs, so that its loop window can tell how
 /// often the process allocated (`#[global_allocator] static A: &StatsAlloc<System> =
-/// &INSTRUMENTED_SYSTEM;` in `formation-agent` and `formation-plant`): a few relaxed atomic
-/// adds per allocation.
+/// &INSTRUMENTED_SYSTEM;` in `formation-agent`, `formation-plant` and `formation-bench`): two
+/// sequentially consistent atomic adds per allocation and two per free, on counters of its own.
 pub use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 
 /// Heap allocations (alloc and realloc calls) of this process so far, all threads; None when
