@@ -297,6 +297,8 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
         let (k, t_wake) = loop {
             // The token before the check: a release after it ends the wait at once.
             let token = gate.token();
+            // A header of this fleet's size and a step this echo has not answered yet.
+            let newer = |h: &PosesHeader| h.n as usize == n && last_k.is_none_or(|l| h.k > l);
             if let Some(sub) = &sub {
                 if let Some(v) = crate::iox::newest_poses(sub, last_k, &mut copy)? {
                     break v;
@@ -304,14 +306,14 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
             } else if block {
                 let b = *block_entry.get();
                 let h = b.header;
-                if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
+                if newer(&h) {
                     copy.clear();
                     copy.extend_from_slice(&b.poses[..n]);
                     break (h.k, monotonic_ns());
                 }
             } else {
                 let h = *header.get();
-                if h.n as usize == n && last_k.is_none_or(|l| h.k > l) {
+                if newer(&h) {
                     copy.clear();
                     copy.extend(pose_entries.iter().map(|e| *e.get()));
                     break (h.k, monotonic_ns());

@@ -742,15 +742,12 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
         std::fs::read_to_string(&stats).with_context(|| format!("reading {}", stats.display()))?;
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
-    let windows = if windowed {
-        procs::peer_windows(&peer_stats)?
+    let (windows, loop_cpu) = if windowed {
+        let windows = procs::peer_windows(&peer_stats)?;
+        let loop_cpu = procs::loop_cpu_us(s.loop_cpu_us, &windows);
+        (windows, loop_cpu)
     } else {
-        Vec::new()
-    };
-    let loop_cpu = if windowed {
-        procs::loop_cpu_us(s.loop_cpu_us, &windows)
-    } else {
-        None
+        (Vec::new(), None)
     };
     let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, (cpu, loop_cpu), hops);
     (row.allocs_per_step_plant, row.allocs_per_step_agent) =

@@ -114,26 +114,26 @@ impl MonitorPorts {
             telemetry: spec.name(Channel::Telemetry, ServiceKind::Data),
             telemetry_event: spec.name(Channel::Telemetry, ServiceKind::Event),
         };
-        let poses_sub = if reads.poses {
-            let sub = open_poses(&node, &names.poses, &lim)?
-                .subscriber_builder()
-                .buffer_size(lim.monitor_buffer)
-                .create()
-                .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))?;
-            Some(sub)
-        } else {
-            None
-        };
-        let cmd_sub = if reads.commands {
-            let sub = open_commands(&node, &names.commands, &lim)?
-                .subscriber_builder()
-                .buffer_size(lim.monitor_buffer)
-                .create()
-                .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))?;
-            Some(sub)
-        } else {
-            None
-        };
+        let poses_sub = reads
+            .poses
+            .then(|| {
+                open_poses(&node, &names.poses, &lim)?
+                    .subscriber_builder()
+                    .buffer_size(lim.monitor_buffer)
+                    .create()
+                    .map_err(|e| port_err("subscriber", &names.poses)(boxed(e)))
+            })
+            .transpose()?;
+        let cmd_sub = reads
+            .commands
+            .then(|| {
+                open_commands(&node, &names.commands, &lim)?
+                    .subscriber_builder()
+                    .buffer_size(lim.monitor_buffer)
+                    .create()
+                    .map_err(|e| port_err("subscriber", &names.commands)(boxed(e)))
+            })
+            .transpose()?;
         let (telem_sub, telem_listener) = subscriber_with_listener(
             &node,
             spec,
