@@ -260,6 +260,8 @@ fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow, rows: &PeerRo
         superseded: rejects.superseded,
         peer_rows_shared: rows.shared,
         peer_rows_computed: rows.computed,
+        on_board: ports.on_board(),
+        command_samples: ports.command_samples(),
     }
 }
 

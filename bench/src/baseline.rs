@@ -300,6 +300,7 @@ impl DriverStats {
             plant_wakeups: self.wakeups,
             loop_cpu_us: Some(self.window.cpu_us()),
             loop_allocations: self.window.allocations(),
+            board_commands: None,
         };
         write_stats(&a.stats_json, &report)
     }

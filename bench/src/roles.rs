@@ -96,6 +96,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         misses: vec![0; n],
         loop_cpu_us: Some(window.cpu_us()),
         loop_allocations: window.allocations(),
+        board_commands: None,
         ..LoopStats::default()
     };
     write_stats(&a.stats_json, &report)

@@ -220,6 +220,7 @@ fn report(
             plant_wakeups: ports.wakeups(),
             loop_cpu_us: Some(fleet.loop_cpu_us()),
             loop_allocations: fleet.loop_allocations(),
+            board_commands: Some(ports.board_commands()),
         };
         let json = serde_json::to_string_pretty(&report).context("encoding loop stats")?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;

@@ -109,6 +109,10 @@ pub struct LoopStats {
     /// counted (a file written before they were).
     #[serde(default)]
     pub loop_allocations: Option<u64>,
+    /// Commands the plant took from the robots' command boards, not from `commands` samples;
+    /// None in a file written before the boards.
+    #[serde(default)]
+    pub board_commands: Option<u64>,
 }
 
 /// CPU time of this process so far, all threads (`CLOCK_PROCESS_CPUTIME_ID`), ns.
@@ -274,6 +278,13 @@ pub struct AgentStats {
     /// first step, a plant that writes none, a remote plant, a reader that lagged).
     #[serde(default)]
     pub peer_rows_computed: u64,
+    /// Whether the agent wrote its commands on its command board (a plant on its host).
+    #[serde(default)]
+    pub on_board: bool,
+    /// Commands it also published as `commands` samples: all of them off the board, and on
+    /// it only while someone besides the plant subscribed.
+    #[serde(default)]
+    pub command_samples: u64,
 }
 
 #[cfg(test)]
@@ -359,6 +370,8 @@ mod tests {
             superseded: 5,
             peer_rows_shared: 2990,
             peer_rows_computed: 11,
+            on_board: true,
+            command_samples: 0,
         };
         let json = serde_json::to_string(&s).expect("encodes");
         assert!(json.contains("\"loop_cpu_us\":12345.5"), "{json}");

@@ -1,12 +1,13 @@
 //! One agent's side: wait for the poses of a new step, answer with a command.
 
+use super::command_board::AgentBoard;
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::wake::{AgentGate, Arrival, FleetPayload, Wait};
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
-    open_poses, port_err, publisher_with_notifier, wait_err, Channel, FleetSpec, IpcError,
-    PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
+    open_poses, port_err, publisher_with_notifier, wait_err, Channel, CommandsFactory, FleetSpec,
+    IpcError, PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
 };
 use crate::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
@@ -35,6 +36,10 @@ pub struct AgentPorts {
     poses_listener: Option<Listener<Service>>,
     cmd_pub: Publisher<Service, CommandMsg, ()>,
     cmd_notifier: Notifier<Service>,
+    // Opened once a local plant has created it (see `super::command_board`).
+    board: Option<AgentBoard>,
+    commands_service: CommandsFactory,
+    command_samples: u64,
     poses_event: EventFactory<Service>,
     step_gate: AgentGate<FleetPayload>,
     joined: u32,
@@ -86,12 +91,14 @@ impl AgentPorts {
         // Before the command port, whose appearance starts time.
         let mut plant = Senders::new(1);
         plant.prime(&Senders::publishers_of(&poses_service), &node);
+        let board = AgentBoard::open(&node, spec, agent_id);
+        let commands_service = open_commands(&node, &commands_name, &lim)?;
         let (cmd_pub, cmd_notifier) = publisher_with_notifier(
             &node,
             spec,
             Channel::Commands,
             &lim,
-            open_commands(&node, &commands_name, &lim)?.publisher_builder(),
+            commands_service.publisher_builder(),
         )?;
 
         Ok(Self {
@@ -99,6 +106,9 @@ impl AgentPorts {
             poses_listener: None,
             cmd_pub,
             cmd_notifier,
+            board,
+            commands_service,
+            command_samples: 0,
             poses_event,
             step_gate,
             joined: 0,
@@ -387,10 +397,31 @@ impl AgentPorts {
             _reserved: 0,
         };
         let t_publish_ns = cmd.t_publish_ns;
-        let delivered = self
-            .cmd_pub
-            .send_copy(cmd)
-            .map_err(|e| io_err("send", &self.commands_name)(boxed(e)))?;
+        // The board before the sample: a plant that sees the sample finds the board written.
+        if let Some(b) = &self.board {
+            b.write(cmd);
+        }
+        // On the board the plant reads it there; the sample is for whoever else subscribes.
+        let sample = match &self.board {
+            Some(b) => {
+                use iceoryx2::prelude::PortFactory;
+                !b.is_read()
+                    || self
+                        .commands_service
+                        .dynamic_config()
+                        .number_of_subscribers()
+                        != 1
+            }
+            None => true,
+        };
+        let delivered = if sample {
+            self.command_samples += 1;
+            self.cmd_pub
+                .send_copy(cmd)
+                .map_err(|e| io_err("send", &self.commands_name)(boxed(e)))?
+        } else {
+            0
+        };
         let on_gate = self.joined != 0 && self.step_gate.arrive(k)? != Arrival::NotExpected;
         let notified = if on_gate {
             0
@@ -434,6 +465,10 @@ impl AgentPorts {
         let epoch = self.step_gate.plant_epoch();
         if epoch != self.joined {
             if epoch != 0 {
+                if self.board.is_none() {
+                    // The plant creates the boards before its gate.
+                    self.board = AgentBoard::open(&self.node, &self.spec, self.agent_id);
+                }
                 self.step_gate.join(epoch);
             } else if self.last_k.is_some() && !self.step_gate.plant_died() {
                 // A plant that died (SIGKILL) says nothing: the plant timeout tells.
@@ -447,6 +482,17 @@ impl AgentPorts {
     /// ([`super::shutdown::END_OF_RUN_EVENT`]); [`Self::wait_poses`] then returns `None` at once.
     pub fn plant_ended(&self) -> bool {
         self.ended
+    }
+
+    /// Commands this agent published as `commands` samples (on its board alone, with nobody
+    /// else subscribed, it publishes none).
+    pub fn command_samples(&self) -> u64 {
+        self.command_samples
+    }
+
+    /// Whether this agent writes its commands on its board (see [`super::command_board`]).
+    pub fn on_board(&self) -> bool {
+        self.board.is_some()
     }
 
     /// This agent's id.

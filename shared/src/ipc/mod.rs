@@ -37,6 +37,7 @@
 //! | `accept.rs` | which received poses and telemetry samples a receiver takes |
 //! | `reject.rs` | [`RejectStats`]: refused samples counted by [`Reason`] |
 //! | `sender.rs` | who may publish what: a robot's commands, the poses ([`Origin`]) |
+//! | `command_board.rs` | each robot's command on a blackboard of its own, read by a local plant |
 //! | `plant.rs` | [`PlantPorts`]: publish poses and telemetry, collect commands |
 //! | `agent.rs` | [`AgentPorts`]: wait for poses, answer with a command |
 //! | `monitor.rs` | [`MonitorPorts`]: watch every channel, inject disturbances |
@@ -51,6 +52,7 @@
 
 mod accept;
 mod agent;
+mod command_board;
 mod directory;
 mod discover;
 mod error;
@@ -74,6 +76,7 @@ mod waiting;
 mod wake;
 
 pub use agent::AgentPorts;
+pub use command_board::{board_name, boards_name};
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use error::{boxed, Iox2Error, IpcError};
 pub use frame::{PosesFrame, StepRecordFrame};

@@ -1,5 +1,6 @@
 //! The plant's side: owns time, publishes poses, collects commands, serves the monitor.
 
+use super::command_board::PlantBoards;
 use super::peer_table::AHEAD;
 use super::perturb_reply::PerturbReplies;
 use super::progress::{Gate, RecorderGate};
@@ -69,6 +70,7 @@ struct Names {
     poses: String,
     commands: String,
     commands_event: String,
+    commands_board: String,
     perturb: String,
     telemetry: String,
 }
@@ -80,6 +82,7 @@ pub struct PlantPorts {
     poses_notifier: Notifier<Service>,
     cmd_sub: Subscriber<Service, CommandMsg, ()>,
     cmd_listener: Listener<Service>,
+    boards: PlantBoards,
     perturb_sub: Subscriber<Service, PerturbMsg, ()>,
     perturb_listener: Listener<Service>,
     telem_pub: Publisher<Service, [StepRobotEntry], StepRecordHeader>,
@@ -118,6 +121,7 @@ impl PlantPorts {
             poses: name(Channel::Poses, ServiceKind::Data),
             commands: name(Channel::Commands, ServiceKind::Data),
             commands_event: name(Channel::Commands, ServiceKind::Event),
+            commands_board: super::command_board::boards_name(&spec.run),
             perturb: name(Channel::Perturb, ServiceKind::Data),
             telemetry: name(Channel::Telemetry, ServiceKind::Data),
         };
@@ -141,6 +145,9 @@ impl PlantPorts {
                 .subscriber_builder()
                 .buffer_size(lim.plant_commands_buffer),
         )?;
+
+        // Before the step gate: an agent opens its board when it joins the gate.
+        let boards = PlantBoards::create(&node, spec);
 
         let (perturb_sub, perturb_listener) = subscriber_with_listener(
             &node,
@@ -172,6 +179,7 @@ impl PlantPorts {
             poses_notifier,
             cmd_sub,
             cmd_listener,
+            boards,
             perturb_sub,
             perturb_listener,
             telem_pub,
@@ -494,6 +502,7 @@ impl PlantPorts {
     /// publisher with data, so a foreign or duplicate sample behind the agents' would
     /// otherwise wait there, and be judged a late one, or never be seen.
     fn drain_commands(&mut self) -> Result<(), IpcError> {
+        self.read_boards();
         while let Some(sample) = self
             .cmd_sub
             .receive()
@@ -505,25 +514,141 @@ impl PlantPorts {
                 iceoryx2::service::header::payload_header::PayloadHeader::node_id(sample.header()),
             );
             drop(sample);
+            // An agent on its board writes it there before it publishes the sample (only
+            // while others read the commands too): the board's value is taken, and the sample
+            // is that command again, not a second one.
+            let i = cmd.agent_id as usize;
+            if self.set.commands.get(i).is_some_and(Option::is_none) {
+                self.read_board(i);
+            }
+            if self.boards.is_copy(i, &cmd) {
+                continue;
+            }
             // One reading for the command's receive time and its trace event.
             let now = monotonic_ns();
             let accepted = self.accept_command(&cmd, from, now);
-            self.trace.record_at(
-                now,
-                if accepted {
-                    TraceEvent::CommandAccepted {
-                        k: cmd.k,
-                        agent: cmd.agent_id,
-                    }
-                } else {
-                    TraceEvent::CommandRejected {
-                        k: cmd.k,
-                        agent: cmd.agent_id,
-                    }
-                },
-            );
+            self.trace_command(now, &cmd, accepted);
         }
         Ok(())
+    }
+
+    fn trace_command(&mut self, now: u64, cmd: &CommandMsg, accepted: bool) {
+        let (k, agent) = (cmd.k, cmd.agent_id);
+        self.trace.record_at(
+            now,
+            if accepted {
+                TraceEvent::CommandAccepted { k, agent }
+            } else {
+                TraceEvent::CommandRejected { k, agent }
+            },
+        );
+    }
+
+    /// Takes the open step's command of every robot still missing from its board (see
+    /// [`super::command_board`]).
+    fn read_boards(&mut self) {
+        if self.set.is_complete() {
+            return;
+        }
+        for i in 0..self.set.commands.len() {
+            if self.set.commands[i].is_none() {
+                self.read_board(i);
+            }
+        }
+    }
+
+    /// Takes robot `i`'s command of the open step from its board if it is there, with the
+    /// checks a sample gets (the writer's node instead of the publisher's).
+    fn read_board(&mut self, i: usize) {
+        let k = self.set.k;
+        let Some(cmd) = self.boards.read(i, k) else {
+            return;
+        };
+        let now = monotonic_ns();
+        let who = robot(i as u32);
+        // In the order a sample's checks run: contents first, then the sender.
+        let refused = if cmd.agent_id as usize != i {
+            Some((
+                Reason::UnknownAgent,
+                format!(
+                    "robot {who}'s board holds a command of robot {}",
+                    robot(cmd.agent_id)
+                ),
+            ))
+        } else {
+            self.refusal(&cmd)
+        };
+        let refused = refused.or_else(|| {
+            let writer = self.boards.writer_check(i, k, &self.node, &self.spec.run);
+            writer.err().map(|origin| {
+                (
+                    Reason::NotFromController,
+                    format!(
+                        "robot {who} step {k} on its board from {origin}, not from robot {who}'s controller"
+                    ),
+                )
+            })
+        });
+        let accepted = refused.is_none();
+        match refused {
+            Some((reason, detail)) => {
+                let service = &self.names.commands_board;
+                self.stats.reject(reason, service, format_args!("{detail}"));
+            }
+            None => {
+                self.file_command(i, cmd, now);
+                self.boards.took(i, cmd);
+            }
+        }
+        self.trace_command(now, &cmd, accepted);
+    }
+
+    /// Why `cmd` cannot be the open step's command whoever sent it (another scenario, no such
+    /// robot, not finite, another step), or `None`.
+    fn refusal(&mut self, cmd: &CommandMsg) -> Option<(Reason, String)> {
+        let who = robot(cmd.agent_id);
+        let open = self.set.k;
+        let reject = |reason, detail: std::fmt::Arguments| Some((reason, detail.to_string()));
+        if cmd.scenario_hash != self.spec.scenario_hash {
+            self.stats.last_foreign_hash = Some(cmd.scenario_hash);
+            reject(
+                Reason::ForeignScenario,
+                format_args!(
+                    "robot {who} step {} has scenario hash {:#018x}, expected {:#018x}",
+                    cmd.k, cmd.scenario_hash, self.spec.scenario_hash
+                ),
+            )
+        } else if cmd.agent_id >= self.spec.n {
+            reject(
+                Reason::UnknownAgent,
+                format_args!("robot {who} step {} (robots 1..={})", cmd.k, self.spec.n),
+            )
+        } else if !cmd.v.is_finite() || !cmd.w.is_finite() {
+            reject(
+                Reason::NonFinite,
+                format_args!("robot {who} step {}: v = {}, w = {}", cmd.k, cmd.v, cmd.w),
+            )
+        } else if cmd.k < open {
+            reject(
+                Reason::Late,
+                format_args!("robot {who} step {} arrived during step {open}", cmd.k),
+            )
+        } else if cmd.k > open {
+            reject(
+                Reason::FutureStep,
+                format_args!("robot {who} step {} during step {open}", cmd.k),
+            )
+        } else {
+            None
+        }
+    }
+
+    /// Files robot `i`'s command `cmd`, taken at `t_receive_ns`, into the open step's set.
+    fn file_command(&mut self, i: usize, cmd: CommandMsg, t_receive_ns: u64) {
+        let set = &mut self.set;
+        set.commands[i] = Some(cmd);
+        set.t_receive_ns[i] = t_receive_ns;
+        set.received += 1;
     }
 
     /// Files `cmd`, taken at `t_receive_ns`, into the open step's set, or counts and logs why
@@ -537,46 +662,14 @@ impl PlantPorts {
         ),
         t_receive_ns: u64,
     ) -> bool {
-        let service = self.names.commands.as_str();
-        let set = &mut self.set;
-        let who = robot(cmd.agent_id);
-        let reject = |reason, detail: std::fmt::Arguments| (reason, detail.to_string());
-        let refused = if cmd.scenario_hash != self.spec.scenario_hash {
-            self.stats.last_foreign_hash = Some(cmd.scenario_hash);
-            Some(reject(
-                Reason::ForeignScenario,
-                format_args!(
-                    "robot {who} step {} has scenario hash {:#018x}, expected {:#018x}",
-                    cmd.k, cmd.scenario_hash, self.spec.scenario_hash
-                ),
-            ))
-        } else if cmd.agent_id >= self.spec.n {
-            Some(reject(
-                Reason::UnknownAgent,
-                format_args!("robot {who} step {} (robots 1..={})", cmd.k, self.spec.n),
-            ))
-        } else if !cmd.v.is_finite() || !cmd.w.is_finite() {
-            Some(reject(
-                Reason::NonFinite,
-                format_args!("robot {who} step {}: v = {}, w = {}", cmd.k, cmd.v, cmd.w),
-            ))
-        } else if cmd.k < set.k {
-            Some(reject(
-                Reason::Late,
-                format_args!("robot {who} step {} arrived during step {}", cmd.k, set.k),
-            ))
-        } else if cmd.k > set.k {
-            Some(reject(
-                Reason::FutureStep,
-                format_args!("robot {who} step {} during step {}", cmd.k, set.k),
-            ))
-        } else {
-            None
-        };
-        if let Some((reason, detail)) = refused {
+        if let Some((reason, detail)) = self.refusal(cmd) {
+            let service = &self.names.commands;
             self.stats.reject(reason, service, format_args!("{detail}"));
             return false;
         }
+        let service = self.names.commands.as_str();
+        let who = robot(cmd.agent_id);
+        let set = &self.set;
         let i = cmd.agent_id as usize;
         let commands = &self.commands_service;
         let connected = |p| super::sender::publishes(commands, p);
@@ -609,8 +702,7 @@ impl PlantPorts {
                 return false;
             }
         }
-        let slot = &mut set.commands[i];
-        if slot.is_some() {
+        if self.set.commands[i].is_some() {
             self.stats.reject(
                 Reason::Duplicate,
                 service,
@@ -618,9 +710,7 @@ impl PlantPorts {
             );
             return false;
         }
-        *slot = Some(*cmd);
-        set.t_receive_ns[i] = t_receive_ns;
-        set.received += 1;
+        self.file_command(i, *cmd, t_receive_ns);
         true
     }
 
@@ -825,6 +915,12 @@ impl PlantPorts {
     /// What the start-up dead-node cleanup did.
     pub fn dead_node_cleanup(&self) -> DeadNodeCleanup {
         self.cleanup
+    }
+
+    /// Commands taken from the robots' boards rather than from `commands` samples (see
+    /// [`super::command_board`]).
+    pub fn board_commands(&self) -> u64 {
+        self.boards.taken()
     }
 
     /// The iceoryx2 node, e.g. for `node.wait(..)` signal handling in the plant's loop.
