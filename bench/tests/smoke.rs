@@ -70,11 +70,14 @@ fn quick_run_has_every_row_and_no_nan() {
         } else {
             assert!(loop_cpu.is_some_and(|c| c > 0.0), "loop CPU of {r}");
         }
-        // The fleet's plant and agents count their heap allocations (one per loan at least).
+        // The fleet's plant and agents count their heap allocations: the plant loans its poses
+        // and telemetry samples every step; an agent writes its command on its board and, with
+        // no other subscriber on `commands`, loans nothing.
         if r["transport"] == "fleet" {
-            for k in ["allocs_per_step_plant", "allocs_per_step_agent"] {
-                assert!(r[k].as_f64().is_some_and(|a| a >= 1.0), "{k} of {r}");
-            }
+            let plant = r["allocs_per_step_plant"].as_f64();
+            assert!(plant.is_some_and(|a| a >= 1.0), "plant allocations of {r}");
+            let agent = r["allocs_per_step_agent"].as_f64();
+            assert!(agent.is_some_and(|a| a < 0.5), "agent allocations of {r}");
         }
     }
     let mut missing = Vec::new();

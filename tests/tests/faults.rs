@@ -74,6 +74,16 @@ fn an_agent_killed_with_sigkill_is_held_then_stopped_and_rejoins_when_restarted(
         log.contains("robot 2's controller is back"),
         "the plant sees agent 2 rejoin:\n{log}"
     );
+    // The restarted agent takes its command board's writer (the dead one's was cleaned when
+    // its node was created), and the plant logs each new writer it trusts.
+    let writers = log
+        .lines()
+        .filter(|l| l.contains("robot 2's commands come from its board"))
+        .count();
+    assert_eq!(
+        writers, 2,
+        "the plant takes robot 2's commands from the board of both agent 2 processes:\n{log}"
+    );
 
     let rec = record(&dir);
     every_step_recorded_and_finite(&rec);

@@ -284,22 +284,176 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
             "{}: steps 1..=6000 from the plant's rows, step 0 computed",
             f.display()
         );
-        // iceoryx2 0.10 allocates one block per loan (the sample's shared state,
-        // `SampleMutUninit::new`), and the agent loans one command sample per step; its own step
-        // allocates nothing. The rest comes once, in step 0 (the poses' sender looked up in the
-        // node directory, the membership log): 7-93 here, more when other fleets' nodes are in
-        // the directory. An allocation in every step would add 6 001.
+        // The agent writes its command on its board and, with no other subscriber on
+        // `commands`, loans no sample (iceoryx2 0.10 allocates one block per loan): its step
+        // allocates nothing. What it allocates comes once, in step 0 (the poses' sender looked
+        // up in the node directory, the membership log): 7-93 here, more when other fleets'
+        // nodes are in the directory. An allocation in every step would add 6 001.
         let (steps, allocs) = (st.window.steps, st.window.loop_allocations);
         let allocs = allocs.expect("formation-agent counts its heap allocations");
         eprintln!(
             "measured: {}: {allocs} heap allocations in {steps} steps",
             f.display()
         );
+        assert!(st.on_board, "{}: not on its command board", f.display());
+        assert_eq!(st.command_samples, 0, "{}: command samples", f.display());
         assert!(
-            (steps..steps + steps / 2).contains(&allocs),
-            "{}: {allocs} heap allocations in {steps} steps, expected one per step (the \
-             command's loan) and a few once",
+            allocs < steps / 10,
+            "{}: {allocs} heap allocations in {steps} steps, expected none per step and a few \
+             once",
             f.display()
         );
     }
+}
+
+/// Agents on a plant's host write their commands on their command boards and the plant takes
+/// every one there; with a subscriber on `commands` besides the plant (a client), each agent
+/// also publishes every command as a sample, the client gets them, and the plant does not
+/// count those copies as second commands. The run is the in-process run byte for byte.
+#[test]
+fn commands_go_on_the_boards_and_a_commands_client_still_gets_every_step() {
+    watchdog(Duration::from_secs(240));
+    let prefix = unique_prefix("boards");
+    let dir = temp_dir("boards");
+    let s = scenario("paper-ellipse.toml");
+    let expected = in_process_csv(&s, &dir.join("in-process"));
+    let run = format!("boards-{}", std::process::id());
+    let loaded = formation::app::load(&s).expect("the scenario loads");
+    let spec = formation::app::fleet_spec(&loaded, Some(&run), Some(&prefix)).expect("spec");
+    let n = spec.n as usize;
+    let last_step = 6000;
+    for with_client in [false, true] {
+        let out = dir.join(format!("client-{with_client}"));
+        std::fs::create_dir_all(&out).expect("out dir");
+        // Subscribed before any agent exists, so every command is published.
+        let mut client = with_client.then(|| {
+            formation::ipc::MonitorPorts::create_reading(
+                &spec,
+                formation::ipc::Reads {
+                    poses: false,
+                    commands: true,
+                },
+            )
+            .expect("the client subscribes to commands")
+        });
+        let stats = |who: &str| out.join(format!("{who}.json"));
+        let spawn = |name: &str, program: &str, args: &[&str]| {
+            let mut cmd = std::process::Command::new(bin(program));
+            cmd.args(["--scenario", s.to_str().expect("utf-8"), "--run", &run])
+                .args(args)
+                .env("FORMATION_PREFIX", &prefix)
+                .env("IOX2_LOG_LEVEL", "Error");
+            Proc::spawn(name, &mut cmd)
+        };
+        let recorder = {
+            let mut cmd = std::process::Command::new(bin("formation-monitor"));
+            cmd.args([
+                "record",
+                "--scenario",
+                s.to_str().expect("utf-8"),
+                "--run",
+                &run,
+            ])
+            .args(["--lockstep", "--out"])
+            .arg(&out)
+            .env("FORMATION_PREFIX", &prefix)
+            .env("IOX2_LOG_LEVEL", "Error");
+            Proc::spawn("recorder", &mut cmd)
+        };
+        let agents: Vec<Proc> = (1..=n)
+            .map(|i| {
+                let f = stats(&format!("agent-{i}"));
+                let args = [
+                    "--id",
+                    &i.to_string(),
+                    "--stats-json",
+                    f.to_str().expect("utf-8"),
+                ];
+                spawn(&format!("agent {i}"), "formation-agent", &args)
+            })
+            .collect();
+        let plant_stats = stats("plant");
+        let plant = spawn(
+            "plant",
+            "formation-plant",
+            &[
+                "--lockstep",
+                "--wait-recorder",
+                "--stats-json",
+                plant_stats.to_str().expect("utf-8"),
+            ],
+        );
+        // The client drains while the fleet runs: its buffer keeps only the newest commands.
+        let mut newest = vec![None::<u64>; n];
+        let mut received = 0u64;
+        let mut drain = |client: &mut Option<formation::ipc::MonitorPorts>| {
+            let Some(c) = client else { return };
+            while let Some(cmd) = c.try_recv_command().expect("the client reads commands") {
+                assert!(cmd.v.is_finite() && cmd.w.is_finite(), "{cmd:?}");
+                let slot = &mut newest[cmd.agent_id as usize];
+                *slot = Some(slot.map_or(cmd.k, |k: u64| k.max(cmd.k)));
+                received += 1;
+            }
+        };
+        let started = Instant::now();
+        while !processes_mentioning(&run).is_empty() && started.elapsed() < Duration::from_secs(150)
+        {
+            drain(&mut client);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let plant = plant.wait_output(Duration::from_secs(30));
+        let log = text(&plant);
+        assert!(plant.status.success(), "the plant failed:\n{log}");
+        for a in agents {
+            let a = a.wait_output(Duration::from_secs(30));
+            assert!(a.status.success(), "an agent failed:\n{}", text(&a));
+        }
+        let rec = recorder.wait_output(Duration::from_secs(30));
+        assert!(rec.status.success(), "the recorder failed:\n{}", text(&rec));
+        drain(&mut client);
+        drop(client);
+        let got = std::fs::read(out.join("run.csv")).expect("the recorder wrote run.csv");
+        assert!(got == expected, "run.csv differs from the in-process run");
+        let plant: formation::stats::LoopStats =
+            serde_json::from_str(&std::fs::read_to_string(&plant_stats).expect("plant stats"))
+                .expect("plant stats parse");
+        let steps = last_step + 1;
+        eprintln!(
+            "measured (client {with_client}): plant took {:?} commands from boards in {} steps; \
+             the client received {received}",
+            plant.board_commands, plant.steps
+        );
+        assert_eq!(plant.board_commands, Some(steps * n as u64), "{log}");
+        for bad in ["duplicate", "arrived during step", "not from robot"] {
+            assert!(
+                !log.contains(bad),
+                "the plant refused a command ({bad}):\n{log}"
+            );
+        }
+        for i in 1..=n {
+            let st: formation::stats::AgentStats = serde_json::from_str(
+                &std::fs::read_to_string(stats(&format!("agent-{i}"))).expect("agent stats"),
+            )
+            .expect("agent stats parse");
+            assert!(st.on_board, "agent {i} is not on its board");
+            let samples = if with_client { steps } else { 0 };
+            assert_eq!(st.command_samples, samples, "agent {i}'s command samples");
+            let allocs = st.window.loop_allocations.expect("counted");
+            if !with_client {
+                // No loan: the step allocates nothing; step 0 a few (see the peer-rows test).
+                assert!(
+                    allocs < steps / 10,
+                    "agent {i}: {allocs} allocations in {steps} steps"
+                );
+            }
+        }
+        if with_client {
+            assert!(received > 0, "the client received no command");
+            assert!(
+                newest.iter().all(|k| *k == Some(last_step)),
+                "the client's newest commands per robot: {newest:?}"
+            );
+        }
+    }
+    assert_clean(&prefix, &run);
 }

@@ -11,6 +11,43 @@ use formation::membership::State;
 use formation::msg::{CommandMsg, PoseStateEntry};
 use formation_tests::*;
 
+/// Whether iceoryx2 refuses this process the writer of robot 3's command board, which agent 3
+/// holds (a blackboard has one writer): waits up to 20 s for the agent to take it.
+fn robot_3s_board_writer_is_refused(spec: &FleetSpec) -> bool {
+    use iceoryx2::prelude::*;
+    let config = formation::ipc::config(&spec.prefix).expect("config");
+    let node = NodeBuilder::new()
+        .config(&config)
+        .create::<ipc::Service>()
+        .expect("the spoofer's node");
+    let name = formation::ipc::board_name(&spec.run, 2);
+    let name = ServiceName::new(&name).expect("service name");
+    let end = std::time::Instant::now() + Duration::from_secs(20);
+    while std::time::Instant::now() < end {
+        let board = node
+            .service_builder(&name)
+            .blackboard_opener::<u32>()
+            .max_readers(2)
+            .max_nodes(4)
+            .open();
+        if let Ok(board) = board {
+            if board.dynamic_config().number_of_writers() == 1 {
+                let taken = board.writer_builder().create();
+                eprintln!(
+                    "measured: a second writer on robot 3's board: {:?}",
+                    taken.as_ref().err()
+                );
+                return matches!(
+                    taken,
+                    Err(iceoryx2::port::writer::WriterCreateError::ExceedsMaxSupportedWriters)
+                );
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("agent 3 did not take its command board within 20 s");
+}
+
 /// The last step of tests/scenarios/spoof-lockstep.toml (120 s at 100 Hz).
 const LAST_STEP: u64 = 12_000;
 
@@ -35,6 +72,7 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
         n: info.n,
         scenario_hash: info.scenario_hash,
     };
+    let board_refused = robot_3s_board_writer_is_refused(&spec);
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
     let spoofer = {
@@ -98,6 +136,10 @@ fn spoofed_commands_and_poses_change_nothing_and_blame_no_agent() {
         "measured: spoofer sent {sent} command+poses pairs; plant rejected {spoofed} commands as \
          not from robot 3's controller ({duplicates} duplicates); agents rejected {agents} poses \
          as not from the plant"
+    );
+    assert!(
+        board_refused,
+        "the spoofer took robot 3's command board from its agent"
     );
     assert!(sent > 0, "the spoofer sent nothing:\n{log}");
     assert!(spoofed > 0, "the plant counts the spoofed commands:\n{log}");
