@@ -20,6 +20,9 @@
 //!   read checks that the board still has one writer.
 //! - Anything that fails (no board, a taken writer, another value type) leaves that robot on
 //!   samples, as before the boards.
+//! - A board whose writer left while its robot misses steps is created anew
+//!   ([`PlantBoards::renew_if_left`]): iceoryx2 0.10 never frees the entry of a SIGKILLed
+//!   writer (docs/iceoryx2-notes.md).
 
 use super::directory::{self, Life};
 use super::{iox_service_name, FleetSpec, Service};
@@ -193,6 +196,38 @@ impl PlantBoards {
             Some(b) => b.controller(i, k, me, run),
             None => Err("no board".to_owned()),
         }
+    }
+
+    /// Creates robot `i`'s board anew if a writer used it and none holds it now. iceoryx2 0.10
+    /// releases an entry's write handle only when the handle is dropped: the entry of a
+    /// writer that was SIGKILLed stays taken after its node is cleaned, so a restarted agent
+    /// could take the writer but never write. With the plant its last holder, dropping the
+    /// board removes it.
+    pub(crate) fn renew_if_left(&mut self, i: usize, node: &Node<Service>, spec: &FleetSpec) {
+        let Some(Some(b)) = self.boards.get(i) else {
+            return;
+        };
+        if b.last_taken.is_none() || b.service.dynamic_config().number_of_writers() != 0 {
+            return;
+        }
+        self.boards[i] = None;
+        let name = board_name(&spec.run, i as u32);
+        self.boards[i] = match PlantBoard::create(node, &name) {
+            Ok(b) => {
+                tracing::info!(
+                    "robot {}'s command board {name:?} renewed: its writer left",
+                    i + 1
+                );
+                Some(b)
+            }
+            Err(e) => {
+                tracing::warn!(
+                    "command board {name:?}: {e}; robot {}'s commands go in samples",
+                    i + 1
+                );
+                None
+            }
+        };
     }
 
     /// Records that robot `i`'s command `cmd` was taken from its board.

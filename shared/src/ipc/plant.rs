@@ -463,6 +463,13 @@ impl PlantPorts {
                 }
             });
         }
+        if !self.set.is_complete() {
+            for i in 0..self.set.commands.len() {
+                if self.set.commands[i].is_none() {
+                    self.boards.renew_if_left(i, &self.node, &self.spec);
+                }
+            }
+        }
         Ok(&self.set)
     }
 
