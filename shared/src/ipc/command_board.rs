@@ -135,8 +135,11 @@ struct PlantBoard {
     last_taken: Option<u64>,
     /// The last step whose value was judged (taken or refused), so a value is judged once.
     judged: Option<u64>,
-    /// The last command taken: a `commands` sample equal to it is its copy for other readers.
-    taken: Option<CommandMsg>,
+    /// The last two commands taken, newest first: a `commands` sample equal to one is its copy
+    /// for other readers. Two, because the agent sends step k's sample after writing k on the
+    /// board and before writing k + 1, so a plant that took k from the board before the sample
+    /// arrived meets the sample at the latest after taking k + 1.
+    taken: [Option<CommandMsg>; 2],
 }
 
 /// The plant's side: a reader of every robot's board (`None` where none could be set up).
@@ -234,7 +237,7 @@ impl PlantBoards {
     pub(crate) fn took(&mut self, i: usize, cmd: CommandMsg) {
         if let Some(b) = self.boards.get_mut(i).and_then(Option::as_mut) {
             b.last_taken = Some(cmd.k);
-            b.taken = Some(cmd);
+            b.taken = [Some(cmd), b.taken[0]];
             self.taken += 1;
         }
     }
@@ -245,7 +248,7 @@ impl PlantBoards {
         self.boards
             .get(i)
             .and_then(Option::as_ref)
-            .is_some_and(|b| b.taken.as_ref() == Some(cmd))
+            .is_some_and(|b| b.taken.contains(&Some(*cmd)))
     }
 }
 
@@ -286,7 +289,7 @@ impl PlantBoard {
             writer: None,
             last_taken: None,
             judged: None,
-            taken: None,
+            taken: [None; 2],
         })
     }
 
