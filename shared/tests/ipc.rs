@@ -4,6 +4,8 @@
 //! paths; run one with a filter, e.g. `cargo test --release -p formation --test ipc
 //! service_limits`.
 
+#[path = "iceoryx2_board_writer.rs"]
+mod iceoryx2_board_writer;
 #[path = "iceoryx2_event_race.rs"]
 mod iceoryx2_event_race;
 #[path = "ipc_roundtrip.rs"]
