@@ -301,6 +301,7 @@ impl DriverStats {
             loop_cpu_us: Some(self.window.cpu_us()),
             loop_allocations: self.window.allocations(),
             board_commands: None,
+            unread_arrivals: None,
         };
         write_stats(&a.stats_json, &report)
     }

@@ -97,6 +97,7 @@ fn in_process(a: &InProcessArgs) -> anyhow::Result<()> {
         loop_cpu_us: Some(window.cpu_us()),
         loop_allocations: window.allocations(),
         board_commands: None,
+        unread_arrivals: None,
         ..LoopStats::default()
     };
     write_stats(&a.stats_json, &report)

@@ -221,6 +221,7 @@ fn report(
             loop_cpu_us: Some(fleet.loop_cpu_us()),
             loop_allocations: fleet.loop_allocations(),
             board_commands: Some(ports.board_commands()),
+            unread_arrivals: Some(ports.unread_arrivals()),
         };
         let json = serde_json::to_string_pretty(&report).context("encoding loop stats")?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
@@ -253,6 +254,13 @@ fn report(
         tracing::warn!(
             "{} command(s) found only when a bounded wait ran out (wake-up lost or late)",
             ports.late_wakeups()
+        );
+    }
+    if ports.unread_arrivals() > 0 {
+        tracing::warn!(
+            "{} command(s) of robots on the step gate lay unread on their boards while the plant \
+             slept on the commands listener (a bug: please report it)",
+            ports.unread_arrivals()
         );
     }
     let rejects = ports.stats();

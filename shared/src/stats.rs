@@ -113,6 +113,11 @@ pub struct LoopStats {
     /// None in a file written before the boards.
     #[serde(default)]
     pub board_commands: Option<u64>,
+    /// Commands of robots arrived on the step gate that the plant found on their boards only
+    /// after a bounded sleep on the commands listener ran out: a wake-up the plant lost by
+    /// itself (0 when healthy); None in a file written before it was counted.
+    #[serde(default)]
+    pub unread_arrivals: Option<u64>,
 }
 
 /// CPU time of this process so far, all threads (`CLOCK_PROCESS_CPUTIME_ID`), ns.

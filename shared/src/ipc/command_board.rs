@@ -186,6 +186,14 @@ impl PlantBoards {
         Some(cmd)
     }
 
+    /// Whether robot `i`'s board holds a value for step `k` (read or not, whoever wrote it).
+    pub(crate) fn holds(&self, i: usize, k: u64) -> bool {
+        self.boards
+            .get(i)
+            .and_then(Option::as_ref)
+            .is_some_and(|b| b.entry.get().k == k)
+    }
+
     /// Whether robot `i`'s board was written for step `k` by the robot's controller, or who
     /// wrote it instead.
     pub(crate) fn writer_check(

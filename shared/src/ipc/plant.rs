@@ -103,6 +103,8 @@ pub struct PlantPorts {
     controllers: Senders,
     wakeups: u64,
     sleeps_ran_out: u64,
+    /// Listener sleeps that ran out while an arrived robot's command lay unread on its board.
+    unread_arrivals: u64,
     late_wakeups: u64,
     telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
@@ -199,6 +201,7 @@ impl PlantPorts {
             controllers: Senders::new(n),
             wakeups: 0,
             sleeps_ran_out: 0,
+            unread_arrivals: 0,
             late_wakeups: 0,
             telemetry_wake_every: 1,
             cleanup,
@@ -400,6 +403,7 @@ impl PlantPorts {
         let mut cap = super::PLANT_WAIT_SLICE;
         loop {
             let before = self.set.received;
+            let fanin_before = self.step_gate.complete(self.set.k);
             self.drain_commands()?;
             if owed && self.set.received > before {
                 self.late_wakeups += 1;
@@ -407,6 +411,14 @@ impl PlantPorts {
             }
             if self.set.is_complete() {
                 break;
+            }
+            // One reading decides: read twice, an arrival between the reads sent the plant to
+            // the commands listener, which no agent on the gate notifies, with the arrival's
+            // command on its board unread (n = 64: 1 step in 30-100 waited out a slice).
+            let fanin_now = self.step_gate.complete(self.set.k);
+            // The last arrival came during the drain, maybe after its board was read.
+            if fanin_now && !fanin_before {
+                continue;
             }
             let slice = match deadline {
                 None => cap,
@@ -424,7 +436,7 @@ impl PlantPorts {
                     service: self.names.commands_event.clone(),
                 });
             }
-            if !self.step_gate.complete(self.set.k) {
+            if !fanin_now {
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
                 slept_out = woke == Wait::TimedOut;
                 // The gate wakes the plant only for the last arrival: a slice that ran out
@@ -440,6 +452,9 @@ impl PlantPorts {
                 slept_out = events == 0 && started.elapsed() >= slice;
                 // Every remote agent notifies: any command found after this ran out was owed.
                 owed = slept_out;
+                if slept_out {
+                    self.count_unread_arrivals();
+                }
             }
             if slept_out {
                 self.sleeps_ran_out += 1;
@@ -471,6 +486,25 @@ impl PlantPorts {
             }
         }
         Ok(&self.set)
+    }
+
+    /// After a listener sleep ran out: counts the robots whose command the plant had no reason
+    /// to sleep for, arrived on the gate with the open step on their board. None wake the
+    /// listener, so each is a slice lost by the plant itself; [`Self::unread_arrivals`].
+    fn count_unread_arrivals(&mut self) {
+        let k = self.set.k;
+        for i in 0..self.set.commands.len() {
+            if self.set.commands[i].is_none()
+                && self.step_gate.arrived(i as u32, k)
+                && self.boards.holds(i, k)
+            {
+                self.unread_arrivals += 1;
+                tracing::debug!(
+                    "step {k}: robot {}'s command lay unread on its board",
+                    i + 1
+                );
+            }
+        }
     }
 
     fn spin_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
@@ -922,6 +956,14 @@ impl PlantPorts {
     /// What the start-up dead-node cleanup did.
     pub fn dead_node_cleanup(&self) -> DeadNodeCleanup {
         self.cleanup
+    }
+
+    /// Commands of robots that had arrived on the step gate, found on their boards only after
+    /// a sleep on the commands listener ran out (which no agent on the gate notifies). The
+    /// drain after a complete fan-in reads every arrived robot's board, so this stays 0; it
+    /// counted 1 step in 30-100 at n = 64 when the plant read the fan-in twice.
+    pub fn unread_arrivals(&self) -> u64 {
+        self.unread_arrivals
     }
 
     /// Commands taken from the robots' boards rather than from `commands` samples (see

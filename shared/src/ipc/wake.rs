@@ -440,6 +440,8 @@ pub struct PlantGate<T: GatePayload = ()> {
     n: u32,
     epoch: u32,
     armed: Option<u64>,
+    /// Who was expected for the armed step (a bit per id): a slot not armed keeps a stale step.
+    expected: [u64; SLOTS / 64],
     spin: Duration,
     yield_poll: Duration,
 }
@@ -475,6 +477,7 @@ impl<T: GatePayload> PlantGate<T> {
             n,
             epoch,
             armed: None,
+            expected: [0; SLOTS / 64],
             spin: Duration::ZERO,
             yield_poll: Duration::ZERO,
         })
@@ -562,6 +565,7 @@ impl<T: GatePayload> PlantGate<T> {
             }
         }
         self.armed = Some(k);
+        self.expected = set;
         Ok(count)
     }
 
@@ -603,6 +607,14 @@ impl<T: GatePayload> PlantGate<T> {
     pub fn remaining(&self, k: u64) -> Option<u32> {
         let v = self.words().fanin.load(Ordering::Acquire);
         (self.armed == Some(k) && v >> 32 == u64::from(k as u32)).then_some(v as u32)
+    }
+
+    /// Whether agent `id` was expected for the armed step `k` and has arrived.
+    pub fn arrived(&self, id: u32, k: u64) -> bool {
+        id < self.n
+            && self.armed == Some(k)
+            && self.expected[id as usize / 64] & (1 << (id % 64)) != 0
+            && self.words().slots[id as usize].load(Ordering::Acquire) == k
     }
 
     /// The ids expected for step `k` that have not arrived, for a stall report.
@@ -825,6 +837,27 @@ mod tests {
 
     fn prefix(tag: &str) -> String {
         format!("fmgate{}_{tag}_", std::process::id())
+    }
+
+    #[test]
+    fn arrived_means_expected_for_the_armed_step_and_there() {
+        let p = prefix("arrived");
+        let mut plant = PlantGate::<()>::create(&p, "r", 3).expect("plant gate");
+        let a: Vec<AgentGate> = (0..3)
+            .map(|i| AgentGate::open(&p, "r", i).expect("agent gate"))
+            .collect();
+        // Agent 2 is not armed for step 0: its slot still says 0 from the reset.
+        plant.arm(0, [0, 1]).expect("arm");
+        plant.release(0).expect("release");
+        assert_eq!(a[0].arrive(0).expect("arrive"), Arrival::Counted);
+        assert!(plant.arrived(0, 0));
+        assert!(!plant.arrived(1, 0), "armed, not arrived");
+        assert!(!plant.arrived(2, 0), "not armed for step 0");
+        assert!(!plant.arrived(0, 1), "step 1 is not armed");
+        plant.arm(1, [0, 1, 2]).expect("arm");
+        assert!(!plant.arrived(0, 1), "armed again, not arrived");
+        assert_eq!(a[2].arrive(1).expect("arrive"), Arrival::Counted);
+        assert!(plant.arrived(2, 1));
     }
 
     #[test]
