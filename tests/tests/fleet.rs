@@ -233,11 +233,20 @@ fn a_fleet_of_64_robot_processes_starts_and_matches_the_in_process_run() {
     let run = format!("fleet64-{}", std::process::id());
     let out = dir.join("fleet");
     let res = lockstep_fleet(&prefix, &s, &run, &out).wait_output(Duration::from_secs(240));
-    assert!(res.status.success(), "launch.sh failed:\n{}", text(&res));
+    let log = text(&res);
+    assert!(res.status.success(), "launch.sh failed:\n{log}");
     let got = std::fs::read(out.join("run.csv")).expect("the fleet wrote run.csv");
     assert!(
         got == expected,
         "run.csv of the 64-robot fleet differs from the in-process run"
+    );
+    // The plant read the fan-in twice, once to decide to sleep and once to choose where: an
+    // arrival between the two sent it to the commands listener, which no agent on the gate
+    // notifies, with that robot's command on its board. At n = 64 that cost 1 step in 30-100 a
+    // 1-7 ms slice (p99 7-8 ms); 201 steps here met it every time.
+    assert!(
+        !log.contains("lay unread on their boards"),
+        "the plant slept on the listener with a command on a board:\n{log}"
     );
     assert_clean(&prefix, &run);
 }
@@ -424,6 +433,7 @@ fn commands_go_on_the_boards_and_a_commands_client_still_gets_every_step() {
             plant.board_commands, plant.steps
         );
         assert_eq!(plant.board_commands, Some(steps * n as u64), "{log}");
+        assert_eq!(plant.unread_arrivals, Some(0), "{log}");
         for bad in ["duplicate", "arrived during step", "not from robot"] {
             assert!(
                 !log.contains(bad),
