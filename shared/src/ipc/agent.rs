@@ -469,6 +469,12 @@ impl AgentPorts {
                     // The plant creates the boards before its gate.
                     self.board = AgentBoard::open(&self.node, &self.spec, self.agent_id);
                 }
+                // The plant's poses sender, looked up before joining: the plant waits for this
+                // host's agents to join before it starts time, so the node-directory reads
+                // stay out of the first step (an agent started before its plant found none
+                // at its start).
+                self.plant
+                    .prime(&Senders::publishers_of(&self.poses_service), &self.node);
                 self.step_gate.join(epoch);
             } else if self.last_k.is_some() && !self.step_gate.plant_died() {
                 // A plant that died (SIGKILL) says nothing: the plant timeout tells.

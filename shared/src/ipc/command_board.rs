@@ -14,10 +14,11 @@
 //!   bridge) or its board has no reader: the message contract stays whole for outside readers.
 //! - The plant takes a board's command only if its step is the open one, it was not judged
 //!   before, its contents pass the checks samples pass, and its writer belongs to a live node
-//!   named `{run}/agent-{id}`. The writer's node is looked up when the board is first read,
-//!   and again after any step the robot did not answer from its board (a writer is replaced
-//!   only after the old one is gone, and a gone writer misses a step); between, one atomic
-//!   read checks that the board still has one writer.
+//!   named `{run}/agent-{id}`. The writer's node is looked up before time starts
+//!   ([`PlantBoards::prime`]) or when the board is first read. After any step the robot did
+//!   not answer from its board the writers are listed again (a writer is replaced only after
+//!   the old one is gone, and a gone writer misses a step), and a new writer port's node is
+//!   looked up; between, one atomic read checks that the board still has one writer.
 //! - Anything that fails (no board, a taken writer, another value type) leaves that robot on
 //!   samples, as before the boards.
 //! - A board whose writer left while its robot misses steps is created anew
@@ -172,6 +173,20 @@ impl PlantBoards {
     /// Commands taken from boards so far.
     pub(crate) fn taken(&self) -> u64 {
         self.taken
+    }
+
+    /// Looks up the writer of every board that has one, before time starts, so that the first
+    /// read of each finds it known (see [`Self::writer_check`]). A board whose writer is not its
+    /// robot's controller is left unknown and judged at its first read.
+    pub(crate) fn prime(&mut self, me: &Node<Service>, run: &str) {
+        for (i, b) in self.boards.iter_mut().enumerate() {
+            let Some(b) = b else { continue };
+            if b.writer.is_none() && b.service.dynamic_config().number_of_writers() == 1 {
+                if let Err(why) = b.controller(i, 0, me, run) {
+                    tracing::debug!("robot {}'s board before step 0: {why}", i + 1);
+                }
+            }
+        }
     }
 
     /// Robot `i`'s value for step `k` if its board holds that step and the value was not
@@ -329,6 +344,12 @@ impl PlantBoard {
                 w => format!("{w} writers on the board"),
             });
         };
+        // The port found to be the controller's before: its node was looked up then. The
+        // look-up reads the node directory (about 340 allocations and the file reads with
+        // them at n = 64), on the loop, after every step the robot missed.
+        if self.writer == Some(writer) {
+            return Ok(());
+        }
         let name = directory::details_of::<Service>(me.config(), node.value()).map(|d| d.name);
         let alive = directory::life_of::<Service>(me.config(), node.value()) == Life::Alive;
         let role = format!("{run}/agent-{i}");

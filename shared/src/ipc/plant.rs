@@ -24,6 +24,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, PortFactory};
 use std::time::{Duration, Instant};
 
+/// How long the start waits for this host's agents to join the step gate once they are all
+/// connected (see [`PlantPorts::wait_for_some_agents`]).
+const START_JOIN_WAIT: Duration = Duration::from_secs(1);
+
 /// The commands of one step as collected by [`PlantPorts::wait_commands`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CommandSet {
@@ -272,7 +276,9 @@ impl PlantPorts {
     }
 
     /// [`Self::wait_for_agents`] for `expected` of the n agents (a fleet started without
-    /// some robots).
+    /// some robots). Once they are connected it gives this host's agents up to
+    /// [`START_JOIN_WAIT`] to join the step gate and looks up their command boards' writers, so
+    /// that neither happens in the first steps.
     pub fn wait_for_some_agents(
         &mut self,
         expected: usize,
@@ -283,6 +289,8 @@ impl PlantPorts {
             if self.agents_connected() >= expected {
                 let publishers = Senders::publishers_of(&self.commands_service);
                 self.controllers.prime(&publishers, &self.node);
+                self.wait_for_local_joins(end)?;
+                self.boards.prime(&self.node, &self.spec.run);
                 return Ok(true);
             }
             let now = Instant::now();
@@ -299,6 +307,29 @@ impl PlantPorts {
             super::timed_wait(&self.cmd_listener, |_| {}, slice)
                 .map_err(|e| wait_err(&self.names.commands_event, e))?;
         }
+    }
+
+    /// Gives the agents of this host until `end`, at most [`START_JOIN_WAIT`], to join the step
+    /// gate. An agent opens its command board before it joins, so this keeps that work (a
+    /// service open and a writer port, milliseconds each, on two vCPUs for 64 agents) out of
+    /// the first steps: at n = 64 in real time, 26-62 robots missed each of steps 0 to 4
+    /// without it. An agent that has not joined by then joins while time runs, as before.
+    fn wait_for_local_joins(&mut self, end: Instant) -> Result<(), IpcError> {
+        let local = self.controllers.local_agents(&self.spec.run);
+        let end = end.min(Instant::now() + START_JOIN_WAIT);
+        while !local.iter().all(|&i| self.step_gate.joined(i)) {
+            if Instant::now() >= end {
+                let late = local.iter().filter(|&&i| !self.step_gate.joined(i)).count();
+                tracing::debug!("{late} local agent(s) not on the step gate when time starts");
+                return Ok(());
+            }
+            if self.node.wait(Duration::from_millis(1)).is_err() {
+                return Err(IpcError::Interrupted {
+                    service: self.names.commands_event.clone(),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Publishes the poses and membership states of step `k` at simulation time `t` [s], in

@@ -136,6 +136,21 @@ impl Senders {
             .extend(look_up(&new, me).into_iter().filter(|o| o.name.is_some()));
     }
 
+    /// The robots (0-based) whose controller, `{run}/agent-{i}`, was seen alive publishing:
+    /// agents on this host (a remote one publishes through its host's bridge).
+    pub(crate) fn local_agents(&self, run: &str) -> Vec<u32> {
+        let stem = format!("{run}/agent-");
+        let mut ids: Vec<u32> = self
+            .seen
+            .iter()
+            .filter(|o| o.alive)
+            .filter_map(|o| o.name.as_deref()?.strip_prefix(stem.as_str())?.parse().ok())
+            .collect();
+        ids.sort_unstable();
+        ids.dedup();
+        ids
+    }
+
     /// The publishers of `service` now, for [`Self::prime`].
     pub(crate) fn publishers_of<P, H>(
         service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, P, H>,
