@@ -201,12 +201,13 @@ impl PlantBoards {
         Some(cmd)
     }
 
-    /// Whether robot `i`'s board holds a value for step `k` (read or not, whoever wrote it).
-    pub(crate) fn holds(&self, i: usize, k: u64) -> bool {
+    /// Whether robot `i`'s board holds a value for step `k` that was not judged yet (a refused
+    /// value was judged).
+    pub(crate) fn unread(&self, i: usize, k: u64) -> bool {
         self.boards
             .get(i)
             .and_then(Option::as_ref)
-            .is_some_and(|b| b.entry.get().k == k)
+            .is_some_and(|b| b.judged != Some(k) && b.entry.get().k == k)
     }
 
     /// Whether robot `i`'s board was written for step `k` by the robot's controller, or who

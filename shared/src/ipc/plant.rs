@@ -527,7 +527,7 @@ impl PlantPorts {
         for i in 0..self.set.commands.len() {
             if self.set.commands[i].is_none()
                 && self.step_gate.arrived(i as u32, k)
-                && self.boards.holds(i, k)
+                && self.boards.unread(i, k)
             {
                 self.unread_arrivals += 1;
                 tracing::debug!(
