@@ -15,13 +15,46 @@ use std::time::{Duration, Instant};
 const CHILD_ENV: &str = "FORMATION_BOARD_WRITER_CHILD";
 const SERVICE: &str = "repro/board";
 
-fn node(prefix: &str) -> Node<ipc::Service> {
+fn config(prefix: &str) -> iceoryx2::config::Config {
     let mut config = iceoryx2::config::Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).expect("prefix");
+    config
+}
+
+fn node(prefix: &str) -> Node<ipc::Service> {
     NodeBuilder::new()
-        .config(&config)
+        .config(&config(prefix))
         .create::<ipc::Service>()
         .expect("node")
+}
+
+/// The child process, killed when the test ends however it ends (it would sleep for 60 s).
+struct Child(std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The files of `prefix` left in /dev/shm and under /tmp/iceoryx2 (node and service files).
+fn leftovers(prefix: &str) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, prefix: &str, out: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if entry.file_name().to_string_lossy().contains(prefix) {
+                out.push(path.clone());
+            }
+            if path.is_dir() {
+                walk(&path, prefix, out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(std::path::Path::new("/dev/shm"), prefix, &mut out);
+    walk(std::path::Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
 }
 
 type Board = iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, u32>;
@@ -60,23 +93,25 @@ fn a_sigkilled_writers_entry_stays_taken_until_the_board_is_renewed() {
     let board = create(&parent);
     let reader = board.reader_builder().create().expect("reader");
     let value = reader.entry::<u64>(&0).expect("reader entry");
-    let mut child = std::process::Command::new(std::env::current_exe().expect("test binary"))
-        .args([
-            "--exact",
-            "iceoryx2_board_writer::board_writer_child",
-            "--ignored",
-        ])
-        .env(CHILD_ENV, &prefix)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("child spawned");
+    let mut child = Child(
+        std::process::Command::new(std::env::current_exe().expect("test binary"))
+            .args([
+                "--exact",
+                "iceoryx2_board_writer::board_writer_child",
+                "--ignored",
+            ])
+            .env(CHILD_ENV, &prefix)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("child spawned"),
+    );
     let end = Instant::now() + Duration::from_secs(30);
     while *value.get() != 7 {
         assert!(Instant::now() < end, "the child never wrote the board");
         std::thread::sleep(Duration::from_millis(5));
     }
-    child.kill().expect("SIGKILL");
-    child.wait().expect("child reaped");
+    child.0.kill().expect("SIGKILL");
+    child.0.wait().expect("child reaped");
     // The child's node is dead; cleaning it removes its writer port from the board.
     let cleaned = formation::ipc::cleanup_dead_nodes(&parent);
     assert_eq!(cleaned.removed, 1, "the dead child's node is cleaned");
@@ -107,4 +142,14 @@ fn a_sigkilled_writers_entry_stays_taken_until_the_board_is_renewed() {
     entry.update_with_copy(9);
     let reader = board.reader_builder().create().expect("reader");
     assert_eq!(*reader.entry::<u64>(&0).expect("entry").get(), 9);
+    drop((entry, writer, reader, board, parent));
+    // iceoryx2 keeps one segment per prefix that no node owns (a node counter); the hidden
+    // testing helper removes it once every node of the prefix is gone.
+    // SAFETY: the prefix is this test's alone and its nodes are dropped (the child's cleaned).
+    #[allow(unsafe_code)]
+    let removed =
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config(&prefix)) };
+    assert!(removed.is_ok(), "removing the global segment: {removed:?}");
+    let left = leftovers(&prefix);
+    assert!(left.is_empty(), "files left behind: {left:?}");
 }
