@@ -38,25 +38,6 @@ impl Drop for Child {
     }
 }
 
-/// The files of `prefix` left in /dev/shm and under /tmp/iceoryx2 (node and service files).
-fn leftovers(prefix: &str) -> Vec<std::path::PathBuf> {
-    fn walk(dir: &std::path::Path, prefix: &str, out: &mut Vec<std::path::PathBuf>) {
-        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-            let path = entry.path();
-            if entry.file_name().to_string_lossy().contains(prefix) {
-                out.push(path.clone());
-            }
-            if path.is_dir() {
-                walk(&path, prefix, out);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(std::path::Path::new("/dev/shm"), prefix, &mut out);
-    walk(std::path::Path::new("/tmp/iceoryx2"), prefix, &mut out);
-    out
-}
-
 type Board = iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, u32>;
 
 fn create(node: &Node<ipc::Service>) -> Board {
@@ -143,13 +124,6 @@ fn a_sigkilled_writers_entry_stays_taken_until_the_board_is_renewed() {
     let reader = board.reader_builder().create().expect("reader");
     assert_eq!(*reader.entry::<u64>(&0).expect("entry").get(), 9);
     drop((entry, writer, reader, board, parent));
-    // iceoryx2 keeps one segment per prefix that no node owns (a node counter); the hidden
-    // testing helper removes it once every node of the prefix is gone.
-    // SAFETY: the prefix is this test's alone and its nodes are dropped (the child's cleaned).
-    #[allow(unsafe_code)]
-    let removed =
-        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config(&prefix)) };
-    assert!(removed.is_ok(), "removing the global segment: {removed:?}");
-    let left = leftovers(&prefix);
-    assert!(left.is_empty(), "files left behind: {left:?}");
+    // The child's node was cleaned above; every other node of the prefix is dropped.
+    super::ipc_roundtrip::assert_clean(&prefix);
 }

@@ -87,7 +87,7 @@ fn leftovers(prefix: &str) -> Vec<PathBuf> {
 /// `/dev/shm/<prefix>…node.0_10_0.global_mgmt`) that no node owns, so no drop removes it; the
 /// hidden `iceoryx2::testing` helper does. Everything else (node files, service configs, data
 /// segments, event sockets) must have been removed by the drops.
-fn assert_clean(prefix: &str) {
+pub(crate) fn assert_clean(prefix: &str) {
     let config = formation::ipc::config(prefix).expect("prefix");
     // SAFETY: the prefix is unique to this test and every node of it has been dropped, which
     // is the precondition of removing the segment.
