@@ -35,11 +35,13 @@ pub enum State {
 impl State {
     /// Whether the robot counts in the sums of (25), (26): a held robot still moves with its
     /// last command, so the others keep the formation with it.
+    #[inline]
     pub fn in_formation(self) -> bool {
         matches!(self, State::Active | State::Held)
     }
 
     /// The state of a wire value, `None` for an unknown one.
+    #[inline]
     pub fn from_wire(v: u32) -> Option<Self> {
         match v {
             0 => Some(State::Active),

@@ -82,6 +82,8 @@ impl PoseStateEntry {
     }
 
     /// The decoded state, or the raw value when it is none of the known ones.
+    // Inlined across crates: an agent decodes every robot's state every step.
+    #[inline]
     pub fn state(&self) -> Result<crate::membership::State, u32> {
         crate::membership::State::from_wire(self.state).ok_or(self.state)
     }

@@ -77,12 +77,17 @@ impl FleetErrors {
     ) {
         self.e.clear();
         self.active.clear();
-        let mut members = 0;
-        let mut sum = [0.0, 0.0];
-        let mut sq = 0.0;
+        // Stored first, summed after: one push per vector per robot in a loop of its own
+        // costs an agent fewer instructions than pushing inside the sums' loop. The sums keep
+        // their order, so their bits.
         for (ei, a) in errors {
             self.e.push(ei);
             self.active.push(a);
+        }
+        let mut members = 0;
+        let mut sum = [0.0, 0.0];
+        let mut sq = 0.0;
+        for (ei, &a) in self.e.iter().zip(&self.active) {
             if a {
                 members += 1;
                 sum[0] += ei[0];
@@ -97,15 +102,11 @@ impl FleetErrors {
             [sum[0] / mf, sum[1] / mf]
         };
         let mut spread = 0.0;
-        for ei in self
-            .e
-            .iter()
-            .zip(&self.active)
-            .filter(|(_, &a)| a)
-            .map(|(ei, _)| ei)
-        {
-            let d = [ei[0] - mean[0], ei[1] - mean[1]];
-            spread += d[0] * d[0] + d[1] * d[1];
+        for (ei, &a) in self.e.iter().zip(&self.active) {
+            if a {
+                let d = [ei[0] - mean[0], ei[1] - mean[1]];
+                spread += d[0] * d[0] + d[1] * d[1];
+            }
         }
         self.mean = mean;
         self.members = members;

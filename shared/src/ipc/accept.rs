@@ -66,6 +66,15 @@ pub(super) fn accept_pose_values(
         );
         return false;
     }
+    // One pass without an early exit, which the compiler keeps free of branches (every agent
+    // checks all n robots every step); the passes below only name the first offender.
+    let valid = poses.iter().fold(true, |ok, e| {
+        let p = &e.pose;
+        ok & p.x.is_finite() & p.y.is_finite() & p.theta.is_finite() & e.state().is_ok()
+    });
+    if valid {
+        return true;
+    }
     let bad = poses
         .iter()
         .map(|e| e.pose)
