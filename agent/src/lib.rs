@@ -170,23 +170,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         timeout = plant_timeout;
         joined = true;
         let k = frame.header.k;
-        if epoch != Some(frame.header.epoch) {
-            epoch = Some(frame.header.epoch);
-            let members: Vec<String> = (0..n)
-                .filter(|&j| in_formation(&frame.poses[j]))
-                .map(|j| (j + 1).to_string())
-                .collect();
-            tracing::info!(
-                "agent {}: step {k}, membership epoch {}: robots in the formation: {}",
-                cli.id,
-                frame.header.epoch,
-                if members.is_empty() {
-                    "none".to_owned()
-                } else {
-                    members.join(", ")
-                }
-            );
-        }
+        // At debug level, and only once the command is out: every agent sees a new epoch in
+        // the same step (step 0 among them), and 64 log lines at once, each a write to
+        // launch.sh's pipe that wakes its reader, made robots miss step 0's deadline at 100 Hz
+        // in 6 of 6 runs (docs/benchmarks.md). The plant logs each epoch's members once.
+        let new_epoch = epoch != Some(frame.header.epoch);
+        epoch = Some(frame.header.epoch);
         // Straight from the received frame: no pose or flag array of its own.
         let fleet = frame
             .poses
@@ -202,6 +191,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         ports
             .publish_command(k, cmd.v, cmd.w)
             .context("publishing the command")?;
+        if let Some(frame) = ports
+            .last_poses()
+            .filter(|_| new_epoch && tracing::enabled!(tracing::Level::DEBUG))
+        {
+            let members: Vec<String> = (0..n)
+                .filter(|&j| in_formation(&frame.poses[j]))
+                .map(|j| (j + 1).to_string())
+                .collect();
+            tracing::debug!(
+                "agent {}: step {k}, membership epoch {}: robots in the formation: {}",
+                cli.id,
+                frame.header.epoch,
+                if members.is_empty() {
+                    "none".to_owned()
+                } else {
+                    members.join(", ")
+                }
+            );
+        }
         if k >= last_step {
             window.stop();
             tracing::info!("agent {}: last step {k} done", cli.id);

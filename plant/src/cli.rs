@@ -90,9 +90,10 @@ pub struct Cli {
     pub spin: bool,
 
     /// Poll with sched_yield for up to US microseconds before sleeping on the step gate while
-    /// the commands of a step are outstanding (0: sleep at once) [default: 50 in lockstep, 0
-    /// in real time]. In lockstep the poll keeps this vCPU from idling between a step's send
-    /// and its last answer: n = 4 p50 92–99 → 39–41 µs, CPU per step lower (docs/benchmarks.md).
+    /// the commands of a step are outstanding (0: sleep at once) [default: 50 in lockstep, 100
+    /// in real time]. The poll keeps this vCPU from idling between a step's send and its last
+    /// answer: lockstep n = 4 p50 92–99 → 39–41 µs, CPU per step lower; real time n = 4 at
+    /// 1 kHz p50 57–63 → 45–52 µs (docs/benchmarks.md).
     #[arg(long, value_name = "US")]
     pub yield_poll_us: Option<u64>,
 

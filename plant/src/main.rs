@@ -24,6 +24,11 @@ fn main() {
 /// The lockstep plant's default `--yield-poll-us` (measured in docs/benchmarks.md).
 const LOCKSTEP_YIELD_POLL_US: u64 = 50;
 
+/// The real-time plant's default `--yield-poll-us`: after the agents' step got cheaper it
+/// took the n = 4, 1 kHz p50 from 1.4-1.5 x the futex limit's to 1.1-1.3 x
+/// (docs/benchmarks.md, "The plant's poll in real time, again").
+const REALTIME_YIELD_POLL_US: u64 = 100;
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
     app::vet(&loaded, cli.allow_violations, cli.verbose)?;
@@ -91,7 +96,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         yield_poll: Duration::from_micros(cli.yield_poll_us.unwrap_or(if cli.lockstep {
             LOCKSTEP_YIELD_POLL_US
         } else {
-            0
+            REALTIME_YIELD_POLL_US
         })),
         start_without,
     };

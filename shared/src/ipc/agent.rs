@@ -48,6 +48,10 @@ pub struct AgentPorts {
     spec: FleetSpec,
     agent_id: u32,
     plant: Senders,
+    /// A sender the agent bound to in a drain (step, its ids), logged (at debug level) after
+    /// the step's command is out: naming it reads the node directory, and the first poses
+    /// are every agent's first step, under its deadline.
+    bound_to: Option<BoundSender>,
     poses_name: String,
     poses_event_name: String,
     commands_name: String,
@@ -117,6 +121,7 @@ impl AgentPorts {
             spec: spec.clone(),
             agent_id,
             plant,
+            bound_to: None,
             poses_name,
             poses_event_name,
             commands_name,
@@ -347,7 +352,7 @@ impl AgentPorts {
                 self.last_step,
                 poses,
             ) || !from_the_plant(
-                (&mut self.plant, &mut self.stats),
+                (&mut self.plant, &mut self.stats, &mut self.bound_to),
                 (&self.poses_service, &self.node, &self.spec.run),
                 &self.poses_name,
                 h.k,
@@ -438,6 +443,14 @@ impl AgentPorts {
                 notified: notified as u32,
             },
         );
+        if let Some((bound_k, publisher, from_node)) = self
+            .bound_to
+            .take()
+            .filter(|_| tracing::enabled!(tracing::Level::DEBUG))
+        {
+            let origin = self.plant.origin(publisher, from_node, &self.node);
+            tracing::debug!("step {bound_k}: poses come from {origin}");
+        }
         Ok(())
     }
 
@@ -542,8 +555,15 @@ impl AgentPorts {
 /// Whether a poses sample of step `k` from `from` (publisher, node) comes from the fleet's
 /// plant (see [`Senders`]: the first publisher of a node named `{run}/plant` or `{run}/bridge`
 /// binds, a successor only once it is gone); counts and logs it if not.
+/// A poses sender an agent bound to: the step it was bound at and its publisher and node ids.
+type BoundSender = (
+    u64,
+    iceoryx2::identifiers::UniquePublisherId,
+    iceoryx2::identifiers::UniqueNodeId,
+);
+
 fn from_the_plant(
-    (plant, stats): (&mut Senders, &mut RejectStats),
+    (plant, stats, bound_to): (&mut Senders, &mut RejectStats, &mut Option<BoundSender>),
     (service, node, run): (&PosesFactory, &Node<Service>, &str),
     poses_name: &str,
     k: u64,
@@ -557,8 +577,7 @@ fn from_the_plant(
     match plant.check(0, publisher, from_node, node, run, may_hold, connected) {
         Verdict::Accept => true,
         Verdict::Bound => {
-            let origin = plant.origin(publisher, from_node, node);
-            tracing::info!("step {k}: poses come from {origin}");
+            *bound_to = Some((k, publisher, from_node));
             true
         }
         Verdict::Refuse => {
