@@ -66,6 +66,40 @@ fn unhex(s: &str) -> Vec<u8> {
         .collect()
 }
 
+/// The `.zenoh` shared-memory segments in /dev/shm.
+fn zenoh_segments() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".zenoh"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The stand-ins' sessions leave nothing in /dev/shm however they end: the eclipse-zenoh
+/// wheel's shared-memory transport makes a segment only a clean close removes, and the tests
+/// stop the helpers with SIGTERM (a CI run had left one). The session here ends the way a
+/// signal ends it, without a close.
+#[test]
+fn a_stand_in_session_makes_no_shared_memory_segment() {
+    let Some(py) = python() else { return };
+    let before = zenoh_segments();
+    let code = format!(
+        "import os, sys\nsys.path.insert(0, {dir:?})\nimport ros2_robot\n\
+         s = ros2_robot.open_session([])\nprint('open', flush=True)\nos._exit(0)\n",
+        dir = helper("").display().to_string()
+    );
+    let out = python_out(&py, &code);
+    assert!(out.contains("open"), "the session did not open: {out}");
+    let left: Vec<String> = zenoh_segments().difference(&before).cloned().collect();
+    assert!(
+        left.is_empty(),
+        "a stand-in's zenoh session left {left:?} in /dev/shm"
+    );
+}
+
 #[test]
 fn type_hashes_are_rosbags_rihs01_of_the_jazzy_definitions() {
     let Some(py) = python() else { return };

@@ -80,6 +80,10 @@ def open_session(connect):
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    # The wheel's shared-memory transport makes a /dev/shm/<id>.zenoh segment that only a
+    # clean close removes; the tests stop these helpers with SIGTERM, which left one behind
+    # after CI runs. The Rust side has no shared memory, so nothing here uses it.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return zenoh.open(conf)
 
 
