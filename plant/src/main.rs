@@ -26,7 +26,7 @@ const LOCKSTEP_YIELD_POLL_US: u64 = 50;
 
 /// The real-time plant's default `--yield-poll-us`: after the agents' step got cheaper it
 /// took the n = 4, 1 kHz p50 from 1.4-1.5 x the futex limit's to 1.1-1.3 x
-/// (docs/benchmarks.md, "The plant's poll in real time, again").
+/// (docs/benchmarks.md, "The plant's `sched_yield` poll in real time, again").
 const REALTIME_YIELD_POLL_US: u64 = 100;
 
 fn run(cli: Cli) -> anyhow::Result<()> {

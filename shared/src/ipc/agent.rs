@@ -552,9 +552,6 @@ impl AgentPorts {
     }
 }
 
-/// Whether a poses sample of step `k` from `from` (publisher, node) comes from the fleet's
-/// plant (see [`Senders`]: the first publisher of a node named `{run}/plant` or `{run}/bridge`
-/// binds, a successor only once it is gone); counts and logs it if not.
 /// A poses sender an agent bound to: the step it was bound at and its publisher and node ids.
 type BoundSender = (
     u64,
@@ -562,6 +559,10 @@ type BoundSender = (
     iceoryx2::identifiers::UniqueNodeId,
 );
 
+/// Whether a poses sample of step `k` from `from` (publisher, node) comes from the fleet's
+/// plant (see [`Senders`]: the first publisher of a node named `{run}/plant` or `{run}/bridge`
+/// binds, a successor only once it is gone); counts and logs it if not. A sender bound now
+/// goes to `bound_to`, named in the log once the step's command is out.
 fn from_the_plant(
     (plant, stats, bound_to): (&mut Senders, &mut RejectStats, &mut Option<BoundSender>),
     (service, node, run): (&PosesFactory, &Node<Service>, &str),
