@@ -172,8 +172,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         let k = frame.header.k;
         // At debug level, and only once the command is out: every agent sees a new epoch in
         // the same step (step 0 among them), and 64 log lines at once, each a write to
-        // launch.sh's pipe that wakes its reader, made robots miss step 0's deadline in every
-        // 10 s run at 100 Hz (docs/benchmarks.md). The plant logs each epoch's members once.
+        // launch.sh's pipe that wakes its reader, made robots miss step 0's deadline in 11 of 17
+        // 10 s runs at 100 Hz (docs/benchmarks.md). The plant logs each epoch's members once.
         let new_epoch = epoch != Some(frame.header.epoch);
         epoch = Some(frame.header.epoch);
         // Straight from the received frame: no pose or flag array of its own.
