@@ -15,15 +15,11 @@ use std::time::{Duration, Instant};
 const CHILD_ENV: &str = "FORMATION_BOARD_WRITER_CHILD";
 const SERVICE: &str = "repro/board";
 
-fn config(prefix: &str) -> iceoryx2::config::Config {
+fn node(prefix: &str) -> Node<ipc::Service> {
     let mut config = iceoryx2::config::Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).expect("prefix");
-    config
-}
-
-fn node(prefix: &str) -> Node<ipc::Service> {
     NodeBuilder::new()
-        .config(&config(prefix))
+        .config(&config)
         .create::<ipc::Service>()
         .expect("node")
 }

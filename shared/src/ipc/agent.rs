@@ -48,10 +48,6 @@ pub struct AgentPorts {
     spec: FleetSpec,
     agent_id: u32,
     plant: Senders,
-    /// A sender the agent bound to in a drain (step, its ids), logged (at debug level) after
-    /// the step's command is out: naming it reads the node directory, and the first poses
-    /// are every agent's first step, under its deadline.
-    bound_to: Option<BoundSender>,
     poses_name: String,
     poses_event_name: String,
     commands_name: String,
@@ -121,7 +117,6 @@ impl AgentPorts {
             spec: spec.clone(),
             agent_id,
             plant,
-            bound_to: None,
             poses_name,
             poses_event_name,
             commands_name,
@@ -352,7 +347,7 @@ impl AgentPorts {
                 self.last_step,
                 poses,
             ) || !from_the_plant(
-                (&mut self.plant, &mut self.stats, &mut self.bound_to),
+                (&mut self.plant, &mut self.stats),
                 (&self.poses_service, &self.node, &self.spec.run),
                 &self.poses_name,
                 h.k,
@@ -443,14 +438,6 @@ impl AgentPorts {
                 notified: notified as u32,
             },
         );
-        if let Some((bound_k, publisher, from_node)) = self
-            .bound_to
-            .take()
-            .filter(|_| tracing::enabled!(tracing::Level::DEBUG))
-        {
-            let origin = self.plant.origin(publisher, from_node, &self.node);
-            tracing::debug!("step {bound_k}: poses come from {origin}");
-        }
         Ok(())
     }
 
@@ -552,19 +539,11 @@ impl AgentPorts {
     }
 }
 
-/// A poses sender an agent bound to: the step it was bound at and its publisher and node ids.
-type BoundSender = (
-    u64,
-    iceoryx2::identifiers::UniquePublisherId,
-    iceoryx2::identifiers::UniqueNodeId,
-);
-
 /// Whether a poses sample of step `k` from `from` (publisher, node) comes from the fleet's
 /// plant (see [`Senders`]: the first publisher of a node named `{run}/plant` or `{run}/bridge`
-/// binds, a successor only once it is gone); counts and logs it if not. A sender bound now
-/// goes to `bound_to`, named in the log once the step's command is out.
+/// binds, a successor only once it is gone); counts and logs it if not.
 fn from_the_plant(
-    (plant, stats, bound_to): (&mut Senders, &mut RejectStats, &mut Option<BoundSender>),
+    (plant, stats): (&mut Senders, &mut RejectStats),
     (service, node, run): (&PosesFactory, &Node<Service>, &str),
     poses_name: &str,
     k: u64,
@@ -578,7 +557,13 @@ fn from_the_plant(
     match plant.check(0, publisher, from_node, node, run, may_hold, connected) {
         Verdict::Accept => true,
         Verdict::Bound => {
-            *bound_to = Some((k, publisher, from_node));
+            // Debug level, and named only then: naming the sender reads the node directory,
+            // and the first poses are every agent's first step, under its deadline
+            // (docs/benchmarks.md, "Step 0 at n = 64 in real time").
+            if tracing::enabled!(tracing::Level::DEBUG) {
+                let origin = plant.origin(publisher, from_node, node);
+                tracing::debug!("step {k}: poses come from {origin}");
+            }
             true
         }
         Verdict::Refuse => {
