@@ -58,9 +58,10 @@ pub struct Cli {
     pub spin: bool,
 
     /// Poll the step gate with sched_yield for up to US µs before sleeping on it (0: sleep at
-    /// once). Measured in docs/benchmarks.md.
-    #[arg(long, value_name = "US", default_value_t = 0)]
-    pub yield_poll_us: u64,
+    /// once) [default: what the plant asks, formation-plant --agent-yield-poll-us: 20 in
+    /// lockstep, 0 in real time]. Measured in docs/benchmarks.md.
+    #[arg(long, value_name = "US")]
+    pub yield_poll_us: Option<u64>,
 
     /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
     #[arg(long, value_name = "C")]
@@ -73,8 +74,9 @@ pub struct Cli {
 
     /// Write this agent's statistics as JSON to FILE at the end of the run: steps answered,
     /// the process's CPU time from its first poses to its last command (`loop_cpu_us`),
-    /// wake-ups, sleeps that ran out, late wake-ups, rejected samples, and how many steps took
-    /// their peers' positions from the plant's rows on the step gate or computed them.
+    /// wake-ups, sleeps that ran out, late wake-ups, rejected samples, how many steps took
+    /// their peers' positions from the plant's rows on the step gate or computed them, and the
+    /// gate poll it ended with (`yield_poll_us`).
     #[arg(long, value_name = "FILE")]
     pub stats_json: Option<PathBuf>,
 }
@@ -100,7 +102,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let mut ports = AgentPorts::create(&spec, i as u32)
         .with_context(|| format!("agent {} joining fleet '{}'", cli.id, spec.run))?;
     ports.set_spin(cli.spin);
-    ports.set_yield_poll(Duration::from_micros(cli.yield_poll_us));
+    if let Some(us) = cli.yield_poll_us {
+        ports.set_yield_poll(Duration::from_micros(us));
+    }
     let last_step = loaded.scenario.steps();
     ports.set_last_step(last_step);
     tracing::info!("agent {} of {n} joined fleet '{}'", cli.id, spec.run);
@@ -270,6 +274,7 @@ fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow, rows: &PeerRo
         peer_rows_computed: rows.computed,
         on_board: ports.on_board(),
         command_samples: ports.command_samples(),
+        yield_poll_us: u64::try_from(ports.yield_poll().as_micros()).unwrap_or(u64::MAX),
     }
 }
 

@@ -97,6 +97,14 @@ pub struct Cli {
     #[arg(long, value_name = "US")]
     pub yield_poll_us: Option<u64>,
 
+    /// Ask the agents on this host to poll the step gate with sched_yield for up to US
+    /// microseconds after their command before they sleep on it (0: sleep at once) [default:
+    /// 20 in lockstep, 0 in real time]. In lockstep the next poses follow within tens of µs:
+    /// n = 4 p50 31 → 14 µs, n = 16 115 → 86 µs (docs/benchmarks.md). An agent's own
+    /// --yield-poll-us overrides it.
+    #[arg(long, value_name = "US")]
+    pub agent_yield_poll_us: Option<u64>,
+
     /// Pin this process to CPU C (sched_setaffinity); refused pins are logged, not fatal.
     #[arg(long, value_name = "C")]
     pub pin_cpu: Option<usize>,

@@ -42,6 +42,9 @@ pub struct FleetOptions {
     pub spin: bool,
     /// `sched_yield` poll before sleeping on the step gate (see [`PlantPorts::set_yield_poll`]).
     pub yield_poll: Duration,
+    /// The agents' `sched_yield` poll the plant asks for (see
+    /// [`PlantPorts::set_agent_yield_poll`]).
+    pub agent_yield_poll: Duration,
     /// Robots (0-based) whose controllers time does not wait for: they start stopped, out of
     /// the formation, and join when their controller answers (`--start-without`).
     pub start_without: Vec<usize>,
@@ -130,6 +133,7 @@ fn serve(loaded: Loaded, opts: &FleetOptions, ports: &mut PlantPorts) -> anyhow:
 fn connect(ports: &mut PlantPorts, opts: &FleetOptions, n: usize) -> anyhow::Result<bool> {
     ports.set_spin(opts.spin);
     ports.set_yield_poll(opts.yield_poll);
+    ports.set_agent_yield_poll(opts.agent_yield_poll);
     // Monitors keep up from their buffer; a wake per step would cost the loop a context switch.
     ports.set_telemetry_wake_every(TELEMETRY_WAKE_EVERY);
     let cleaned = ports.dead_node_cleanup();

@@ -29,6 +29,11 @@ const LOCKSTEP_YIELD_POLL_US: u64 = 50;
 /// (docs/benchmarks.md, "The plant's `sched_yield` poll in real time, again").
 const REALTIME_YIELD_POLL_US: u64 = 100;
 
+/// The `--agent-yield-poll-us` a lockstep plant asks of its agents (docs/benchmarks.md, "The
+/// agents' poll, set by the plant"); in real time it asks none, the next poses being a period
+/// away.
+const LOCKSTEP_AGENT_YIELD_POLL_US: u64 = 20;
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
     app::vet(&loaded, cli.allow_violations, cli.verbose)?;
@@ -98,6 +103,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } else {
             REALTIME_YIELD_POLL_US
         })),
+        agent_yield_poll: Duration::from_micros(cli.agent_yield_poll_us.unwrap_or(
+            if cli.lockstep {
+                LOCKSTEP_AGENT_YIELD_POLL_US
+            } else {
+                0
+            },
+        )),
         start_without,
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);

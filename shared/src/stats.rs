@@ -290,6 +290,11 @@ pub struct AgentStats {
     /// it only while someone besides the plant subscribed.
     #[serde(default)]
     pub command_samples: u64,
+    /// How long it polled the step gate with `sched_yield` before each sleep at the end of the
+    /// run, µs: its own `--yield-poll-us`, else what its plant asked
+    /// (`formation-plant --agent-yield-poll-us`).
+    #[serde(default)]
+    pub yield_poll_us: u64,
 }
 
 #[cfg(test)]
@@ -377,6 +382,7 @@ mod tests {
             peer_rows_computed: 11,
             on_board: true,
             command_samples: 0,
+            yield_poll_us: 20,
         };
         let json = serde_json::to_string(&s).expect("encodes");
         assert!(json.contains("\"loop_cpu_us\":12345.5"), "{json}");

@@ -526,3 +526,30 @@ fn a_command_whose_wake_up_is_lost_still_completes_a_lockstep_step() {
     }
     assert_clean(&prefix);
 }
+
+/// The plant says on the step gate how long its agents poll before they sleep; an agent
+/// follows it, a plant that starts anew in another mode changes it, and an agent's own poll
+/// overrides it.
+#[test]
+fn agents_poll_as_long_as_the_plant_on_the_gate_asks_unless_told_otherwise() {
+    let prefix = unique_prefix("poll");
+    let spec = spec(&prefix, 2);
+    {
+        let plant = PlantPorts::create(&spec).expect("plant");
+        let mut own = AgentPorts::create(&spec, 0).expect("agent 0");
+        let follows = AgentPorts::create(&spec, 1).expect("agent 1");
+        assert_eq!(
+            follows.yield_poll(),
+            Duration::ZERO,
+            "a plant that asks nothing"
+        );
+        plant.set_agent_yield_poll(Duration::from_micros(20));
+        own.set_yield_poll(Duration::from_micros(7));
+        assert_eq!(follows.yield_poll(), Duration::from_micros(20));
+        assert_eq!(own.yield_poll(), Duration::from_micros(7));
+        plant.set_agent_yield_poll(Duration::ZERO);
+        assert_eq!(follows.yield_poll(), Duration::ZERO);
+        assert_eq!(own.yield_poll(), Duration::from_micros(7));
+    }
+    assert_clean(&prefix);
+}

@@ -272,7 +272,14 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
     let agents: Vec<Proc> = stats
         .iter()
         .enumerate()
-        .map(|(i, f)| fleet.agent(i + 1, &["--stats-json", f.to_str().expect("utf-8 path")]))
+        .map(|(i, f)| {
+            let f = f.to_str().expect("utf-8 path");
+            // Agent 4 polls as long as it is told, the others as long as the plant asks.
+            match i + 1 {
+                4 => fleet.agent(4, &["--stats-json", f, "--yield-poll-us", "0"]),
+                id => fleet.agent(id, &["--stats-json", f]),
+            }
+        })
         .collect();
     // The agents first: they end with the plant's run, and `finish` wants no process left.
     for a in agents {
@@ -305,6 +312,9 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
             f.display()
         );
         assert!(st.on_board, "{}: not on its command board", f.display());
+        // A lockstep plant asks for 20 µs (formation-plant --agent-yield-poll-us).
+        let poll = if st.window.id == 4 { 0 } else { 20 };
+        assert_eq!(st.yield_poll_us, poll, "{}: gate poll", f.display());
         assert_eq!(st.command_samples, 0, "{}: command samples", f.display());
         assert!(
             allocs < steps / 10,

@@ -3,7 +3,8 @@
 use super::command_board::AgentBoard;
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
-use super::wake::{AgentGate, Arrival, FleetPayload, Wait};
+use super::wake::{AgentGate, Arrival, Wait};
+use super::FleetPayload;
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
     open_poses, port_err, publisher_with_notifier, wait_err, Channel, CommandsFactory, FleetSpec,
@@ -58,6 +59,8 @@ pub struct AgentPorts {
     sleeps_ran_out: u64,
     late_wakeups: u64,
     spin: bool,
+    // This agent's own `sched_yield` poll; without one, the plant's (see [`FleetPayload`]).
+    yield_poll: Option<Duration>,
     last_step: Option<u64>,
     trace: StepTrace,
     ended: bool,
@@ -127,6 +130,7 @@ impl AgentPorts {
             sleeps_ran_out: 0,
             late_wakeups: 0,
             spin: false,
+            yield_poll: None,
             last_step: None,
             trace: StepTrace::default(),
             ended: false,
@@ -139,6 +143,7 @@ impl AgentPorts {
     pub fn peer_positions(&self, k: u64, out: &mut [[f64; 2]]) -> bool {
         self.step_gate
             .payload()
+            .peers()
             .read(k, self.spec.scenario_hash, out)
     }
 
@@ -151,9 +156,17 @@ impl AgentPorts {
     }
 
     /// In [`Self::wait_poses`], polls the step gate with `sched_yield` for up to `poll` before
-    /// sleeping on it (`formation-agent --yield-poll-us`; default none).
+    /// sleeping on it (`formation-agent --yield-poll-us`), whatever the plant asks; by default
+    /// as long as the plant on the gate asks ([`super::PlantPorts::set_agent_yield_poll`]).
     pub fn set_yield_poll(&mut self, poll: Duration) {
-        self.step_gate.set_yield_poll(poll);
+        self.yield_poll = Some(poll);
+    }
+
+    /// How long this agent polls the step gate before it sleeps on it: its own
+    /// [`Self::set_yield_poll`], else what the plant on the gate asks (none without one).
+    pub fn yield_poll(&self) -> Duration {
+        self.yield_poll
+            .unwrap_or_else(|| self.step_gate.payload().agent_poll())
     }
 
     /// The scenario's last step N: poses of a later step are rejected as invalid (counted),
@@ -222,6 +235,7 @@ impl AgentPorts {
                 } else {
                     slice
                 };
+                self.step_gate.set_yield_poll(self.yield_poll());
                 let woke = self.step_gate.wait(token, slice)?;
                 // Without a plant on the gate, running out of the poll slice is the plan; and
                 // poses sent but not yet released (the plant releases after its send) owed

@@ -44,7 +44,8 @@
 //! | `progress.rs` | recorders' back-pressure on a lockstep plant ([`RecorderGate`]) |
 //! | `perturb_reply.rs` | the plant's answer to each perturb request ([`PerturbClient`]) |
 //! | `wake.rs` | the step gate: futex words in shared memory, one wake-up each way a step |
-//! | `peer_table.rs` | [`PeerTable`], the gate's payload: every robot's q_r(t_k), written once by the plant |
+//! | `fleet_payload.rs` | [`FleetPayload`], the fleet's step-gate payload: the peers' positions and the agents' poll, set by the plant |
+//! | `peer_table.rs` | [`PeerTable`], in the gate's payload: every robot's q_r(t_k), written once by the plant |
 //! | `discover.rs` | which runs exist under a prefix, and what one runs ([`probe`]) |
 //! | `inject.rs` | [`Injector`]: raw samples for tests of the receivers' defences |
 //! | `shutdown.rs` | the ordered stop (signals, end-of-run event), a prefix's leftovers |
@@ -56,6 +57,7 @@ mod command_board;
 mod directory;
 mod discover;
 mod error;
+mod fleet_payload;
 mod frame;
 mod iceoryx;
 mod inject;
@@ -79,6 +81,7 @@ pub use agent::AgentPorts;
 pub use command_board::{board_name, boards_name};
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use error::{boxed, Iox2Error, IpcError};
+pub use fleet_payload::FleetPayload;
 pub use frame::{PosesFrame, StepRecordFrame};
 pub use iceoryx::{config, init_iceoryx2_logging, Service, CREATION_TIMEOUT};
 pub use inject::Injector;

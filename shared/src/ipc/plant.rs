@@ -6,7 +6,8 @@ use super::perturb_reply::PerturbReplies;
 use super::progress::{Gate, RecorderGate};
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
-use super::wake::{FleetPayload, PlantGate, Wait};
+use super::wake::{PlantGate, Wait};
+use super::FleetPayload;
 use super::{
     boxed, create_node_cleaned, io_err, open_commands, open_perturb, open_poses, open_telemetry,
     publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel, CommandsFactory,
@@ -176,7 +177,10 @@ impl PlantPorts {
 
         let gate = RecorderGate::create(&node, spec)?;
         let step_gate = PlantGate::<FleetPayload>::create(&spec.prefix, &spec.run, spec.n)?;
-        step_gate.payload().reset(spec.scenario_hash, spec.n);
+        step_gate
+            .payload()
+            .peers()
+            .reset(spec.scenario_hash, spec.n);
         let replies = PerturbReplies::create(&node, spec)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
@@ -225,6 +229,13 @@ impl PlantPorts {
     /// on the step gate (`formation-plant --yield-poll-us`; default none).
     pub fn set_yield_poll(&mut self, poll: Duration) {
         self.step_gate.set_yield_poll(poll);
+    }
+
+    /// Asks the agents on the step gate to poll it with `sched_yield` for up to `poll` before
+    /// they sleep on it (`formation-plant --agent-yield-poll-us`; default none); an agent's
+    /// own `--yield-poll-us` overrides it. See [`FleetPayload`].
+    pub fn set_agent_yield_poll(&self, poll: Duration) {
+        self.step_gate.payload().set_agent_poll(poll);
     }
 
     /// Number of agents that are ready: they subscribe to poses and have a command notifier.
@@ -397,7 +408,7 @@ impl PlantPorts {
             Some(next) if (k + 1..=last + 1).contains(&next) => next,
             _ => k + 1,
         };
-        let table = self.step_gate.payload();
+        let table = self.step_gate.payload().peers();
         for row in first..=last {
             table.write(
                 row,

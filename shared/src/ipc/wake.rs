@@ -86,11 +86,7 @@ use iceoryx2_cal::named_concept::{
 use rustix::io::Errno;
 use rustix::thread::futex;
 
-use super::peer_table::PeerTable;
-use super::MAX_FLEET;
-
-/// The payload of the fleet's gate (the plant's and agents' ports): the peers' positions.
-pub(crate) type FleetPayload = PeerTable;
+use super::{FleetPayload, MAX_FLEET};
 
 /// Agents one gate can hold (the fleet's largest size).
 pub const GATE_MAX_AGENTS: u32 = MAX_FLEET;
