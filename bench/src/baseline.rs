@@ -68,6 +68,14 @@ pub struct GateArgs {
     /// Poll the step gate this long before sleeping on its futex, µs (gate and futex loops).
     #[arg(long, default_value_t = 0)]
     pub gate_spin_us: u64,
+    /// The driver polls the step gate with sched_yield this long before it sleeps on it, µs
+    /// (gate and futex loops; the fleet's `formation-plant --yield-poll-us`).
+    #[arg(long, default_value_t = 0)]
+    pub driver_yield_poll_us: u64,
+    /// Each echo polls the step gate with sched_yield this long before it sleeps on it, µs
+    /// (gate and futex loops; the fleet's `formation-plant --agent-yield-poll-us`).
+    #[arg(long, default_value_t = 0)]
+    pub echo_yield_poll_us: u64,
 }
 
 /// What the `iox2-board` loop moves on blackboards; the rest stays in samples.
@@ -107,6 +115,16 @@ impl GateArgs {
     /// How long the gate and futex loops poll before they sleep.
     pub fn spin(&self) -> Duration {
         Duration::from_micros(self.gate_spin_us)
+    }
+
+    /// How long the driver of a gate or futex loop polls with `sched_yield` before it sleeps.
+    pub fn driver_yield_poll(&self) -> Duration {
+        Duration::from_micros(self.driver_yield_poll_us)
+    }
+
+    /// How long an echo of a gate or futex loop polls with `sched_yield` before it sleeps.
+    pub fn echo_yield_poll(&self) -> Duration {
+        Duration::from_micros(self.echo_yield_poll_us)
     }
 }
 

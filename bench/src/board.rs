@@ -134,6 +134,7 @@ pub fn driver(a: &DriverArgs, data: BoardData) -> anyhow::Result<()> {
     let mut gate = PlantGate::<()>::create(&a.prefix, GATE_RUN, n as u32)
         .context("creating the step gate")?
         .with_spin(a.gate.spin());
+    gate.set_yield_poll(a.gate.driver_yield_poll());
     // Each echo opens its poses port first and its command port last: once all command ports
     // exist, every echo reads the poses.
     let end = std::time::Instant::now() + std::time::Duration::from_secs(60);
@@ -231,9 +232,10 @@ pub fn echo(a: &EchoArgs, data: BoardData) -> anyhow::Result<()> {
     let n = a.n;
     let sv = crate::iox::open(&a.prefix, n, &format!("board-echo-{}", a.id))?;
     let node = &sv.node;
-    let gate = AgentGate::<()>::open(&a.prefix, GATE_RUN, a.id as u32)
+    let mut gate = AgentGate::<()>::open(&a.prefix, GATE_RUN, a.id as u32)
         .context("opening the step gate")?
         .with_spin(a.gate.spin());
+    gate.set_yield_poll(a.gate.echo_yield_poll());
     // The driver creates the boards; it may not have yet.
     let end = std::time::Instant::now() + std::time::Duration::from_secs(60);
     let open = |name: &str, readers: usize, nodes: usize| -> anyhow::Result<Board> {

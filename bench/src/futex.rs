@@ -55,6 +55,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let mut gate = PlantGate::<Exchange>::create(&a.prefix, RUN, n as u32)
         .context("creating the step gate")?
         .with_spin(a.gate.spin());
+    gate.set_yield_poll(a.gate.driver_yield_poll());
     let poses = crate::baseline::poses(n);
     let mut stats = crate::baseline::DriverStats::new(n, a);
     let mut ticker = Ticker::new(a.rate_hz);
@@ -121,9 +122,10 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
 pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     formation::sched::apply(a.pin_cpu, None, None);
     let n = a.n.min(MAX);
-    let gate = AgentGate::<Exchange>::open(&a.prefix, RUN, a.id as u32)
+    let mut gate = AgentGate::<Exchange>::open(&a.prefix, RUN, a.id as u32)
         .context("opening the step gate")?
         .with_spin(a.gate.spin());
+    gate.set_yield_poll(a.gate.echo_yield_poll());
     let x = gate.payload();
     let slot = x.cmds.get(a.id).context("--id beyond the gate")?;
     let mut copy: Vec<PoseEntry> = Vec::with_capacity(n);

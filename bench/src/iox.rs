@@ -204,9 +204,10 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
     let sv = open(&a.prefix, n, "driver")?;
     let (publisher, sub) = sv.driver_ports(n)?;
     let mut wake = if a.gate.on {
-        let gate = PlantGate::create(&a.prefix, GATE_RUN, n as u32)
+        let mut gate = PlantGate::create(&a.prefix, GATE_RUN, n as u32)
             .context("creating the step gate")?
             .with_spin(a.gate.spin());
+        gate.set_yield_poll(a.gate.driver_yield_poll());
         DriverWake::Gate(gate)
     } else {
         DriverWake::Events {
@@ -303,9 +304,10 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
     let n = a.n;
     let sv = open(&a.prefix, n, &format!("echo-{}", a.id))?;
     let gate = if a.gate.on {
-        let gate = AgentGate::open(&a.prefix, GATE_RUN, a.id as u32)
+        let mut gate = AgentGate::open(&a.prefix, GATE_RUN, a.id as u32)
             .context("opening the step gate")?
             .with_spin(a.gate.spin());
+        gate.set_yield_poll(a.gate.echo_yield_poll());
         Some(gate)
     } else {
         None

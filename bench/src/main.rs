@@ -125,6 +125,17 @@ struct Cli {
     #[arg(long, value_name = "US", default_value_t = 0)]
     gate_spin_us: u64,
 
+    /// How long the step-gate rows' driver polls with sched_yield before it sleeps on the
+    /// futex, µs (the fleet's plant: `--plant-yield-poll-us`) [default: 0, blocking, the
+    /// floor for blocking wake-ups].
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    gate_driver_yield_poll_us: u64,
+
+    /// How long the step-gate rows' echoes poll with sched_yield before they sleep on the
+    /// futex, µs (the fleet's agents: `--agent-yield-poll-us`) [default: 0, blocking].
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    gate_echo_yield_poll_us: u64,
+
     /// What the "iox2-board" row moves on iceoryx2 blackboards; the rest moves in samples as
     /// in "iox2-gate".
     #[arg(long, value_enum, default_value = "both")]
@@ -141,7 +152,8 @@ struct Cli {
     plant_yield_poll_us: Option<u64>,
 
     /// Pass `--yield-poll-us US` to the fleet's agents (sched_yield polling before they sleep
-    /// on the step gate) [default: not passed, the agent's own default].
+    /// on the step gate) [default: not passed: what the plant asks, 20 µs in lockstep, 0 in
+    /// real time].
     #[arg(long, value_name = "US")]
     agent_yield_poll_us: Option<u64>,
 }
@@ -374,6 +386,8 @@ struct Env {
     rt_priority: Option<i32>,
     quick: bool,
     gate_spin_us: u64,
+    gate_driver_yield_poll_us: u64,
+    gate_echo_yield_poll_us: u64,
     board_data: baseline::BoardData,
     board_poses_block: bool,
     plant_yield_poll_us: Option<u64>,
@@ -438,6 +452,8 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         rt_priority: cli.rt_priority,
         quick: cli.quick,
         gate_spin_us: cli.gate_spin_us,
+        gate_driver_yield_poll_us: cli.gate_driver_yield_poll_us,
+        gate_echo_yield_poll_us: cli.gate_echo_yield_poll_us,
         board_data: cli.board_data,
         board_poses_block: cli.board_poses_block,
         plant_yield_poll_us: cli.plant_yield_poll_us,
@@ -655,6 +671,14 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
                     Transport::IoxGate | Transport::IoxBoard | Transport::Futex
                 ) {
                     c.args(["--gate-spin-us", &env.gate_spin_us.to_string()]);
+                    c.args([
+                        "--driver-yield-poll-us",
+                        &env.gate_driver_yield_poll_us.to_string(),
+                    ]);
+                    c.args([
+                        "--echo-yield-poll-us",
+                        &env.gate_echo_yield_poll_us.to_string(),
+                    ]);
                 }
             };
             let mut c = child(&env.self_exe);
