@@ -16,3 +16,10 @@ mod message_contract;
 mod service_limits;
 #[path = "wake_gate.rs"]
 mod wake_gate;
+
+// Counts heap allocations, so that a test run in a process of its own (see
+// `ipc_roundtrip::a_command_too_late_for_the_gate_allocates_nothing`) can tell how often a call
+// allocated; other tests pay two atomic adds per allocation.
+#[global_allocator]
+static ALLOCATOR: &formation::stats::StatsAlloc<std::alloc::System> =
+    &formation::stats::INSTRUMENTED_SYSTEM;

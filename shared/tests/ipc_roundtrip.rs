@@ -553,3 +553,83 @@ fn agents_poll_as_long_as_the_plant_on_the_gate_asks_unless_told_otherwise() {
     }
     assert_clean(&prefix);
 }
+
+/// Set for the process of [`late_command_in_a_process_of_its_own`]: the prefix to use.
+const LATE_CHILD_ENV: &str = "FORMATION_TEST_LATE_COMMAND_PREFIX";
+
+/// A command too late for the step gate goes to the plant's commands listener. iceoryx2 0.10
+/// opens a notifier's connections at its first notify after the listeners changed: 193 heap
+/// allocations in this one late command before the agent opened them when it joins the gate.
+/// Counted in a process of its own, where nothing else allocates meanwhile.
+#[test]
+fn a_command_too_late_for_the_gate_allocates_nothing() {
+    let prefix = unique_prefix("late");
+    let exe = std::env::current_exe().expect("test binary");
+    let out = std::process::Command::new(exe)
+        .args([
+            "--exact",
+            "ipc_roundtrip::late_command_in_a_process_of_its_own",
+            "--nocapture",
+            "--test-threads",
+            "1",
+        ])
+        .env(LATE_CHILD_ENV, &prefix)
+        .output()
+        .expect("spawning the test binary");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "the late command's process:\n{text}");
+    assert!(
+        text.contains("measured: a late command allocated 0 time(s)"),
+        "the process ran the late command:\n{text}"
+    );
+    assert_clean(&prefix);
+}
+
+/// The body of [`a_command_too_late_for_the_gate_allocates_nothing`]; does nothing unless that
+/// test started it. One thread drives the plant and the agent.
+#[test]
+fn late_command_in_a_process_of_its_own() {
+    let Ok(prefix) = std::env::var(LATE_CHILD_ENV) else {
+        return;
+    };
+    let spec = spec(&prefix, 1);
+    // The agent first, as launch.sh starts them: its notifier then knows no listener yet.
+    let mut agent = AgentPorts::create(&spec, 0).expect("agent");
+    let mut plant = PlantPorts::create(&spec).expect("plant");
+    assert!(plant
+        .wait_for_agents(STEP_TIMEOUT)
+        .expect("waiting for the agent"));
+    plant
+        .publish_poses(0, 0.0, 0, &poses_of_step(1, 0))
+        .expect("publish step 0");
+    let k = agent
+        .wait_poses(Some(STEP_TIMEOUT))
+        .expect("poses")
+        .map(|f| f.header.k);
+    assert_eq!(k, Some(0));
+    // The plant moves on before the agent answers step 0, as after a missed deadline.
+    plant
+        .publish_poses(1, 0.01, 0, &poses_of_step(1, 1))
+        .expect("publish step 1");
+    let before = formation::stats::process_allocations().expect("the counting allocator");
+    agent
+        .publish_command(0, 0.0, 0.0)
+        .expect("the late command");
+    let after = formation::stats::process_allocations().expect("the counting allocator");
+    let notified = agent.trace().events().find_map(|(_, e)| match *e {
+        formation::ipc::TraceEvent::CommandSent { k: 0, notified, .. } => Some(notified),
+        _ => None,
+    });
+    assert_eq!(
+        notified,
+        Some(1),
+        "the late command went to the plant's listener"
+    );
+    let n = after - before;
+    println!("measured: a late command allocated {n} time(s)");
+    assert_eq!(n, 0, "heap allocations in a command too late for the gate");
+}

@@ -15,6 +15,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::Node;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use std::time::{Duration, Instant};
@@ -489,6 +490,18 @@ impl AgentPorts {
                 // at its start).
                 self.plant
                     .prime(&Senders::publishers_of(&self.poses_service), &self.node);
+                // A command that comes too late for the gate goes to the plant's commands
+                // listener instead, and iceoryx2 0.10 opens a notifier's connections to the
+                // listeners at its first notify after they changed: about 30 heap allocations
+                // per agent in a 20 s real-time run (n = 4, 1 kHz). Opened here, before time
+                // starts, they cost the loop nothing (the plant's listener exists before its
+                // gate).
+                if let Err(e) = self.cmd_notifier.update_connections() {
+                    tracing::debug!(
+                        "{}: opening the listeners' connections: {e:?}",
+                        self.commands_name
+                    );
+                }
                 self.step_gate.join(epoch);
             } else if self.last_k.is_some() && !self.step_gate.plant_died() {
                 // A plant that died (SIGKILL) says nothing: the plant timeout tells.
