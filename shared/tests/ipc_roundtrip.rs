@@ -569,6 +569,7 @@ fn a_command_too_late_for_the_gate_allocates_nothing() {
         .args([
             "--exact",
             "ipc_roundtrip::late_command_in_a_process_of_its_own",
+            "--ignored",
             "--nocapture",
             "--test-threads",
             "1",
@@ -592,6 +593,7 @@ fn a_command_too_late_for_the_gate_allocates_nothing() {
 /// The body of [`a_command_too_late_for_the_gate_allocates_nothing`]; does nothing unless that
 /// test started it. One thread drives the plant and the agent.
 #[test]
+#[ignore = "the child process of a_command_too_late_for_the_gate_allocates_nothing"]
 fn late_command_in_a_process_of_its_own() {
     let Ok(prefix) = std::env::var(LATE_CHILD_ENV) else {
         return;
