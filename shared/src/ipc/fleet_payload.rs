@@ -34,6 +34,13 @@ impl FleetPayload {
         &self.peers
     }
 
+    /// Empties the peers' rows and asks no poll: called by the plant that owns the gate,
+    /// before its first step, so nothing of an earlier plant under the same name stays.
+    pub(crate) fn reset(&self, scenario_hash: u64, n: u32) {
+        self.agent_poll_ns.store(0, Ordering::Relaxed);
+        self.peers.reset(scenario_hash, n);
+    }
+
     /// Says how long the plant's agents poll before they sleep (see the module docs).
     pub(crate) fn set_agent_poll(&self, poll: Duration) {
         let ns = u64::try_from(poll.as_nanos()).unwrap_or(u64::MAX);

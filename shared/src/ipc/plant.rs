@@ -177,10 +177,7 @@ impl PlantPorts {
 
         let gate = RecorderGate::create(&node, spec)?;
         let step_gate = PlantGate::<FleetPayload>::create(&spec.prefix, &spec.run, spec.n)?;
-        step_gate
-            .payload()
-            .peers()
-            .reset(spec.scenario_hash, spec.n);
+        step_gate.payload().reset(spec.scenario_hash, spec.n);
         let replies = PerturbReplies::create(&node, spec)?;
         let mut set = CommandSet::default();
         set.reset(0, n);
