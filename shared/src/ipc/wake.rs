@@ -343,20 +343,54 @@ fn spin_until(spin: Duration, mut ready: impl FnMut() -> bool) -> bool {
     }
 }
 
-/// Polls `ready` with `sched_yield` between checks for up to `poll`; whether it became true.
-fn yield_until(poll: Duration, mut ready: impl FnMut() -> bool) -> bool {
-    if poll.is_zero() {
-        return false;
-    }
-    let start = Instant::now();
-    loop {
-        if ready() {
-            return true;
-        }
-        if start.elapsed() >= poll {
+/// Waits a [`YieldPoll`] sleeps at once after one of its yields lost the CPU to a hog.
+const CONTENDED_SKIP: u32 = 1000;
+
+/// A yield that gave the CPU away for longer than this gave it to a process that ran out a
+/// scheduler slice (a hog): the fleet's own processes hand it back within tens to hundreds of
+/// µs, a busy loop here after about 4 ms.
+const CONTENDED_YIELD: Duration = Duration::from_millis(1);
+
+/// A `sched_yield` poll before a futex sleep, which steps aside when the CPU is contended. A
+/// process that yields stays runnable: when a CPU hog shares its vCPU (a build, another fleet),
+/// the hog runs out its slice (milliseconds) before the poller is picked again, where a sleeper
+/// woken by the futex would have preempted it. Two busy loops beside a 4-robot lockstep fleet
+/// took its p50 from 31-38 µs to 3 973-3 983 µs with a 20 µs agent poll that did not step
+/// aside (docs/benchmarks.md). So once a yield took longer than [`CONTENDED_YIELD`], the next
+/// [`CONTENDED_SKIP`] waits sleep at once, and the poll is tried again after them.
+#[derive(Debug, Default)]
+struct YieldPoll {
+    poll: Duration,
+    skip: std::cell::Cell<u32>,
+}
+
+impl YieldPoll {
+    /// Polls `ready` with `sched_yield` between checks for up to the poll (at most `timeout`);
+    /// whether it became true.
+    fn until(&self, timeout: Duration, mut ready: impl FnMut() -> bool) -> bool {
+        let poll = self.poll.min(timeout);
+        if poll.is_zero() {
             return false;
         }
-        std::thread::yield_now();
+        if let Some(left) = self.skip.get().checked_sub(1) {
+            self.skip.set(left);
+            return false;
+        }
+        let start = Instant::now();
+        loop {
+            if ready() {
+                return true;
+            }
+            let before = Instant::now();
+            if before.duration_since(start) >= poll {
+                return false;
+            }
+            std::thread::yield_now();
+            if before.elapsed() > CONTENDED_YIELD {
+                self.skip.set(CONTENDED_SKIP);
+                return ready();
+            }
+        }
     }
 }
 
@@ -439,7 +473,7 @@ pub struct PlantGate<T: GatePayload = ()> {
     /// Who was expected for the armed step (a bit per id): a slot not armed keeps a stale step.
     expected: [u64; SLOTS / 64],
     spin: Duration,
-    yield_poll: Duration,
+    yield_poll: YieldPoll,
 }
 
 impl<T: GatePayload> PlantGate<T> {
@@ -475,7 +509,7 @@ impl<T: GatePayload> PlantGate<T> {
             armed: None,
             expected: [0; SLOTS / 64],
             spin: Duration::ZERO,
-            yield_poll: Duration::ZERO,
+            yield_poll: YieldPoll::default(),
         })
     }
 
@@ -483,7 +517,7 @@ impl<T: GatePayload> PlantGate<T> {
     /// [`PlantGate::wait_arrivals`] (default: none): gives the CPU to an agent that is ready
     /// to run, and returns without a futex sleep and wake when the fan-in completes meanwhile.
     pub fn set_yield_poll(&mut self, poll: Duration) {
-        self.yield_poll = poll;
+        self.yield_poll.poll = poll;
     }
 
     /// Arms step `k` (see [`PlantGate::arm`]) for the agents that have joined this plant's
@@ -592,7 +626,7 @@ impl<T: GatePayload> PlantGate<T> {
         if spin_until(self.spin.min(timeout), || self.complete(k)) {
             return Ok(Wait::Ready);
         }
-        if yield_until(self.yield_poll.min(timeout), || self.complete(k)) {
+        if self.yield_poll.until(timeout, || self.complete(k)) {
             return Ok(Wait::Ready);
         }
         let w = self.words();
@@ -673,7 +707,7 @@ pub struct AgentGate<T: GatePayload = ()> {
     storage: Storage<Shared<T>>,
     id: u32,
     spin: Duration,
-    yield_poll: Duration,
+    yield_poll: YieldPoll,
 }
 
 impl<T: GatePayload> AgentGate<T> {
@@ -691,7 +725,7 @@ impl<T: GatePayload> AgentGate<T> {
             storage,
             id,
             spin: Duration::ZERO,
-            yield_poll: Duration::ZERO,
+            yield_poll: YieldPoll::default(),
         })
     }
 
@@ -704,7 +738,7 @@ impl<T: GatePayload> AgentGate<T> {
     /// Polls with `sched_yield` for up to `poll` before sleeping in [`AgentGate::wait`]
     /// (after the spin, if any; default: none).
     pub fn set_yield_poll(&mut self, poll: Duration) {
-        self.yield_poll = poll;
+        self.yield_poll.poll = poll;
     }
 
     fn words(&self) -> &Words {
@@ -783,9 +817,10 @@ impl<T: GatePayload> AgentGate<T> {
         }) {
             return Ok(Wait::Ready);
         }
-        if yield_until(self.yield_poll.min(timeout), || {
-            w.generation.load(Ordering::Acquire) != token.0
-        }) {
+        if self
+            .yield_poll
+            .until(timeout, || w.generation.load(Ordering::Acquire) != token.0)
+        {
             return Ok(Wait::Ready);
         }
         futex_wait_until(&w.generation, timeout, |g| g != token.0)
