@@ -34,6 +34,11 @@ const REALTIME_YIELD_POLL_US: u64 = 100;
 /// away.
 const LOCKSTEP_AGENT_YIELD_POLL_US: u64 = 20;
 
+/// A poll option's value, or its default for the mode: (lockstep, real time) µs.
+fn poll_or_default(us: Option<u64>, lockstep: bool, (ls, rt): (u64, u64)) -> Duration {
+    Duration::from_micros(us.unwrap_or(if lockstep { ls } else { rt }))
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let loaded = app::load(&cli.scenario)?;
     app::vet(&loaded, cli.allow_violations, cli.verbose)?;
@@ -98,18 +103,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         max_perturb: (1.0, std::f64::consts::PI),
         stats_json: cli.stats_json.clone(),
         spin: cli.spin,
-        yield_poll: Duration::from_micros(cli.yield_poll_us.unwrap_or(if cli.lockstep {
-            LOCKSTEP_YIELD_POLL_US
-        } else {
-            REALTIME_YIELD_POLL_US
-        })),
-        agent_yield_poll: Duration::from_micros(cli.agent_yield_poll_us.unwrap_or(
-            if cli.lockstep {
-                LOCKSTEP_AGENT_YIELD_POLL_US
-            } else {
-                0
-            },
-        )),
+        yield_poll: poll_or_default(
+            cli.yield_poll_us,
+            cli.lockstep,
+            (LOCKSTEP_YIELD_POLL_US, REALTIME_YIELD_POLL_US),
+        ),
+        agent_yield_poll: poll_or_default(
+            cli.agent_yield_poll_us,
+            cli.lockstep,
+            (LOCKSTEP_AGENT_YIELD_POLL_US, 0),
+        ),
         start_without,
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);

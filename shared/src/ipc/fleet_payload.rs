@@ -21,7 +21,7 @@ use super::PeerTable;
 #[type_name("formation::FleetGatePayloadV1")]
 #[repr(C)]
 pub struct FleetPayload {
-    /// The agents' poll in ns; written by the plant when it creates the gate, read-only after,
+    /// The agents' poll in ns; written by the plant before time starts and read-only after,
     /// so it never shares a cache line with words that change.
     agent_poll_ns: AtomicU64,
     _line: [u64; 7],
