@@ -194,10 +194,13 @@ impl AgentPorts {
         &mut self,
         timeout: Option<Duration>,
     ) -> Result<Option<&PosesFrame>, IpcError> {
-        let end = timeout.map(|t| Instant::now() + t);
+        let start = Instant::now();
+        let end = timeout.map(|t| start + t);
         if self.spin {
             return self.spin_poses(end);
         }
+        // The start serves the first slice: one clock read fewer on every step's path.
+        let mut at_start = Some(start);
         let mut slept_out = false;
         loop {
             self.follow_gate();
@@ -214,10 +217,12 @@ impl AgentPorts {
             }
             let slice = match end {
                 None => super::AGENT_WAIT_SLICE,
-                Some(end) => match end.checked_duration_since(Instant::now()) {
-                    Some(left) if !left.is_zero() => left.min(super::AGENT_WAIT_SLICE),
-                    _ => return Ok(None),
-                },
+                Some(end) => {
+                    match end.checked_duration_since(at_start.take().unwrap_or_else(Instant::now)) {
+                        Some(left) if !left.is_zero() => left.min(super::AGENT_WAIT_SLICE),
+                        _ => return Ok(None),
+                    }
+                }
             };
             // Asked before every sleep, in both phases: the gate's futex is restarted after a
             // signal (it never returns EINTR), and a signal that landed outside a sleep (while
@@ -385,6 +390,12 @@ impl AgentPorts {
             );
             self.last_k = Some(h.k);
             found = true;
+            // The gate's last released step is the newest the plant has sent (it sends before
+            // it releases): a later sample is for the next drain, which a release starts, and
+            // the `receive` that would find the queue empty is spared.
+            if self.joined != 0 && self.step_gate.published() == Some(h.k) {
+                break;
+            }
         }
         Ok(found)
     }
