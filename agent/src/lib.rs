@@ -331,10 +331,14 @@ fn wait_step(
     timeout: Duration,
     first: bool,
 ) -> anyhow::Result<Wait> {
-    let end = std::time::Instant::now() + timeout;
+    let start = std::time::Instant::now();
+    let end = start + timeout;
+    // The start serves the first pass: one clock read fewer on every step's path.
+    let mut at_start = Some(start);
     let mut foreign_since = None;
     loop {
-        let left = end.saturating_duration_since(std::time::Instant::now());
+        let left =
+            end.saturating_duration_since(at_start.take().unwrap_or_else(std::time::Instant::now));
         if left.is_zero() {
             return Ok(Wait::Timeout);
         }

@@ -376,20 +376,23 @@ impl YieldPoll {
             self.skip.set(left);
             return false;
         }
+        // One clock read per yield: the reading after a yield is the next one's "before".
         let start = Instant::now();
+        let mut before = start;
         loop {
             if ready() {
                 return true;
             }
-            let before = Instant::now();
             if before.duration_since(start) >= poll {
                 return false;
             }
             std::thread::yield_now();
-            if before.elapsed() > CONTENDED_YIELD {
+            let after = Instant::now();
+            if after.duration_since(before) > CONTENDED_YIELD {
                 self.skip.set(CONTENDED_SKIP);
                 return ready();
             }
+            before = after;
         }
     }
 }
@@ -402,13 +405,17 @@ fn futex_wait_until(
     timeout: Duration,
     mut ready: impl FnMut(u32) -> bool,
 ) -> Result<Wait, WakeError> {
-    let deadline = Instant::now() + timeout;
+    // The clock is read where the word did not do: the start serves the first check, and a
+    // wake-up that brought what was waited for needs no reading.
+    let start = Instant::now();
+    let deadline = start + timeout;
+    let mut at_start = Some(start);
     loop {
         let seen = word.load(Ordering::Acquire);
         if ready(seen) {
             return Ok(Wait::Ready);
         }
-        let now = Instant::now();
+        let now = at_start.take().unwrap_or_else(Instant::now);
         if now >= deadline {
             return Ok(Wait::TimedOut);
         }
