@@ -17,6 +17,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::Node;
+use iceoryx2::prelude::PortFactory as _;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use std::time::{Duration, Instant};
 
@@ -391,9 +392,15 @@ impl AgentPorts {
             self.last_k = Some(h.k);
             found = true;
             // The gate's last released step is the newest the plant has sent (it sends before
-            // it releases): a later sample is for the next drain, which a release starts, and
-            // the `receive` that would find the queue empty is spared.
-            if self.joined != 0 && self.step_gate.published() == Some(h.k) {
+            // it releases): a later sample of the plant's is for the next drain, which a
+            // release starts, and the `receive` that would find the queue empty is spared.
+            // Only while the plant is the one publisher: iceoryx2 0.10 receives from the
+            // first connection that holds data, so another sender's samples (a spoofer's, a
+            // probe's) behind the plant's connection would never be drained and counted.
+            if self.joined != 0
+                && self.step_gate.published() == Some(h.k)
+                && self.poses_service.dynamic_config().number_of_publishers() == 1
+            {
                 break;
             }
         }
@@ -430,7 +437,6 @@ impl AgentPorts {
         // On the board the plant reads it there; the sample is for whoever else subscribes.
         let sample = match &self.board {
             Some(b) => {
-                use iceoryx2::prelude::PortFactory;
                 !b.is_read()
                     || self
                         .commands_service
