@@ -341,7 +341,9 @@ impl AgentPorts {
         self.joined != 0 && self.last_k.is_some() && self.step_gate.published() == self.last_k
     }
 
-    /// Takes every buffered sample and keeps the newest acceptable one; true if there was one.
+    /// Takes the buffered samples and keeps the newest acceptable one; true if there was one.
+    /// Takes every sample, except that on the gate, with the plant the only publisher, it stops
+    /// at the sample of the step the gate released last (nothing newer can be buffered).
     fn drain_newest(&mut self) -> Result<bool, IpcError> {
         let mut found = false;
         while let Some(sample) = self
