@@ -776,6 +776,12 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, (cpu, loop_cpu), hops);
     (row.allocs_per_step_plant, row.allocs_per_step_agent) =
         procs::allocations_per_step(s.loop_allocations, s.steps, &windows);
+    if windowed {
+        (
+            row.loop_cpu_us_per_step_plant,
+            row.loop_cpu_us_per_step_agent,
+        ) = procs::loop_cpu_per_step(s.loop_cpu_us, s.steps, &windows);
+    }
     if cfg.transport == Transport::FleetBridged {
         let b = bridged::stats(&bridge_json("A"), &bridge_json("B"))?;
         tracing::info!(

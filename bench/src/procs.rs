@@ -268,10 +268,33 @@ pub fn allocations_per_step(
     steps: u64,
     peers: &[LoopCpu],
 ) -> (Option<f64>, Option<f64>) {
-    let plant = own.map(|a| a as f64 / steps.max(1) as f64);
+    split_per_step(own.map(|a| a as f64), steps, peers, |w| {
+        w.loop_allocations.map(|a| a as f64)
+    })
+}
+
+/// Loop CPU µs per step: the plant's (`own` over `steps`) and the mean of every agent's over
+/// its own steps: which side of the loop the config's CPU goes to.
+pub fn loop_cpu_per_step(
+    own: Option<f64>,
+    steps: u64,
+    peers: &[LoopCpu],
+) -> (Option<f64>, Option<f64>) {
+    split_per_step(own, steps, peers, |w| Some(w.loop_cpu_us))
+}
+
+/// `own` over `steps`, and the mean over `peers` of `of(peer)` over the peer's own steps;
+/// None where `own` is, or where any peer's is (a mean over some would read smaller).
+fn split_per_step(
+    own: Option<f64>,
+    steps: u64,
+    peers: &[LoopCpu],
+    of: impl Fn(&LoopCpu) -> Option<f64>,
+) -> (Option<f64>, Option<f64>) {
+    let plant = own.map(|a| a / steps.max(1) as f64);
     let per_agent: Option<Vec<f64>> = peers
         .iter()
-        .map(|w| w.loop_allocations.map(|a| a as f64 / w.steps.max(1) as f64))
+        .map(|w| of(w).map(|a| a / w.steps.max(1) as f64))
         .collect();
     let agents = per_agent
         .filter(|v| !v.is_empty())

@@ -35,6 +35,11 @@ pub struct Row {
     /// CLOCK_PROCESS_CPUTIME_ID from its first step to its last, summed) per step, µs; None
     /// where a process has no window (the bridges of fleet-bridged rows, an older agent).
     pub loop_cpu_us_per_step: Option<f64>,
+    /// The plant's (driver's) part of [`Self::loop_cpu_us_per_step`]: its loop window's CPU
+    /// per step, µs.
+    pub loop_cpu_us_per_step_plant: Option<f64>,
+    /// An agent's (echo's) loop CPU per step of its own window, µs, the mean over them.
+    pub loop_cpu_us_per_step_agent: Option<f64>,
     /// Heap allocations of the plant (driver) per step in its loop window; None where its
     /// binary does not count them.
     pub allocs_per_step_plant: Option<f64>,
@@ -87,6 +92,8 @@ impl Row {
             misses: s.misses.iter().sum(),
             run_cpu_us_per_step: run_cpu_us / steps as f64,
             loop_cpu_us_per_step: loop_cpu_us.map(|us| us / steps as f64),
+            loop_cpu_us_per_step_plant: None,
+            loop_cpu_us_per_step_agent: None,
             allocs_per_step_plant: None,
             allocs_per_step_agent: None,
             steps_per_s: s.steps_per_s,
@@ -372,6 +379,29 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             );
         }
     }
+    let split: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.loop_cpu_us_per_step_plant.is_some())
+        .collect();
+    if !split.is_empty() {
+        s.push_str(
+            "\nloop CPU µs per step, split: the plant or driver, and an agent or echo (the mean \
+             over them, each over its own window)\n",
+        );
+    }
+    for r in split {
+        let _ = writeln!(
+            s,
+            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>8}   agent {:>8}",
+            r.transport,
+            r.mode,
+            r.wait,
+            r.n,
+            opt(r.rate_hz, 0),
+            opt(r.loop_cpu_us_per_step_plant, 1),
+            opt(r.loop_cpu_us_per_step_agent, 1),
+        );
+    }
     let counted: Vec<&Row> = rows
         .iter()
         .filter(|r| r.allocs_per_step_plant.is_some() || r.allocs_per_step_agent.is_some())
@@ -534,6 +564,36 @@ mod tests {
         (rows[0].allocs_per_step_plant, rows[0].allocs_per_step_agent) = (Some(2.0), Some(1.0));
         let t = table(&Machine::probe(), &rows, &[]);
         assert!(t.contains("plant   2.00   agent   1.00"), "{t}");
+        assert!(
+            !t.contains("split"),
+            "no split where none was measured: {t}"
+        );
         assert_eq!(t.matches("plant   ").count(), 1, "{t}");
+    }
+
+    #[test]
+    fn loop_cpu_splits_into_plant_and_agent_means() {
+        let win = |steps, cpu| formation::stats::LoopCpu {
+            id: 1,
+            steps,
+            loop_cpu_us: cpu,
+            loop_allocations: None,
+        };
+        let peers = [win(100, 300.0), win(50, 250.0)];
+        assert_eq!(
+            crate::procs::loop_cpu_per_step(Some(1000.0), 100, &peers),
+            (Some(10.0), Some(4.0))
+        );
+        assert_eq!(
+            crate::procs::loop_cpu_per_step(None, 100, &peers),
+            (None, Some(4.0))
+        );
+        let mut rows = vec![row("fleet", 20.0, 900.0, Some(240.0))];
+        (
+            rows[0].loop_cpu_us_per_step_plant,
+            rows[0].loop_cpu_us_per_step_agent,
+        ) = (Some(12.5), Some(3.5));
+        let t = table(&Machine::probe(), &rows, &[]);
+        assert!(t.contains("plant     12.5   agent      3.5"), "{t}");
     }
 }
