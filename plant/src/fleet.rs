@@ -259,6 +259,16 @@ fn report(
             "{} command(s) found only when a bounded wait ran out (wake-up lost or late)",
             ports.late_wakeups()
         );
+        for note in ports.late_notes() {
+            tracing::warn!("  late wake-up: {note}");
+        }
+    }
+    if ports.raced_timeouts() > 0 {
+        tracing::info!(
+            "{} sleep(s) ran out as the commands they waited for came (published after the \
+             sleep's deadline: no wake-up was owed)",
+            ports.raced_timeouts()
+        );
     }
     if ports.unread_arrivals() > 0 {
         tracing::warn!(

@@ -26,6 +26,16 @@ pub fn monotonic_ns() -> u64 {
     clock_ns(libc::CLOCK_MONOTONIC)
 }
 
+/// `t` as a [`monotonic_ns`] reading (both are CLOCK_MONOTONIC on Linux): for comparing an
+/// [`std::time::Instant`] with the timestamps in the messages.
+pub fn monotonic_ns_at(t: std::time::Instant) -> u64 {
+    let (now, now_ns) = (std::time::Instant::now(), monotonic_ns());
+    match now.checked_duration_since(t) {
+        Some(ago) => now_ns.saturating_sub(ago.as_nanos() as u64),
+        None => now_ns.saturating_add((t - now).as_nanos() as u64),
+    }
+}
+
 /// Reading of clock `clock` in nanoseconds; `clock` must be one every Linux has
 /// (CLOCK_MONOTONIC, CLOCK_PROCESS_CPUTIME_ID).
 #[inline]

@@ -94,7 +94,7 @@ pub use node::{
 };
 pub use peer_table::PeerTable;
 pub use perturb_reply::{reason_of, reply as perturb_reply, wire_refusal, PerturbClient};
-pub use plant::{CommandSet, PlantPorts};
+pub use plant::{CommandSet, LateWakeup, PlantPorts, LATE_NOTES};
 pub use ports::{open_event, with_limits};
 pub use progress::{Gate, ProgressPublisher, RecorderGate, ACK_EVERY, RECORDER_WINDOW};
 pub use reject::{Reason, RejectStats};

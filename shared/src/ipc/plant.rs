@@ -15,8 +15,8 @@ use super::{
     ServiceLimits, TelemetryFactory,
 };
 use crate::msg::{
-    monotonic_ns, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry, PoseStateEntry, PosesHeader,
-    StepRecordHeader, StepRobotEntry,
+    monotonic_ns, monotonic_ns_at, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry,
+    PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
 };
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -28,6 +28,55 @@ use std::time::{Duration, Instant};
 /// How long the start waits for this host's agents to join the step gate once they are all
 /// connected (see [`PlantPorts::wait_for_some_agents`]).
 const START_JOIN_WAIT: Duration = Duration::from_secs(1);
+
+/// A sleep of [`PlantPorts::wait_commands`] that ran out: where, how long, and its deadline
+/// [ns, CLOCK_MONOTONIC].
+#[derive(Clone, Copy, Debug)]
+struct RanOut {
+    on_gate: bool,
+    slice: Duration,
+    deadline_ns: u64,
+}
+
+/// How many late wake-ups a plant keeps the details of ([`PlantPorts::late_notes`]).
+pub const LATE_NOTES: usize = 8;
+
+/// One sleep of the plant that ran out while a command it waited for was there: a wake-up
+/// lost, or one not yet sent when the sleep ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LateWakeup {
+    /// The step.
+    pub k: u64,
+    /// Whether the plant slept on the step gate (else on the commands listener).
+    pub on_gate: bool,
+    /// The slice the sleep was given.
+    pub slice: Duration,
+    /// Robots (ids from 1) whose commands the drain after the sleep found.
+    pub robots: Vec<usize>,
+    /// How long before the sleep ran out the step's last command was published (its
+    /// `t_publish_ns`): at most how late the wake-up it owed was, if it was not lost.
+    pub published_before_deadline: Duration,
+}
+
+impl std::fmt::Display for LateWakeup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let robots: Vec<String> = self.robots.iter().map(usize::to_string).collect();
+        write!(
+            f,
+            "step {}: robot(s) {} found after a {:.1} ms sleep on the {} ran out, the step's \
+             last command published {:.0} µs before it did",
+            self.k,
+            robots.join(", "),
+            self.slice.as_secs_f64() * 1e3,
+            if self.on_gate {
+                "step gate"
+            } else {
+                "commands listener"
+            },
+            self.published_before_deadline.as_secs_f64() * 1e6
+        )
+    }
+}
 
 /// The commands of one step as collected by [`PlantPorts::wait_commands`].
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -111,6 +160,8 @@ pub struct PlantPorts {
     /// Listener sleeps that ran out while an arrived robot's command lay unread on its board.
     unread_arrivals: u64,
     late_wakeups: u64,
+    late_notes: Vec<LateWakeup>,
+    raced_timeouts: u64,
     telemetry_wake_every: u64,
     cleanup: DeadNodeCleanup,
     spin: bool,
@@ -208,6 +259,8 @@ impl PlantPorts {
             sleeps_ran_out: 0,
             unread_arrivals: 0,
             late_wakeups: 0,
+            late_notes: Vec::new(),
+            raced_timeouts: 0,
             telemetry_wake_every: 1,
             cleanup,
             spin: false,
@@ -431,22 +484,30 @@ impl PlantPorts {
     /// sleep without one doubles up to [`super::PLANT_WAIT_SLICE_MAX`], the buffer is
     /// re-checked after each, and a command found only then is counted in
     /// [`Self::late_wakeups`] (with the ones whose wake-up was merely late) if the sleep was
-    /// owed a wake-up: on the gate only when the fan-in had completed (a slice that ran out
-    /// while agents were still answering owed none), on the listener always.
+    /// owed a wake-up: on the gate only when the gate's look at the timeout found the fan-in
+    /// complete ([`Wait::Late`]: a slice that ran out while agents were still answering owed
+    /// none), on the listener always, and either way only if the last command found was
+    /// published before the sleep's deadline (else [`Self::raced_timeouts`]).
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
         }
-        // The sleep that ran out was owed a wake-up: what it waited for had happened.
-        let mut owed = false;
+        // A sleep that ran out with what it waited for there (the gate's `Late`), or any on
+        // the listener: the next drain judges whether it was owed a wake-up.
+        let mut owed: Option<RanOut> = None;
         let mut cap = super::PLANT_WAIT_SLICE;
         loop {
             let before = self.set.received;
             let fanin_before = self.step_gate.complete(self.set.k);
+            // Only after a sleep that ran out: nothing is allocated on a step's usual path.
+            let owed_now = owed.take();
+            let missing: Vec<u32> = match owed_now {
+                Some(_) => self.set.missing().collect(),
+                None => Vec::new(),
+            };
             self.drain_commands()?;
-            if owed && self.set.received > before {
-                self.late_wakeups += 1;
-                self.trace.record(TraceEvent::LateWakeup);
+            if let Some(ran_out) = owed_now.filter(|_| self.set.received > before) {
+                self.judge_late(ran_out, &missing);
             }
             if self.set.is_complete() {
                 break;
@@ -477,11 +538,20 @@ impl PlantPorts {
             }
             if !fanin_now {
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
-                slept_out = woke == Wait::TimedOut;
+                slept_out = matches!(woke, Wait::TimedOut | Wait::Late);
                 // The gate wakes the plant only for the last arrival: a slice that ran out
                 // while agents were still answering owed no wake-up (under load that is most
-                // of them), one that ran out with the fan-in complete did.
-                owed = slept_out && self.step_gate.complete(self.set.k);
+                // of them), one that ran out with the fan-in complete did. The gate's own
+                // check at the timeout decides, not a later look: an arrival after it, while
+                // the plant was preempted on its way back, owed this sleep nothing.
+                owed = (woke == Wait::Late).then(|| RanOut {
+                    on_gate: true,
+                    slice,
+                    deadline_ns: self
+                        .step_gate
+                        .late_deadline()
+                        .map_or(u64::MAX, monotonic_ns_at),
+                });
                 events = u64::from(!slept_out);
             } else {
                 let started = Instant::now();
@@ -490,7 +560,11 @@ impl PlantPorts {
                     .map_err(|e| wait_err(&self.names.commands_event, e))?;
                 slept_out = events == 0 && started.elapsed() >= slice;
                 // Every remote agent notifies: any command found after this ran out was owed.
-                owed = slept_out;
+                owed = slept_out.then(|| RanOut {
+                    on_gate: false,
+                    slice,
+                    deadline_ns: monotonic_ns_at(started + slice),
+                });
                 if slept_out {
                     self.count_unread_arrivals();
                 }
@@ -525,6 +599,53 @@ impl PlantPorts {
             }
         }
         Ok(&self.set)
+    }
+
+    /// After a sleep ran out and the drain found commands of the robots in `missing` (those
+    /// still missing before it): a late wake-up if every command the step has was published
+    /// before the sleep's deadline ([`Self::late_wakeups`], with a [`LateWakeup`] note for the
+    /// first [`LATE_NOTES`]), else a timeout that ran out as they came
+    /// ([`Self::raced_timeouts`]). The step's last stamp, not only the found ones': the
+    /// arrival that completed the fan-in came after every agent's stamp, and its command may
+    /// have been read before the sleep.
+    fn judge_late(&mut self, ran_out: RanOut, missing: &[u32]) {
+        let robots: Vec<usize> = missing
+            .iter()
+            .filter(|&&i| {
+                self.set
+                    .commands
+                    .get(i as usize)
+                    .is_some_and(Option::is_some)
+            })
+            .map(|&i| i as usize + 1)
+            .collect();
+        let last = self
+            .set
+            .commands
+            .iter()
+            .flatten()
+            .map(|c| c.t_publish_ns)
+            .max();
+        let Some(last) = last.filter(|_| !robots.is_empty()) else {
+            return;
+        };
+        if last > ran_out.deadline_ns {
+            self.raced_timeouts += 1;
+            return;
+        }
+        self.late_wakeups += 1;
+        self.trace.record(TraceEvent::LateWakeup);
+        if self.late_notes.len() < LATE_NOTES {
+            self.late_notes.push(LateWakeup {
+                k: self.set.k,
+                on_gate: ran_out.on_gate,
+                slice: ran_out.slice,
+                robots,
+                published_before_deadline: Duration::from_nanos(
+                    ran_out.deadline_ns.saturating_sub(last),
+                ),
+            });
+        }
     }
 
     /// After a listener sleep ran out: counts the robots whose command the plant had no reason
@@ -984,12 +1105,25 @@ impl PlantPorts {
         self.sleeps_ran_out
     }
 
-    /// Commands found only when a bounded wait that was owed a wake-up ran out (see
-    /// [`Self::wait_commands`]): their wake-up was lost, or was still in flight (the agent
-    /// preempted between its send and its notify, or the last arrival racing the gate
-    /// wait's timeout) when the wait ended.
+    /// Sleeps that ran out though owed a wake-up, with commands published before their
+    /// deadline found after them (see [`Self::wait_commands`]): the wake-up was lost, or was
+    /// still in flight (the agent preempted between its publish and its arrival or notify)
+    /// when the sleep ended.
     pub fn late_wakeups(&self) -> u64 {
         self.late_wakeups
+    }
+
+    /// Sleeps that ran out as the commands they waited for came: the last of those found
+    /// after the sleep was published after its deadline, so it owed no wake-up. Under CPU
+    /// contention these are most of the sleeps that end at a timeout with the data there (a
+    /// plant preempted as its sleep returns).
+    pub fn raced_timeouts(&self) -> u64 {
+        self.raced_timeouts
+    }
+
+    /// The first [`LATE_NOTES`] late wake-ups of [`Self::late_wakeups`], in order.
+    pub fn late_notes(&self) -> &[LateWakeup] {
+        &self.late_notes
     }
 
     /// What the start-up dead-node cleanup did.

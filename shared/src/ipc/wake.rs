@@ -49,9 +49,10 @@
 //!
 //! # Faults
 //!
-//! - Every wait takes a timeout and returns [`Wait::TimedOut`] at it; a signal that interrupts
-//!   the futex (`EINTR`) returns [`Wait::Interrupted`]. Either way the caller re-checks its
-//!   data and decides: nothing here loops forever.
+//! - Every wait takes a timeout and returns [`Wait::TimedOut`] at it, or [`Wait::Late`] if what
+//!   it waited for was there when the kernel ended the sleep at the timeout (a wake-up lost or
+//!   not yet sent); a signal that interrupts the futex (`EINTR`) returns [`Wait::Interrupted`].
+//!   Either way the caller re-checks its data and decides: nothing here loops forever.
 //! - A dead or absent agent never completes the fan-in, so the plant's wait times out; the
 //!   plant leaves it out of the next `arm` if its policy says so. [`PlantGate::missing`]
 //!   names who did not arrive.
@@ -174,6 +175,10 @@ pub enum Wait {
     Ready,
     /// The timeout passed first.
     TimedOut,
+    /// What was waited for had happened, but the sleep ended only at its timeout: its
+    /// wake-up was lost, or the waker had not yet sent it (preempted between the change and
+    /// its `FUTEX_WAKE`). The data is there, as with [`Wait::Ready`]; the caller counts it.
+    Late,
     /// A signal interrupted the wait (`EINTR`): check for a shutdown request, then re-check.
     Interrupted,
 }
@@ -399,25 +404,31 @@ impl YieldPoll {
 
 /// Sleeps on `word` until `ready(value of word)` holds or `timeout` passes. `ready` is checked
 /// after each load of the word and before each sleep (see the module docs for why that order
-/// loses no wake-up).
+/// loses no wake-up). A [`Wait::Late`] comes with the deadline its sleep ran out at.
 fn futex_wait_until(
     word: &core::sync::atomic::AtomicU32,
     timeout: Duration,
     mut ready: impl FnMut(u32) -> bool,
-) -> Result<Wait, WakeError> {
+) -> Result<(Wait, Option<Instant>), WakeError> {
     // The clock is read where the word did not do: the start serves the first check, and a
     // wake-up that brought what was waited for needs no reading.
     let start = Instant::now();
     let deadline = start + timeout;
     let mut at_start = Some(start);
+    // Whether the kernel ended the last sleep at its timeout rather than by a wake-up.
+    let mut ran_out = false;
     loop {
         let seen = word.load(Ordering::Acquire);
         if ready(seen) {
-            return Ok(Wait::Ready);
+            return Ok(if ran_out {
+                (Wait::Late, Some(deadline))
+            } else {
+                (Wait::Ready, None)
+            });
         }
         let now = at_start.take().unwrap_or_else(Instant::now);
         if now >= deadline {
-            return Ok(Wait::TimedOut);
+            return Ok((Wait::TimedOut, None));
         }
         match futex::wait(
             word,
@@ -427,13 +438,14 @@ fn futex_wait_until(
         ) {
             // Woken, or the word changed before the kernel compared it: re-check. A timeout
             // re-checks too, and the deadline then ends the loop.
-            Ok(()) | Err(Errno::AGAIN) | Err(Errno::TIMEDOUT) => {}
+            Ok(()) | Err(Errno::AGAIN) => ran_out = false,
+            Err(Errno::TIMEDOUT) => ran_out = true,
             Err(Errno::INTR) => {
                 let seen = word.load(Ordering::Acquire);
                 return Ok(if ready(seen) {
-                    Wait::Ready
+                    (Wait::Ready, None)
                 } else {
-                    Wait::Interrupted
+                    (Wait::Interrupted, None)
                 });
             }
             Err(e) => {
@@ -465,7 +477,7 @@ fn wake(word: &core::sync::atomic::AtomicU32, count: u32) -> Result<usize, WakeE
 ///     // ... publish the poses of step k ...
 ///     gate.release(k)?;            // one FUTEX_WAKE for all agents
 ///     match gate.wait_arrivals(k, Duration::from_secs(5))? {
-///         Wait::Ready => { /* all 4 answered: take the commands */ }
+///         Wait::Ready | Wait::Late => { /* all 4 answered: take the commands */ }
 ///         Wait::TimedOut | Wait::Interrupted => { /* re-check; gate.missing(k) names who */ }
 ///     }
 /// }
@@ -481,6 +493,8 @@ pub struct PlantGate<T: GatePayload = ()> {
     expected: [u64; SLOTS / 64],
     spin: Duration,
     yield_poll: YieldPoll,
+    /// The deadline of the last wait, if it was [`Wait::Late`].
+    late_deadline: std::cell::Cell<Option<Instant>>,
 }
 
 impl<T: GatePayload> PlantGate<T> {
@@ -517,6 +531,7 @@ impl<T: GatePayload> PlantGate<T> {
             expected: [0; SLOTS / 64],
             spin: Duration::ZERO,
             yield_poll: YieldPoll::default(),
+            late_deadline: Default::default(),
         })
     }
 
@@ -637,7 +652,15 @@ impl<T: GatePayload> PlantGate<T> {
             return Ok(Wait::Ready);
         }
         let w = self.words();
-        futex_wait_until(&w.done, timeout, |_| self.complete(k))
+        let (wait, late) = futex_wait_until(&w.done, timeout, |_| self.complete(k))?;
+        self.late_deadline.set(late);
+        Ok(wait)
+    }
+
+    /// When the sleep of the last [`Self::wait_arrivals`] ran out, if it returned
+    /// [`Wait::Late`]: a fan-in completed after it owed that sleep no wake-up.
+    pub fn late_deadline(&self) -> Option<Instant> {
+        self.late_deadline.get()
     }
 
     /// Agents still expected for the armed step `k` (None if `k` is not the armed step).
@@ -703,8 +726,11 @@ impl<T: GatePayload> Drop for PlantGate<T> {
 ///         last = Some(k);
 ///         continue;
 ///     }
-///     if gate.wait(token, Duration::from_secs(5))? != Wait::Ready {
+///     match gate.wait(token, Duration::from_secs(5))? {
+///         Wait::Ready => {}
+///         Wait::Late => { /* released, but the sleep ran out: count a late wake-up */ }
 ///         // timed out or interrupted: check the plant is alive, a shutdown request, ...
+///         Wait::TimedOut | Wait::Interrupted => {}
 ///     }
 /// }
 /// # }
@@ -715,6 +741,8 @@ pub struct AgentGate<T: GatePayload = ()> {
     id: u32,
     spin: Duration,
     yield_poll: YieldPoll,
+    /// The deadline of the last wait, if it was [`Wait::Late`].
+    late_deadline: std::cell::Cell<Option<Instant>>,
 }
 
 impl<T: GatePayload> AgentGate<T> {
@@ -733,6 +761,7 @@ impl<T: GatePayload> AgentGate<T> {
             id,
             spin: Duration::ZERO,
             yield_poll: YieldPoll::default(),
+            late_deadline: Default::default(),
         })
     }
 
@@ -830,7 +859,15 @@ impl<T: GatePayload> AgentGate<T> {
         {
             return Ok(Wait::Ready);
         }
-        futex_wait_until(&w.generation, timeout, |g| g != token.0)
+        let (wait, late) = futex_wait_until(&w.generation, timeout, |g| g != token.0)?;
+        self.late_deadline.set(late);
+        Ok(wait)
+    }
+
+    /// When the sleep of the last [`Self::wait`] ran out, if it returned [`Wait::Late`]: a
+    /// release after it owed that sleep no wake-up.
+    pub fn late_deadline(&self) -> Option<Instant> {
+        self.late_deadline.get()
     }
 
     /// Marks this agent's arrival for step `k`, after its answer is published. The agent that
@@ -961,6 +998,40 @@ mod tests {
         ));
         assert_eq!(plant.arm(7, []).expect("arm"), 0);
         assert!(plant.complete(7));
+    }
+
+    #[test]
+    fn a_change_found_only_at_the_timeout_is_late_not_ready() {
+        let word = core::sync::atomic::AtomicU32::new(0);
+        // Nothing changes and no one wakes: the timeout.
+        assert_eq!(
+            futex_wait_until(&word, Duration::from_millis(5), |_| false)
+                .expect("wait")
+                .0,
+            Wait::TimedOut
+        );
+        // There before the first look: ready, no sleep.
+        assert_eq!(
+            futex_wait_until(&word, Duration::from_millis(5), |_| true)
+                .expect("wait")
+                .0,
+            Wait::Ready
+        );
+        // Not there at the first look, there once the sleep ran out, with no wake-up in
+        // between (what a lost one looks like): late. (A spurious return of the futex before
+        // the timeout finds it not there yet and sleeps on.)
+        let timeout = Duration::from_millis(50);
+        let start = Instant::now();
+        let looks = std::cell::Cell::new(0);
+        let ready = |_| {
+            looks.set(looks.get() + 1);
+            looks.get() > 1 && start.elapsed() >= timeout
+        };
+        let (wait, deadline) = futex_wait_until(&word, timeout, ready).expect("wait");
+        assert_eq!(wait, Wait::Late);
+        let deadline = deadline.expect("a late wait names its deadline");
+        assert!(deadline >= start + timeout && deadline <= Instant::now());
+        assert!(looks.get() >= 2, "one look before the sleep, one after it");
     }
 
     #[test]
