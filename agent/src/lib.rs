@@ -229,6 +229,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     ports.late_wakeups()
                 );
             }
+            if ports.stalled_arrivals() > 0 {
+                let steps: Vec<String> = ports.stalled_steps().iter().map(u64::to_string).collect();
+                tracing::info!(
+                    "agent {}: {} arrival(s) that completed a step came over 200 µs after the \
+                     command (preempted in between; the plant waited that much longer): \
+                     step(s) {}",
+                    cli.id,
+                    ports.stalled_arrivals(),
+                    steps.join(", ")
+                );
+            }
             // A subscriber reads a sample only while its publisher lives: leaving at once can
             // take the last command away before the plant has read it (a miss at step N). The
             // plant's end of run says it has; without one (a remote plant), the linger ends it.
@@ -261,6 +272,7 @@ fn agent_stats(id: usize, ports: &AgentPorts, window: &LoopWindow, rows: &PeerRo
         wakeups: ports.wakeups(),
         sleeps_ran_out: ports.sleeps_ran_out(),
         late_wakeups: ports.late_wakeups(),
+        stalled_arrivals: ports.stalled_arrivals(),
         rejected: rejects
             .iter()
             .map(|(service, reason, count)| RejectedCount {

@@ -270,6 +270,10 @@ pub struct AgentStats {
     /// released a step meanwhile, or a listener sleep): a wake-up lost or late.
     #[serde(default)]
     pub late_wakeups: u64,
+    /// Steps the agent's arrival completed the fan-in over 200 µs after its command's
+    /// stamp: preempted in between, so the plant's wake-up came that much later.
+    #[serde(default)]
+    pub stalled_arrivals: u64,
     /// Rejected samples per service and reason.
     #[serde(default)]
     pub rejected: Vec<RejectedCount>,
@@ -372,6 +376,7 @@ mod tests {
             wakeups: 2990,
             sleeps_ran_out: 4,
             late_wakeups: 1,
+            stalled_arrivals: 2,
             rejected: vec![RejectedCount {
                 service: "formation/r/poses".into(),
                 reason: "stale step".into(),

@@ -63,6 +63,44 @@ fn spawn_fleet(
     procs
 }
 
+/// The sum of the numbers that end the text before `marker` on the lines of `log` that hold
+/// it: the counts of the plant's end-of-run lines.
+fn count_before(log: &str, marker: &str) -> u64 {
+    log.lines()
+        .filter_map(|l| {
+            // Only the lines that say so: split() would return every other line whole, and
+            // sum whatever number ends it.
+            l.split_once(marker)?
+                .0
+                .split_whitespace()
+                .last()?
+                .parse::<u64>()
+                .ok()
+        })
+        .sum()
+}
+
+/// The steps an agent's log names as its stalled arrivals ("... step(s) 12, 40").
+fn stalled_steps_of(log: &str) -> Vec<u64> {
+    log.lines()
+        .filter(|l| l.contains(" arrival(s) that completed a step"))
+        .filter_map(|l| l.rsplit_once("step(s) "))
+        .flat_map(|(_, list)| {
+            list.split(", ")
+                .filter_map(|k| k.trim().parse().ok())
+                .collect::<Vec<u64>>()
+        })
+        .collect()
+}
+
+/// The step a plant's late wake-up note is about ("step 404: robot(s) ...").
+fn step_of_note(note: &str) -> u64 {
+    note.strip_prefix("step ")
+        .and_then(|r| r.split_once(':'))
+        .and_then(|(k, _)| k.parse().ok())
+        .unwrap_or_else(|| panic!("a late wake-up note without its step: {note}"))
+}
+
 /// Waits for every process of a fleet; returns the plant's log and whether all exited 0.
 fn finish(procs: Vec<Proc>) -> (String, Vec<(String, bool, String)>) {
     let mut plant_log = String::new();
@@ -190,7 +228,9 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
         })
         .collect();
     let start = Instant::now();
-    let (mut runs, mut steps, mut late) = (0u64, 0u64, 0u64);
+    let (mut runs, mut steps, mut late, mut raced, mut stalled) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    // The plant's note on each late wake-up (its first few per run): how late, and where.
+    let mut notes = Vec::new();
     // Two fleets at a time, each with its own prefix and run name.
     while steps < budget && start.elapsed() < time_limit {
         let pair: Vec<_> = (0..2)
@@ -211,19 +251,39 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
             assert_all_ok(&results, &format!("run {runs}"));
             let got = std::fs::read(out.join("run.csv")).expect("run.csv");
             assert_same_csv(&got, &expected, &format!("run {runs}"));
-            late += plant_log
-                .lines()
-                .filter_map(|l| {
-                    // Only the plant's line that says so: split() would return every other
-                    // line whole, and sum whatever number ends it.
-                    l.split_once(" command(s) found only")?
-                        .0
-                        .split_whitespace()
-                        .last()?
-                        .parse::<u64>()
-                        .ok()
-                })
+            late += count_before(&plant_log, " command(s) found only");
+            raced += count_before(&plant_log, " sleep(s) ran out as the commands");
+            stalled += results
+                .iter()
+                .map(|(_, _, log)| count_before(log, " arrival(s) that completed a step"))
                 .sum::<u64>();
+            // A late wake-up on the step gate has one cause the protocol allows: the agent
+            // that completed the step stalled between its command and its arrival (the gate
+            // loses no wake-up: docs/wake.md). That agent names the step.
+            let stalled_steps: Vec<u64> = results
+                .iter()
+                .flat_map(|(_, _, log)| stalled_steps_of(log))
+                .collect();
+            for (_, note) in plant_log
+                .lines()
+                .filter_map(|l| l.split_once("late wake-up: "))
+            {
+                let k = step_of_note(note);
+                let explained = stalled_steps.contains(&k);
+                assert!(
+                    explained || !note.contains("on the step gate"),
+                    "run {runs}: a late wake-up on the step gate that no stalled arrival \
+                     explains: {note}\nplant log:\n{plant_log}"
+                );
+                notes.push(format!(
+                    "run {runs}: {note}{}",
+                    if explained {
+                        " (the step's last arrival stalled)"
+                    } else {
+                        ""
+                    }
+                ));
+            }
             steps += 6001;
             let leaks = remove_prefix_files(&prefix);
             assert!(leaks.is_empty(), "iceoryx2 files left behind: {leaks:#?}");
@@ -237,9 +297,14 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
     }
     eprintln!(
         "stress: {} lockstep fleets, {steps} steps in {:.1} s under 2 busy loops, 0 lost; \
-         {late} command(s) found only after a bounded sleep ran out",
+         {late} command(s) found only after a bounded sleep ran out, {raced} sleep(s) that \
+         ran out as the commands came, {stalled} arrival(s) that completed a step over 200 µs \
+         after their command",
         runs * 2,
         start.elapsed().as_secs_f64()
     );
+    for note in &notes {
+        eprintln!("stress: late wake-up, {note}");
+    }
     assert!(steps >= 6001 * 2, "ran at least one pair");
 }

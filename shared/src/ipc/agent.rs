@@ -10,7 +10,7 @@ use super::{
     open_poses, port_err, publisher_with_notifier, wait_err, Channel, CommandsFactory, FleetSpec,
     IpcError, PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
 };
-use crate::msg::{monotonic_ns, CommandMsg, PoseStateEntry, PosesHeader};
+use crate::msg::{monotonic_ns, monotonic_ns_at, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -29,6 +29,13 @@ impl Drop for AgentPorts {
 
 /// Poll period of an agent whose host has no plant on the step gate, before its first poses.
 const NO_PLANT_POLL: Duration = Duration::from_millis(10);
+
+/// An arrival this long after its command's stamp was preempted in between
+/// ([`AgentPorts::stalled_arrivals`]): a healthy one takes a few µs.
+const STALLED_ARRIVAL_NS: u64 = 200_000;
+
+/// How many of its stalled arrivals' steps an agent keeps for its report.
+const STALLED_STEPS_KEPT: usize = 64;
 
 /// Ports of one agent process.
 pub struct AgentPorts {
@@ -60,6 +67,8 @@ pub struct AgentPorts {
     wakeups: u64,
     sleeps_ran_out: u64,
     late_wakeups: u64,
+    stalled_arrivals: u64,
+    stalled_steps: Vec<u64>,
     spin: bool,
     // This agent's own `sched_yield` poll; without one, the plant's (see [`FleetPayload`]).
     yield_poll: Option<Duration>,
@@ -131,6 +140,8 @@ impl AgentPorts {
             wakeups: 0,
             sleeps_ran_out: 0,
             late_wakeups: 0,
+            stalled_arrivals: 0,
+            stalled_steps: Vec::new(),
             spin: false,
             yield_poll: None,
             last_step: None,
@@ -190,7 +201,9 @@ impl AgentPorts {
     /// the last released step), and the plant sends before it releases (notifies), so a
     /// sample is never missed. No sleep is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost
     /// on the way delays this agent by one slice at most; poses found only after a slice ran
-    /// out are counted in [`Self::late_wakeups`].
+    /// out, and sent before it did, are counted in [`Self::late_wakeups`] (on the gate only
+    /// after a [`Wait::Late`]: a release after the gate's own look at the timeout owed the
+    /// sleep nothing).
     pub fn wait_poses(
         &mut self,
         timeout: Option<Duration>,
@@ -202,12 +215,14 @@ impl AgentPorts {
         }
         // The start serves the first slice: one clock read fewer on every step's path.
         let mut at_start = Some(start);
-        let mut slept_out = false;
+        // The deadline [ns] of a sleep that ran out and may have owed a wake-up: poses sent
+        // before it that the drain then finds were late.
+        let mut ran_out: Option<u64> = None;
         loop {
             self.follow_gate();
             let token = self.step_gate.token();
             if !self.has_the_newest_step() && self.drain_newest()? {
-                if slept_out {
+                if ran_out.is_some_and(|d| self.frame.header.t_publish_ns <= d) {
                     self.late_wakeups += 1;
                     self.trace.record(TraceEvent::LateWakeup);
                 }
@@ -246,11 +261,15 @@ impl AgentPorts {
                 let woke = self.step_gate.wait(token, slice)?;
                 // Without a plant on the gate, running out of the poll slice is the plan; and
                 // poses sent but not yet released (the plant releases after its send) owed
-                // this sleep no wake-up.
-                slept_out =
-                    woke == Wait::TimedOut && self.joined != 0 && self.step_gate.token() != token;
+                // this sleep no wake-up. The gate's check at the timeout decides: a release
+                // after it owed this sleep nothing.
+                ran_out = self
+                    .step_gate
+                    .late_deadline()
+                    .filter(|_| woke == Wait::Late && self.joined != 0)
+                    .map(monotonic_ns_at);
                 // Like the listener's: a wait that ran out is no wake-up.
-                if woke == Wait::TimedOut {
+                if matches!(woke, Wait::TimedOut | Wait::Late) {
                     self.sleeps_ran_out += 1;
                     self.trace.record(TraceEvent::TimedOut);
                 } else {
@@ -279,7 +298,8 @@ impl AgentPorts {
                 .map_err(|e| wait_err(&self.poses_event_name, e))?;
             // The plant sent its last poses before the end: the next drain takes them first.
             self.ended |= ended;
-            slept_out = events == 0 && started.elapsed() >= slice;
+            let slept_out = events == 0 && started.elapsed() >= slice;
+            ran_out = slept_out.then(|| monotonic_ns_at(started + slice));
             if slept_out {
                 self.sleeps_ran_out += 1;
             } else {
@@ -456,7 +476,20 @@ impl AgentPorts {
         } else {
             0
         };
-        let on_gate = self.joined != 0 && self.step_gate.arrive(k)? != Arrival::NotExpected;
+        let arrival = (self.joined != 0)
+            .then(|| self.step_gate.arrive(k))
+            .transpose()?;
+        let on_gate = arrival.is_some_and(|a| a != Arrival::NotExpected);
+        // Only the arrival that wakes the plant, so one clock read per step for the fleet: a
+        // plant sleep that ran out waiting for it is explained by this agent, not the gate.
+        if arrival == Some(Arrival::Completed)
+            && monotonic_ns().saturating_sub(t_publish_ns) > STALLED_ARRIVAL_NS
+        {
+            self.stalled_arrivals += 1;
+            if self.stalled_steps.len() < STALLED_STEPS_KEPT {
+                self.stalled_steps.push(k);
+            }
+        }
         let notified = if on_gate {
             0
         } else {
@@ -573,10 +606,23 @@ impl AgentPorts {
         self.sleeps_ran_out
     }
 
-    /// Poses found only after a bounded wait ran out (see [`Self::wait_poses`]): their wake-up
-    /// was lost, or still in flight when the wait ended.
+    /// Poses found only after a bounded wait ran out, sent before it did (see
+    /// [`Self::wait_poses`]): their wake-up was lost, or still in flight when the wait ended.
     pub fn late_wakeups(&self) -> u64 {
         self.late_wakeups
+    }
+
+    /// Steps this agent's arrival completed the gate's fan-in more than 200 µs after its
+    /// command was stamped (`t_publish_ns`): it was preempted between the two, and the plant
+    /// waited that much longer for its wake-up (a plant's late wake-up that names this step
+    /// is this, not a lost wake-up).
+    pub fn stalled_arrivals(&self) -> u64 {
+        self.stalled_arrivals
+    }
+
+    /// The steps of the first [`Self::stalled_arrivals`] (at most 64), in order.
+    pub fn stalled_steps(&self) -> &[u64] {
+        &self.stalled_steps
     }
 
     /// The iceoryx2 node.
