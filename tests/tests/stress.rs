@@ -101,6 +101,29 @@ fn step_of_note(note: &str) -> u64 {
         .unwrap_or_else(|| panic!("a late wake-up note without its step: {note}"))
 }
 
+#[test]
+fn a_late_note_and_a_stalled_arrival_name_the_same_step() {
+    // The plant's note as the plant formats it, the agent's line as formation-agent logs it.
+    let note = formation::ipc::LateWakeup {
+        k: 404,
+        on_gate: true,
+        slice: Duration::from_millis(1),
+        robots: vec![1, 2, 3, 4],
+        published_before_deadline: Duration::from_micros(966),
+    }
+    .to_string();
+    assert_eq!(step_of_note(&note), 404, "{note}");
+    assert!(note.contains("on the step gate"), "{note}");
+    let agent_log = " INFO agent 3: 2 arrival(s) that completed a step came over 200 µs after \
+                     the command (preempted in between; the plant waited that much longer): \
+                     step(s) 12, 404\n INFO agent 3: last step 6000 done";
+    assert_eq!(stalled_steps_of(agent_log), vec![12, 404]);
+    assert_eq!(
+        count_before(agent_log, " arrival(s) that completed a step"),
+        2
+    );
+}
+
 /// Waits for every process of a fleet; returns the plant's log and whether all exited 0.
 fn finish(procs: Vec<Proc>) -> (String, Vec<(String, bool, String)>) {
     let mut plant_log = String::new();
