@@ -5,7 +5,7 @@
 #               [--prefix PREFIX] [--allow-violations] [--no-record] [--plant-timeout S]
 #               [--only PARTS] [--bridge-listen EP]... [--bridge-connect EP]...
 #               [--bridge-export LIST] [--bridge-import LIST] [--start-without I]...
-#               [--verbose]
+#               [--pin] [--verbose]
 #
 # Every option is checked before anything is built or started (exit 2, naming the option).
 # --verbose: the plant prints every check of Theorem 1's assumptions with every agent's
@@ -43,6 +43,12 @@
 # wait for it: robot I starts stopped, out of the formation, and the others keep the formation
 # among themselves; it joins when `formation-agent --id I --run RUN` is started by hand.
 #
+# --pin: pins the plant to CPU 0 and agent I to CPU I mod C (C = the online CPUs), through
+# their --pin-cpu. On a 2-vCPU guest it took 4 robots' lockstep p50 to 0.84 x and their 1 kHz
+# p50 to about 0.78 x, and changed little at 64 (docs/benchmarks.md, "Pinning"). Off by
+# default: a pinned process waits for its CPU even when another one is idle, so on a machine
+# shared with other work pinning can cost more than it saves.
+#
 # Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
 # tracking error, deadline misses); with output to a file or pipe it stays off.
@@ -61,7 +67,7 @@ usage() { sed -n '2,/^[^#]/p' "${BASH_SOURCE[0]}" | sed '$d' | sed 's/^# \{0,1\}
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
 scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout="" verbose=()
-only=() listen=() connect=() export_list="" import_list="" without=()
+only=() listen=() connect=() export_list="" import_list="" without=() pin=0
 while (($#)); do
   case $1 in
     -h|--help) usage; exit 0 ;;
@@ -72,6 +78,7 @@ while (($#)); do
     --prefix) [[ $# -ge 2 ]] || die "--prefix needs a value"; export FORMATION_PREFIX=$2; shift ;;
     --allow-violations) allow=(--allow-violations) ;;
     --verbose) verbose=(--verbose) ;;
+    --pin) pin=1 ;;
     --no-record) no_record=1 ;;
     --plant-timeout) [[ $# -ge 2 ]] || die "--plant-timeout needs seconds"; plant_timeout=$2; shift ;;
     --only) [[ $# -ge 2 ]] || die "--only needs a list of parts (see --help)"; only+=("$2"); shift ;;
@@ -288,13 +295,19 @@ if ((record)); then
   spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" \
     "${mode[@]}" "${progress[@]}"
 fi
+# --pin: the CPU of robot I's agent (none without --pin).
+cpus=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
+pin_of() { ((pin)) && echo "--pin-cpu $(($1 % cpus))"; }
 for i in "${ids[@]}"; do
-  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run" "${timeout_arg[@]}"
+  # shellcheck disable=SC2046 # pin_of prints nothing or two words
+  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run" "${timeout_arg[@]}" \
+    $(pin_of "$i")
 done
 if ((start_plant)); then
   wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
+  # shellcheck disable=SC2046 # pin_of prints nothing or two words
   spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}"
+    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}" $(pin_of 0)
 fi
 env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
 echo "launch.sh: watch it:     $env_prefix $bin/formation-monitor watch --scenario $scenario --run $run" >&2
@@ -359,7 +372,7 @@ while ((remaining > 0)); do
         id=${label#agent }
         echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
           "(the plant holds, then stops robot $id). To rejoin: $env_prefix" \
-          "$bin/formation-agent --scenario $scenario --id $id --run $run ${timeout_arg[*]}" >&2
+          "$bin/formation-agent --scenario $scenario --id $id --run $run ${timeout_arg[*]}$(pin_of "$id" | sed 's/^/ /')" >&2
       elif [[ $label == bridge ]]; then
         echo "launch.sh: bridge (pid $finished) exited with $(how "$rc"); the fleet goes on" \
           "(the robots across the bridge are held, then stopped, until it is back). To restart" \

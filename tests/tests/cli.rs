@@ -418,6 +418,7 @@ fn help_of_every_binary_names_every_flag_and_subcommand() {
         "--prefix",
         "--allow-violations",
         "--no-record",
+        "--pin",
         "FORMATION_PREFIX",
     ] {
         assert!(t.contains(f), "launch.sh --help does not mention {f}:\n{t}");
@@ -548,6 +549,44 @@ fn ctrl_c_in_the_terminal_of_launch_sh_keeps_the_run_record() {
 #[test]
 fn ctrl_c_in_the_terminal_of_launch_sh_piped_to_tee_keeps_the_run_record() {
     ctrl_c_through_a_terminal("ctrl_c_tee", true);
+}
+
+#[test]
+fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
+    watchdog(Duration::from_secs(120));
+    let prefix = unique_prefix("pin");
+    let dir = temp_dir("pin");
+    let s = scenario("ellipse-10s.toml");
+    let out = launch(
+        &prefix,
+        &[
+            s.to_str().expect("utf-8"),
+            "--lockstep",
+            "--pin",
+            "--no-record",
+            "--run",
+            "pin",
+            "--out",
+            dir.to_str().expect("utf-8"),
+        ],
+    )
+    .env("FORMATION_LOG", "info,formation::sched=debug")
+    .output()
+    .expect("launch.sh runs");
+    let log = text(&out);
+    assert!(out.status.success(), "{log}");
+    let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+    // launch.sh prefixes each line with its process's label.
+    let pinned = |label: &str, cpu: usize| {
+        log.lines().any(|l| {
+            l.contains(&format!("[{label}] ")) && l.ends_with(&format!("pinned to CPU {cpu}"))
+        })
+    };
+    assert!(pinned("plant", 0), "the plant on CPU 0:\n{log}");
+    for i in 1..=4 {
+        assert!(pinned(&format!("agent {i}"), i % cpus), "agent {i}:\n{log}");
+    }
+    assert!(iox2_files(&prefix).is_empty(), "iceoryx2 files left behind");
 }
 
 #[test]
