@@ -776,7 +776,8 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let mut row = Row::new(cfg.transport.name(), cfg.spin, &s, (cpu, loop_cpu), hops);
     (row.allocs_per_step_plant, row.allocs_per_step_agent) =
         procs::allocations_per_step(s.loop_allocations, s.steps, &windows);
-    if windowed {
+    // The split of the loop CPU: none where the sum has none (no window of the plant's).
+    if loop_cpu.is_some() {
         (
             row.loop_cpu_us_per_step_plant,
             row.loop_cpu_us_per_step_agent,

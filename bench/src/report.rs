@@ -312,6 +312,38 @@ fn cpu_goal(r: &Row, l: &Row) -> Goal {
     }
 }
 
+/// A section of `title` with one line per row that has either figure of `pick` (the plant's
+/// or driver's, an agent's or echo's), each `width` wide with `decimals`.
+fn plant_and_agent(
+    s: &mut String,
+    rows: &[Row],
+    title: &str,
+    pick: impl Fn(&Row) -> (Option<f64>, Option<f64>),
+    (width, decimals): (usize, usize),
+) {
+    let shown: Vec<&Row> = rows
+        .iter()
+        .filter(|r| pick(r).0.is_some() || pick(r).1.is_some())
+        .collect();
+    if !shown.is_empty() {
+        let _ = writeln!(s, "\n{title}");
+    }
+    for r in shown {
+        let (plant, agent) = pick(r);
+        let _ = writeln!(
+            s,
+            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>width$}   agent {:>width$}",
+            r.transport,
+            r.mode,
+            r.wait,
+            r.n,
+            opt(r.rate_hz, 0),
+            opt(plant, decimals),
+            opt(agent, decimals),
+        );
+    }
+}
+
 fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.prec$}"))
 }
@@ -379,52 +411,22 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             );
         }
     }
-    let split: Vec<&Row> = rows
-        .iter()
-        .filter(|r| r.loop_cpu_us_per_step_plant.is_some())
-        .collect();
-    if !split.is_empty() {
-        s.push_str(
-            "\nloop CPU µs per step, split: the plant or driver, and an agent or echo (the mean \
-             over them, each over its own window)\n",
-        );
-    }
-    for r in split {
-        let _ = writeln!(
-            s,
-            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>8}   agent {:>8}",
-            r.transport,
-            r.mode,
-            r.wait,
-            r.n,
-            opt(r.rate_hz, 0),
-            opt(r.loop_cpu_us_per_step_plant, 1),
-            opt(r.loop_cpu_us_per_step_agent, 1),
-        );
-    }
-    let counted: Vec<&Row> = rows
-        .iter()
-        .filter(|r| r.allocs_per_step_plant.is_some() || r.allocs_per_step_agent.is_some())
-        .collect();
-    if !counted.is_empty() {
-        s.push_str(
-            "\nheap allocations per step in the loop windows (all threads of each process): \
-             the plant or driver, and an agent or echo (the mean over them)\n",
-        );
-    }
-    for r in counted {
-        let _ = writeln!(
-            s,
-            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>6}   agent {:>6}",
-            r.transport,
-            r.mode,
-            r.wait,
-            r.n,
-            opt(r.rate_hz, 0),
-            opt(r.allocs_per_step_plant, 2),
-            opt(r.allocs_per_step_agent, 2),
-        );
-    }
+    plant_and_agent(
+        &mut s,
+        rows,
+        "loop CPU µs per step, split: the plant or driver, and an agent or echo (the mean over \
+         them, each over its own window)",
+        |r| (r.loop_cpu_us_per_step_plant, r.loop_cpu_us_per_step_agent),
+        (8, 1),
+    );
+    plant_and_agent(
+        &mut s,
+        rows,
+        "heap allocations per step in the loop windows (all threads of each process): the \
+         plant or driver, and an agent or echo (the mean over them)",
+        |r| (r.allocs_per_step_plant, r.allocs_per_step_agent),
+        (6, 2),
+    );
     let bridged: Vec<&Row> = rows.iter().filter(|r| r.bridge.is_some()).collect();
     if let Some(b) = bridged.first().and_then(|r| r.bridge.as_ref()) {
         let _ = writeln!(
