@@ -201,9 +201,9 @@ impl AgentPorts {
     /// the last released step), and the plant sends before it releases (notifies), so a
     /// sample is never missed. No sleep is longer than [`super::AGENT_WAIT_SLICE`], so a wake-up lost
     /// on the way delays this agent by one slice at most; poses found only after a slice ran
-    /// out, and sent before it did, are counted in [`Self::late_wakeups`] (on the gate only
-    /// after a [`Wait::Late`]: a release after the gate's own look at the timeout owed the
-    /// sleep nothing).
+    /// out are counted in [`Self::late_wakeups`] (on the gate only after a [`Wait::Late`],
+    /// and only poses sent before the deadline: a release after the gate's own look at the
+    /// timeout owed the sleep nothing).
     pub fn wait_poses(
         &mut self,
         timeout: Option<Duration>,
@@ -299,7 +299,8 @@ impl AgentPorts {
             // The plant sent its last poses before the end: the next drain takes them first.
             self.ended |= ended;
             let slept_out = events == 0 && started.elapsed() >= slice;
-            ran_out = slept_out.then(|| monotonic_ns_at(started + slice));
+            // No deadline test: the poses of a remote plant carry another host's clock.
+            ran_out = slept_out.then_some(u64::MAX);
             if slept_out {
                 self.sleeps_ran_out += 1;
             } else {
@@ -606,7 +607,7 @@ impl AgentPorts {
         self.sleeps_ran_out
     }
 
-    /// Poses found only after a bounded wait ran out, sent before it did (see
+    /// Poses found only after a bounded wait ran out (on the gate: sent before it did; see
     /// [`Self::wait_poses`]): their wake-up was lost, or still in flight when the wait ended.
     pub fn late_wakeups(&self) -> u64 {
         self.late_wakeups

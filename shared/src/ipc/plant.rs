@@ -30,7 +30,8 @@ use std::time::{Duration, Instant};
 const START_JOIN_WAIT: Duration = Duration::from_secs(1);
 
 /// A sleep of [`PlantPorts::wait_commands`] that ran out: where, how long, and its deadline
-/// [ns, CLOCK_MONOTONIC].
+/// [ns, CLOCK_MONOTONIC] (`u64::MAX` on the listener, whose agents' stamps may be another
+/// host's clock: every command found after it counts).
 #[derive(Clone, Copy, Debug)]
 struct RanOut {
     on_gate: bool,
@@ -486,8 +487,8 @@ impl PlantPorts {
     /// [`Self::late_wakeups`] (with the ones whose wake-up was merely late) if the sleep was
     /// owed a wake-up: on the gate only when the gate's look at the timeout found the fan-in
     /// complete ([`Wait::Late`]: a slice that ran out while agents were still answering owed
-    /// none), on the listener always, and either way only if the last command found was
-    /// published before the sleep's deadline (else [`Self::raced_timeouts`]).
+    /// none), and then only if the step's last command was published before the sleep's
+    /// deadline (else [`Self::raced_timeouts`]); on the listener always.
     pub fn wait_commands(&mut self, deadline: Option<Instant>) -> Result<&CommandSet, IpcError> {
         if self.spin {
             return self.spin_commands(deadline);
@@ -560,10 +561,11 @@ impl PlantPorts {
                     .map_err(|e| wait_err(&self.names.commands_event, e))?;
                 slept_out = events == 0 && started.elapsed() >= slice;
                 // Every remote agent notifies: any command found after this ran out was owed.
-                owed = slept_out.then(|| RanOut {
+                // No deadline test: a remote agent's stamp is another host's clock.
+                owed = slept_out.then_some(RanOut {
                     on_gate: false,
                     slice,
-                    deadline_ns: monotonic_ns_at(started + slice),
+                    deadline_ns: u64::MAX,
                 });
                 if slept_out {
                     self.count_unread_arrivals();
@@ -1113,10 +1115,10 @@ impl PlantPorts {
         self.late_wakeups
     }
 
-    /// Sleeps that ran out as the commands they waited for came: the last of those found
-    /// after the sleep was published after its deadline, so it owed no wake-up. Under CPU
-    /// contention these are most of the sleeps that end at a timeout with the data there (a
-    /// plant preempted as its sleep returns).
+    /// Gate sleeps that ran out as the commands they waited for came: the step's last command
+    /// was published after the sleep's deadline, so it owed no wake-up. Under CPU contention
+    /// these are most of the gate sleeps that end at their timeout with the fan-in complete
+    /// (a plant preempted as its sleep returns).
     pub fn raced_timeouts(&self) -> u64 {
         self.raced_timeouts
     }
