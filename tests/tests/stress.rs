@@ -252,6 +252,8 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
         .collect();
     let start = Instant::now();
     let (mut runs, mut steps, mut late, mut raced, mut stalled) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    // The agents' own late wake-ups: poses found only after a gate sleep ran out.
+    let mut agents_late = 0u64;
     // The plant's note on each late wake-up (its first few per run): how late, and where.
     let mut notes = Vec::new();
     // Two fleets at a time, each with its own prefix and run name.
@@ -279,6 +281,11 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
             stalled += results
                 .iter()
                 .map(|(_, _, log)| count_before(log, " arrival(s) that completed a step"))
+                .sum::<u64>();
+            agents_late += results
+                .iter()
+                .filter(|(name, _, _)| name.starts_with("agent"))
+                .map(|(_, _, log)| count_before(log, " poses sample(s) found only"))
                 .sum::<u64>();
             // A late wake-up on the step gate has one cause the protocol allows: the agent
             // that completed the step stalled between its command and its arrival (the gate
@@ -322,7 +329,8 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
         "stress: {} lockstep fleets, {steps} steps in {:.1} s under 2 busy loops, 0 lost; \
          {late} command(s) found only after a bounded sleep ran out, {raced} sleep(s) that \
          ran out as the commands came, {stalled} arrival(s) that completed a step over 200 µs \
-         after their command",
+         after their command; the agents: {agents_late} poses sample(s) found only after a \
+         bounded sleep ran out",
         runs * 2,
         start.elapsed().as_secs_f64()
     );
