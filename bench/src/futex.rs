@@ -81,7 +81,7 @@ pub fn driver(a: &DriverArgs) -> anyhow::Result<()> {
                 .wait_arrivals(k, limit)
                 .context("waiting for the echoes")?
             {
-                Wait::Ready | Wait::Late => break,
+                Wait::Ready | Wait::Late(_) => break,
                 Wait::Interrupted if start.elapsed() < limit => {}
                 Wait::Interrupted | Wait::TimedOut => bail!(
                     "step {k}: echoes {:?} did not answer within {:.0} s",
@@ -158,7 +158,7 @@ pub fn echo(a: &EchoArgs) -> anyhow::Result<()> {
             .wait(token, a.timeout())
             .context("waiting for a step")?
         {
-            Wait::Ready | Wait::Late | Wait::Interrupted => {}
+            Wait::Ready | Wait::Late(_) | Wait::Interrupted => {}
             Wait::TimedOut => bail!(
                 "no step from the driver for {:.0} s (last {last:?})",
                 a.timeout().as_secs_f64()

@@ -434,7 +434,7 @@ pub(crate) fn release_and_wait(
             .wait_arrivals(k, timeout)
             .context("waiting for the echoes")?
         {
-            Wait::Ready | Wait::Late => return Ok(()),
+            Wait::Ready | Wait::Late(_) => return Ok(()),
             Wait::Interrupted => {}
             Wait::TimedOut => bail!(
                 "step {k}: echoes {:?} did not arrive within {:.0} s",

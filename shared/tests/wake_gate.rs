@@ -77,7 +77,7 @@ fn agent(gate: AgentGate<Board>, last: u64, die_at: Option<u64>, seed: u64) -> V
         }
         match gate.wait(token, Duration::from_secs(20)).expect("wait") {
             Wait::Ready | Wait::Interrupted => {}
-            Wait::Late => panic!("agent {id}: a release after {seen:?} woke no one for 20 s"),
+            Wait::Late(_) => panic!("agent {id}: a release after {seen:?} woke no one for 20 s"),
             Wait::TimedOut => panic!("agent {id}: no step for 20 s after {seen:?}"),
         }
     }
@@ -142,7 +142,7 @@ fn a_dead_agent_times_the_plant_out_once_and_the_others_lose_nothing() {
             .expect("wait")
         {
             Wait::Ready => {}
-            Wait::Late => panic!("step {k}: the fan-in completed but woke no one for 2 s"),
+            Wait::Late(_) => panic!("step {k}: the fan-in completed but woke no one for 2 s"),
             Wait::TimedOut | Wait::Interrupted => {
                 // The plant's policy: leave out who did not answer.
                 let missing = plant.missing(k);
@@ -215,7 +215,7 @@ fn late_and_repeated_arrivals_race_the_plant_without_completing_a_step_early() {
             {
                 Wait::Ready => break,
                 Wait::Interrupted => {}
-                Wait::Late => panic!("step {k}: the fan-in completed but woke no one for 20 s"),
+                Wait::Late(_) => panic!("step {k}: the fan-in completed but woke no one for 20 s"),
                 Wait::TimedOut => panic!("step {k}: missing {:?}", gate.missing(k)),
             }
         }

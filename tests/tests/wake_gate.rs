@@ -69,7 +69,7 @@ fn child_agent() {
         }
         match gate.wait(token, Duration::from_secs(30)).expect("wait") {
             Wait::Ready | Wait::Interrupted => {}
-            Wait::Late => panic!("agent {id}: a release after {seen:?} woke no one for 30 s"),
+            Wait::Late(_) => panic!("agent {id}: a release after {seen:?} woke no one for 30 s"),
             Wait::TimedOut => panic!("agent {id}: no step for 30 s after {seen:?}"),
         }
     }
@@ -117,7 +117,7 @@ fn agents_in_processes_lose_no_step_when_one_is_killed_and_one_stopped() {
         loop {
             match plant.wait_arrivals(k, limit).expect("wait") {
                 Wait::Ready => break,
-                Wait::Late => panic!("step {k}: the fan-in completed but woke no one in time"),
+                Wait::Late(_) => panic!("step {k}: the fan-in completed but woke no one in time"),
                 Wait::Interrupted if start.elapsed() < limit => {}
                 Wait::Interrupted | Wait::TimedOut => {
                     let missing = plant.missing(k);

@@ -263,13 +263,12 @@ impl AgentPorts {
                 // poses sent but not yet released (the plant releases after its send) owed
                 // this sleep no wake-up. The gate's check at the timeout decides: a release
                 // after it owed this sleep nothing.
-                ran_out = self
-                    .step_gate
-                    .late_deadline()
-                    .filter(|_| woke == Wait::Late && self.joined != 0)
-                    .map(monotonic_ns_at);
+                ran_out = match woke {
+                    Wait::Late(deadline) if self.joined != 0 => Some(monotonic_ns_at(deadline)),
+                    _ => None,
+                };
                 // Like the listener's: a wait that ran out is no wake-up.
-                if matches!(woke, Wait::TimedOut | Wait::Late) {
+                if matches!(woke, Wait::TimedOut | Wait::Late(_)) {
                     self.sleeps_ran_out += 1;
                     self.trace.record(TraceEvent::TimedOut);
                 } else {

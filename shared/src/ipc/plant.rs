@@ -539,20 +539,20 @@ impl PlantPorts {
             }
             if !fanin_now {
                 let woke = self.step_gate.wait_arrivals(self.set.k, slice)?;
-                slept_out = matches!(woke, Wait::TimedOut | Wait::Late);
+                slept_out = matches!(woke, Wait::TimedOut | Wait::Late(_));
                 // The gate wakes the plant only for the last arrival: a slice that ran out
                 // while agents were still answering owed no wake-up (under load that is most
                 // of them), one that ran out with the fan-in complete did. The gate's own
                 // check at the timeout decides, not a later look: an arrival after it, while
                 // the plant was preempted on its way back, owed this sleep nothing.
-                owed = (woke == Wait::Late).then(|| RanOut {
-                    on_gate: true,
-                    slice,
-                    deadline_ns: self
-                        .step_gate
-                        .late_deadline()
-                        .map_or(u64::MAX, monotonic_ns_at),
-                });
+                owed = match woke {
+                    Wait::Late(deadline) => Some(RanOut {
+                        on_gate: true,
+                        slice,
+                        deadline_ns: monotonic_ns_at(deadline),
+                    }),
+                    _ => None,
+                };
                 events = u64::from(!slept_out);
             } else {
                 let started = Instant::now();

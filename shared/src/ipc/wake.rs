@@ -175,10 +175,11 @@ pub enum Wait {
     Ready,
     /// The timeout passed first.
     TimedOut,
-    /// What was waited for had happened, but the sleep ended only at its timeout: its
-    /// wake-up was lost, or the waker had not yet sent it (preempted between the change and
-    /// its `FUTEX_WAKE`). The data is there, as with [`Wait::Ready`]; the caller counts it.
-    Late,
+    /// What was waited for had happened, but the sleep ended only at its timeout, the
+    /// `Instant` it ran out at: its wake-up was lost, or the waker had not yet sent it
+    /// (preempted between the change and its `FUTEX_WAKE`). The data is there, as with
+    /// [`Wait::Ready`]; the caller counts it (a change after the deadline owed no wake-up).
+    Late(Instant),
     /// A signal interrupted the wait (`EINTR`): check for a shutdown request, then re-check.
     Interrupted,
 }
@@ -404,12 +405,12 @@ impl YieldPoll {
 
 /// Sleeps on `word` until `ready(value of word)` holds or `timeout` passes. `ready` is checked
 /// after each load of the word and before each sleep (see the module docs for why that order
-/// loses no wake-up). A [`Wait::Late`] comes with the deadline its sleep ran out at.
+/// loses no wake-up).
 fn futex_wait_until(
     word: &core::sync::atomic::AtomicU32,
     timeout: Duration,
     mut ready: impl FnMut(u32) -> bool,
-) -> Result<(Wait, Option<Instant>), WakeError> {
+) -> Result<Wait, WakeError> {
     // The clock is read where the word did not do: the start serves the first check, and a
     // wake-up that brought what was waited for needs no reading.
     let start = Instant::now();
@@ -421,14 +422,14 @@ fn futex_wait_until(
         let seen = word.load(Ordering::Acquire);
         if ready(seen) {
             return Ok(if ran_out {
-                (Wait::Late, Some(deadline))
+                Wait::Late(deadline)
             } else {
-                (Wait::Ready, None)
+                Wait::Ready
             });
         }
         let now = at_start.take().unwrap_or_else(Instant::now);
         if now >= deadline {
-            return Ok((Wait::TimedOut, None));
+            return Ok(Wait::TimedOut);
         }
         match futex::wait(
             word,
@@ -443,9 +444,9 @@ fn futex_wait_until(
             Err(Errno::INTR) => {
                 let seen = word.load(Ordering::Acquire);
                 return Ok(if ready(seen) {
-                    (Wait::Ready, None)
+                    Wait::Ready
                 } else {
-                    (Wait::Interrupted, None)
+                    Wait::Interrupted
                 });
             }
             Err(e) => {
@@ -477,7 +478,7 @@ fn wake(word: &core::sync::atomic::AtomicU32, count: u32) -> Result<usize, WakeE
 ///     // ... publish the poses of step k ...
 ///     gate.release(k)?;            // one FUTEX_WAKE for all agents
 ///     match gate.wait_arrivals(k, Duration::from_secs(5))? {
-///         Wait::Ready | Wait::Late => { /* all 4 answered: take the commands */ }
+///         Wait::Ready | Wait::Late(_) => { /* all 4 answered: take the commands */ }
 ///         Wait::TimedOut | Wait::Interrupted => { /* re-check; gate.missing(k) names who */ }
 ///     }
 /// }
@@ -493,8 +494,6 @@ pub struct PlantGate<T: GatePayload = ()> {
     expected: [u64; SLOTS / 64],
     spin: Duration,
     yield_poll: YieldPoll,
-    /// The deadline of the last wait, if it was [`Wait::Late`].
-    late_deadline: std::cell::Cell<Option<Instant>>,
 }
 
 impl<T: GatePayload> PlantGate<T> {
@@ -531,7 +530,6 @@ impl<T: GatePayload> PlantGate<T> {
             expected: [0; SLOTS / 64],
             spin: Duration::ZERO,
             yield_poll: YieldPoll::default(),
-            late_deadline: Default::default(),
         })
     }
 
@@ -652,15 +650,7 @@ impl<T: GatePayload> PlantGate<T> {
             return Ok(Wait::Ready);
         }
         let w = self.words();
-        let (wait, late) = futex_wait_until(&w.done, timeout, |_| self.complete(k))?;
-        self.late_deadline.set(late);
-        Ok(wait)
-    }
-
-    /// When the sleep of the last [`Self::wait_arrivals`] ran out, if it returned
-    /// [`Wait::Late`]: a fan-in completed after it owed that sleep no wake-up.
-    pub fn late_deadline(&self) -> Option<Instant> {
-        self.late_deadline.get()
+        futex_wait_until(&w.done, timeout, |_| self.complete(k))
     }
 
     /// Agents still expected for the armed step `k` (None if `k` is not the armed step).
@@ -728,7 +718,7 @@ impl<T: GatePayload> Drop for PlantGate<T> {
 ///     }
 ///     match gate.wait(token, Duration::from_secs(5))? {
 ///         Wait::Ready => {}
-///         Wait::Late => { /* released, but the sleep ran out: count a late wake-up */ }
+///         Wait::Late(_) => { /* released, but the sleep ran out: count a late wake-up */ }
 ///         // timed out or interrupted: check the plant is alive, a shutdown request, ...
 ///         Wait::TimedOut | Wait::Interrupted => {}
 ///     }
@@ -741,8 +731,6 @@ pub struct AgentGate<T: GatePayload = ()> {
     id: u32,
     spin: Duration,
     yield_poll: YieldPoll,
-    /// The deadline of the last wait, if it was [`Wait::Late`].
-    late_deadline: std::cell::Cell<Option<Instant>>,
 }
 
 impl<T: GatePayload> AgentGate<T> {
@@ -761,7 +749,6 @@ impl<T: GatePayload> AgentGate<T> {
             id,
             spin: Duration::ZERO,
             yield_poll: YieldPoll::default(),
-            late_deadline: Default::default(),
         })
     }
 
@@ -859,15 +846,7 @@ impl<T: GatePayload> AgentGate<T> {
         {
             return Ok(Wait::Ready);
         }
-        let (wait, late) = futex_wait_until(&w.generation, timeout, |g| g != token.0)?;
-        self.late_deadline.set(late);
-        Ok(wait)
-    }
-
-    /// When the sleep of the last [`Self::wait`] ran out, if it returned [`Wait::Late`]: a
-    /// release after it owed that sleep no wake-up.
-    pub fn late_deadline(&self) -> Option<Instant> {
-        self.late_deadline.get()
+        futex_wait_until(&w.generation, timeout, |g| g != token.0)
     }
 
     /// Marks this agent's arrival for step `k`, after its answer is published. The agent that
@@ -1005,16 +984,12 @@ mod tests {
         let word = core::sync::atomic::AtomicU32::new(0);
         // Nothing changes and no one wakes: the timeout.
         assert_eq!(
-            futex_wait_until(&word, Duration::from_millis(5), |_| false)
-                .expect("wait")
-                .0,
+            futex_wait_until(&word, Duration::from_millis(5), |_| false).expect("wait"),
             Wait::TimedOut
         );
         // There before the first look: ready, no sleep.
         assert_eq!(
-            futex_wait_until(&word, Duration::from_millis(5), |_| true)
-                .expect("wait")
-                .0,
+            futex_wait_until(&word, Duration::from_millis(5), |_| true).expect("wait"),
             Wait::Ready
         );
         // Not there at the first look, there once the sleep ran out, with no wake-up in
@@ -1027,9 +1002,10 @@ mod tests {
             looks.set(looks.get() + 1);
             looks.get() > 1 && start.elapsed() >= timeout
         };
-        let (wait, deadline) = futex_wait_until(&word, timeout, ready).expect("wait");
-        assert_eq!(wait, Wait::Late);
-        let deadline = deadline.expect("a late wait names its deadline");
+        let wait = futex_wait_until(&word, timeout, ready).expect("wait");
+        let Wait::Late(deadline) = wait else {
+            panic!("late, not {wait:?}");
+        };
         assert!(deadline >= start + timeout && deadline <= Instant::now());
         assert!(looks.get() >= 2, "one look before the sleep, one after it");
     }
