@@ -246,7 +246,7 @@ impl AgentPorts {
             // later socket wait either. Asked only through EINTR, a SIGTERM that came while
             // the agent slept on the gate was never seen once the plant had left the gate at
             // shutdown: the agent waited out its 5 s plant timeout (seen in the fleet tests).
-            if super::termination_requested() {
+            if super::shutdown::take_request() {
                 return Err(IpcError::Interrupted {
                     service: self.poses_event_name.clone(),
                 });

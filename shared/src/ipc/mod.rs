@@ -115,4 +115,4 @@ use ports::{
     publisher_with_notifier, subscriber_with_listener, CommandsFactory, PosesFactory,
     TelemetryFactory,
 };
-use waiting::{not_a_termination, termination_requested, timed_wait, wait_err};
+use waiting::{not_a_termination, timed_wait, wait_err};

@@ -532,7 +532,7 @@ impl PlantPorts {
             let slept_out: bool;
             // Before every sleep, on the gate (whose futex is restarted after a signal) and on
             // the listener (which sees only a signal that lands during its syscall).
-            if super::termination_requested() {
+            if super::shutdown::take_request() {
                 return Err(IpcError::Interrupted {
                     service: self.names.commands_event.clone(),
                 });

@@ -42,12 +42,6 @@ pub(super) fn not_a_termination(
     }
 }
 
-/// Whether SIGINT or SIGTERM arrived (and consumes it): the step gate's futex waits are
-/// restarted after iceoryx2's signal handler, so its callers ask between bounded waits.
-pub(super) fn termination_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
-}
-
 /// Maps a listener wait failure; a signal is its own variant so callers can shut down cleanly.
 pub(super) fn wait_err(service: &str, e: iceoryx2::port::listener::ListenerWaitError) -> IpcError {
     match e {
