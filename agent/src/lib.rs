@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Parser;
 use formation::app::{self, AppError};
 use formation::ipc::shutdown::{self, STOP_GRACE};
-use formation::ipc::{AgentPorts, FleetSpec, IpcError};
+use formation::ipc::{AgentPorts, Deadline, FleetSpec, IpcError};
 use formation::kinematics::Pose;
 use formation::sim::AgentController;
 use formation::stats::{AgentStats, LoopWindow, RejectedCount};
@@ -343,23 +343,24 @@ fn wait_step(
     timeout: Duration,
     first: bool,
 ) -> anyhow::Result<Wait> {
-    let start = std::time::Instant::now();
-    let end = start + timeout;
-    // The start serves the first pass: one clock read fewer on every step's path.
-    let mut at_start = Some(start);
+    if timeout.is_zero() {
+        return Ok(Wait::Timeout);
+    }
+    let mut end = Deadline::after(timeout);
     let mut foreign_since = None;
     loop {
-        let left =
-            end.saturating_duration_since(at_start.take().unwrap_or_else(std::time::Instant::now));
-        if left.is_zero() {
-            return Ok(Wait::Timeout);
-        }
+        // After the first poses the whole timeout is one wait, which reads the clock for
+        // its first slice from the deadline's own reading.
         let slice = if first {
-            left.min(Duration::from_millis(200))
+            let left = end.left();
+            if left.is_zero() {
+                return Ok(Wait::Timeout);
+            }
+            Deadline::after(left.min(Duration::from_millis(200)))
         } else {
-            left
+            end
         };
-        let got = ports.wait_poses(Some(slice)).map(|p| p.is_some());
+        let got = ports.wait_poses_until(Some(slice)).map(|p| p.is_some());
         match got {
             Ok(true) => return Ok(Wait::Poses),
             Ok(false) if ports.plant_ended() => return Ok(Wait::Ended),

@@ -4,12 +4,12 @@ use super::command_board::AgentBoard;
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::wake::{AgentGate, Arrival, Wait};
-use super::FleetPayload;
 use super::{
     accept_pose_values, accept_step, boxed, create_node, io_err, open_commands, open_event,
     open_poses, port_err, publisher_with_notifier, wait_err, Channel, CommandsFactory, FleetSpec,
     IpcError, PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
 };
+use super::{Deadline, FleetPayload};
 use crate::msg::{monotonic_ns, monotonic_ns_at, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -208,13 +208,18 @@ impl AgentPorts {
         &mut self,
         timeout: Option<Duration>,
     ) -> Result<Option<&PosesFrame>, IpcError> {
-        let start = Instant::now();
-        let end = timeout.map(|t| start + t);
+        self.wait_poses_until(timeout.map(Deadline::after))
+    }
+
+    /// [`Self::wait_poses`] until `end` (`None`: forever), for a caller that already holds
+    /// its deadline.
+    pub fn wait_poses_until(
+        &mut self,
+        mut end: Option<Deadline>,
+    ) -> Result<Option<&PosesFrame>, IpcError> {
         if self.spin {
-            return self.spin_poses(end);
+            return self.spin_poses(end.map(|d| d.at()));
         }
-        // The start serves the first slice: one clock read fewer on every step's path.
-        let mut at_start = Some(start);
         // The deadline [ns] of a sleep that ran out and may have owed a wake-up: poses sent
         // before it that the drain then finds were late.
         let mut ran_out: Option<u64> = None;
@@ -231,14 +236,12 @@ impl AgentPorts {
             if self.ended {
                 return Ok(None);
             }
-            let slice = match end {
+            let slice = match &mut end {
                 None => super::AGENT_WAIT_SLICE,
-                Some(end) => {
-                    match end.checked_duration_since(at_start.take().unwrap_or_else(Instant::now)) {
-                        Some(left) if !left.is_zero() => left.min(super::AGENT_WAIT_SLICE),
-                        _ => return Ok(None),
-                    }
-                }
+                Some(end) => match end.left() {
+                    left if !left.is_zero() => left.min(super::AGENT_WAIT_SLICE),
+                    _ => return Ok(None),
+                },
             };
             // Asked before every sleep, in both phases: the gate's futex is restarted after a
             // signal (it never returns EINTR), and a signal that landed outside a sleep (while

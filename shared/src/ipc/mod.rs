@@ -32,7 +32,7 @@
 //! | `node.rs` | a role's node ([`create_node`]), live and dead roles, dead-node cleanup |
 //! | `directory.rs` | cheap reads of the node directory: a node's liveness, name and process |
 //! | `ports.rs` | services opened with the fleet's limits ([`with_limits`]), port + event pairs |
-//! | `waiting.rs` | the longest sleep of a wait, and which signals end one |
+//! | `waiting.rs` | the longest sleep of a wait, a wait's [`Deadline`], and which signals end one |
 //! | `frame.rs` | [`PosesFrame`], [`StepRecordFrame`]: samples copied out of shared memory |
 //! | `accept.rs` | which received poses and telemetry samples a receiver takes |
 //! | `reject.rs` | [`RejectStats`]: refused samples counted by [`Reason`] |
@@ -100,7 +100,7 @@ pub use progress::{Gate, ProgressPublisher, RecorderGate, ACK_EVERY, RECORDER_WI
 pub use reject::{Reason, RejectStats};
 pub use sender::Origin;
 pub use trace::{StepTrace, TraceEvent};
-pub use waiting::{AGENT_WAIT_SLICE, PLANT_WAIT_SLICE, PLANT_WAIT_SLICE_MAX};
+pub use waiting::{Deadline, AGENT_WAIT_SLICE, PLANT_WAIT_SLICE, PLANT_WAIT_SLICE_MAX};
 pub use wake::{
     AgentGate, Arrival, GatePayload, PlantGate, Token, Wait, WakeError, GATE_MAX_AGENTS,
 };

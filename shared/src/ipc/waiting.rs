@@ -1,11 +1,11 @@
-//! Bounded listener waits: the longest sleep of the plant and of an agent before they re-check
-//! their buffers, and which signals end a wait.
+//! Bounded waits: the longest sleep of the plant and of an agent before they re-check their
+//! buffers, a wait's [`Deadline`], and which signals end a wait.
 
 use super::{boxed, io_err, IpcError, Service};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::EventActivation;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Longest sleep of the plant's command wait right after a wake-up. iceoryx2 0.10 can lose a
 /// wake-up when several notifiers share a listener (docs/iceoryx2-notes.md), and the plant's
@@ -22,6 +22,36 @@ pub const PLANT_WAIT_SLICE_MAX: Duration = Duration::from_millis(64);
 /// wake-up to the plant's next tick, so it re-checks at least this often. Longer than any
 /// control period, so a healthy agent never wakes without poses.
 pub const AGENT_WAIT_SLICE: Duration = Duration::from_millis(20);
+
+/// The end of a bounded wait, `timeout` after the reading it was taken from, which serves the
+/// wait's first look at the clock: on every step's path a wait reads the clock once fewer.
+#[derive(Clone, Copy, Debug)]
+pub struct Deadline {
+    at: Instant,
+    unused: Option<Instant>,
+}
+
+impl Deadline {
+    /// `timeout` from now.
+    pub fn after(timeout: Duration) -> Self {
+        let now = Instant::now();
+        Self {
+            at: now + timeout,
+            unused: Some(now),
+        }
+    }
+
+    /// When the wait ends.
+    pub fn at(&self) -> Instant {
+        self.at
+    }
+
+    /// Time left (zero once passed); the first call takes the reading the deadline came from.
+    pub fn left(&mut self) -> Duration {
+        let now = self.unused.take().unwrap_or_else(Instant::now);
+        self.at.saturating_duration_since(now)
+    }
+}
 
 /// Keeps a wait's interruption only if it was a termination request (SIGINT/SIGTERM).
 ///

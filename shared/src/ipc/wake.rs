@@ -87,7 +87,7 @@ use iceoryx2_cal::named_concept::{
 use rustix::io::Errno;
 use rustix::thread::futex;
 
-use super::{FleetPayload, MAX_FLEET};
+use super::{Deadline, FleetPayload, MAX_FLEET};
 
 /// Agents one gate can hold (the fleet's largest size).
 pub const GATE_MAX_AGENTS: u32 = MAX_FLEET;
@@ -411,32 +411,25 @@ fn futex_wait_until(
     timeout: Duration,
     mut ready: impl FnMut(u32) -> bool,
 ) -> Result<Wait, WakeError> {
-    // The clock is read where the word did not do: the start serves the first check, and a
-    // wake-up that brought what was waited for needs no reading.
-    let start = Instant::now();
-    let deadline = start + timeout;
-    let mut at_start = Some(start);
+    // The clock is read where the word did not do: a wake-up that brought what was waited for
+    // needs no reading.
+    let mut deadline = Deadline::after(timeout);
     // Whether the kernel ended the last sleep at its timeout rather than by a wake-up.
     let mut ran_out = false;
     loop {
         let seen = word.load(Ordering::Acquire);
         if ready(seen) {
             return Ok(if ran_out {
-                Wait::Late(deadline)
+                Wait::Late(deadline.at())
             } else {
                 Wait::Ready
             });
         }
-        let now = at_start.take().unwrap_or_else(Instant::now);
-        if now >= deadline {
+        let left = deadline.left();
+        if left.is_zero() {
             return Ok(Wait::TimedOut);
         }
-        match futex::wait(
-            word,
-            futex::Flags::empty(),
-            seen,
-            Some(&timespec(deadline - now)),
-        ) {
+        match futex::wait(word, futex::Flags::empty(), seen, Some(&timespec(left))) {
             // Woken, or the word changed before the kernel compared it: re-check. A timeout
             // re-checks too, and the deadline then ends the loop.
             Ok(()) | Err(Errno::AGAIN) => ran_out = false,
