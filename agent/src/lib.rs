@@ -58,8 +58,9 @@ pub struct Cli {
     pub spin: bool,
 
     /// Poll the step gate with sched_yield for up to US µs before sleeping on it (0: sleep at
-    /// once) [default: what the plant asks, formation-plant --agent-yield-poll-us: 20 in
-    /// lockstep, 0 in real time]. Measured in docs/benchmarks.md.
+    /// once) [default: what the plant asks, formation-plant --agent-yield-poll-us: in
+    /// lockstep 20 for up to 8 robots per CPU and 0 beyond, 0 in real time]. Measured in
+    /// docs/benchmarks.md.
     #[arg(long, value_name = "US")]
     pub yield_poll_us: Option<u64>,
 

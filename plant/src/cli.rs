@@ -99,9 +99,10 @@ pub struct Cli {
 
     /// Ask the agents on this host to poll the step gate with sched_yield for up to US
     /// microseconds after their command before they sleep on it (0: sleep at once) [default:
-    /// 20 in lockstep, 0 in real time]. In lockstep the next poses follow within tens of µs:
-    /// against no poll, p50 0.53 x at n = 4, 0.91 x at n = 16, no gain at n = 64; a poll whose
-    /// yield lost the CPU to a hog for over 1 ms sleeps at once for the next 1 000 waits
+    /// in lockstep 20 for up to 8 robots per CPU and 0 beyond, 0 in real time]. In lockstep
+    /// the next poses follow within tens of µs: against no poll, p50 0.53 x at n = 4, 0.87 x
+    /// at n = 16; at n = 64 on 2 CPUs the poll cost 3-10 % of the loop CPU. A poll whose yield
+    /// lost the CPU to a hog for over 1 ms sleeps at once for the next 1 000 waits
     /// (docs/benchmarks.md). An agent's own --yield-poll-us overrides it.
     #[arg(long, value_name = "US")]
     pub agent_yield_poll_us: Option<u64>,

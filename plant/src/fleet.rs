@@ -134,6 +134,11 @@ fn connect(ports: &mut PlantPorts, opts: &FleetOptions, n: usize) -> anyhow::Res
     ports.set_spin(opts.spin);
     ports.set_yield_poll(opts.yield_poll);
     ports.set_agent_yield_poll(opts.agent_yield_poll);
+    tracing::debug!(
+        "step gate polls: the plant's {} µs, the agents' {} µs",
+        opts.yield_poll.as_micros(),
+        opts.agent_yield_poll.as_micros()
+    );
     // Monitors keep up from their buffer; a wake per step would cost the loop a context switch.
     ports.set_telemetry_wake_every(TELEMETRY_WAKE_EVERY);
     let cleaned = ports.dead_node_cleanup();

@@ -34,6 +34,26 @@ const REALTIME_YIELD_POLL_US: u64 = 100;
 /// away.
 const LOCKSTEP_AGENT_YIELD_POLL_US: u64 = 20;
 
+/// Agents per CPU up to which a lockstep plant asks its agents to poll. The poll pays only
+/// for an agent whose next poses come within it; with more agents per CPU the rest of the
+/// step outlasts it, and at n = 64 on 2 CPUs it cost 3-10 % of the loop CPU (docs/benchmarks.md,
+/// "The agents' poll by fleet size").
+const AGENT_POLL_MAX_AGENTS_PER_CPU: usize = 8;
+
+/// The default `--agent-yield-poll-us` of a lockstep plant of `n` agents on `cpus` CPUs.
+fn lockstep_agent_poll_us(n: usize, cpus: usize) -> u64 {
+    if n <= AGENT_POLL_MAX_AGENTS_PER_CPU * cpus.max(1) {
+        LOCKSTEP_AGENT_YIELD_POLL_US
+    } else {
+        0
+    }
+}
+
+/// The CPUs this plant, and so the fleet it starts with, may run on.
+fn online_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// A poll option's value, or its default for the mode: (lockstep, real time) µs.
 fn poll_or_default(us: Option<u64>, lockstep: bool, (ls, rt): (u64, u64)) -> Duration {
     Duration::from_micros(us.unwrap_or(if lockstep { ls } else { rt }))
@@ -111,10 +131,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         agent_yield_poll: poll_or_default(
             cli.agent_yield_poll_us,
             cli.lockstep,
-            (LOCKSTEP_AGENT_YIELD_POLL_US, 0),
+            (lockstep_agent_poll_us(loaded.model.n(), online_cpus()), 0),
         ),
         start_without,
     };
     formation::sched::apply(cli.pin_cpu, cli.rt_priority, None);
     formation_plant::fleet::run(loaded, opts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lockstep_plant_asks_for_the_agents_poll_up_to_8_agents_per_cpu() {
+        assert_eq!(lockstep_agent_poll_us(4, 2), 20);
+        assert_eq!(lockstep_agent_poll_us(16, 2), 20);
+        assert_eq!(lockstep_agent_poll_us(17, 2), 0);
+        assert_eq!(lockstep_agent_poll_us(64, 2), 0);
+        assert_eq!(lockstep_agent_poll_us(64, 8), 20);
+        // No CPU count known: taken as one.
+        assert_eq!(lockstep_agent_poll_us(8, 0), 20);
+        assert_eq!(lockstep_agent_poll_us(9, 0), 0);
+    }
 }

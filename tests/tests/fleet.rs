@@ -312,7 +312,7 @@ fn agents_take_their_peers_positions_from_the_plant_and_the_run_is_unchanged() {
             f.display()
         );
         assert!(st.on_board, "{}: not on its command board", f.display());
-        // A lockstep plant asks for 20 µs (formation-plant --agent-yield-poll-us).
+        // A lockstep plant of 4 robots asks for 20 µs (formation-plant --agent-yield-poll-us).
         let poll = if st.window.id == 4 { 0 } else { 20 };
         assert_eq!(st.yield_poll_us, poll, "{}: gate poll", f.display());
         assert_eq!(st.command_samples, 0, "{}: command samples", f.display());
