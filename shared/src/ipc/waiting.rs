@@ -95,3 +95,23 @@ pub(super) fn timed_wait<F: FnMut(EventActivation)>(
 ) -> Result<u64, ListenerWaitError> {
     listener.timed_wait(callback, timeout.max(Duration::from_micros(1)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_deadline_first_leaves_its_whole_timeout_then_counts_down_to_zero() {
+        let timeout = Duration::from_millis(50);
+        let mut d = Deadline::after(timeout);
+        // The first look takes the reading the deadline came from: nothing has passed.
+        assert_eq!(d.left(), timeout);
+        std::thread::sleep(Duration::from_millis(1));
+        let later = d.left();
+        assert!(later < timeout, "{later:?} left after a sleep");
+        std::thread::sleep(timeout);
+        assert_eq!(d.left(), Duration::ZERO);
+        assert!(d.at() <= Instant::now());
+        assert_eq!(Deadline::after(Duration::ZERO).left(), Duration::ZERO);
+    }
+}
