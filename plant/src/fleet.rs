@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use formation::app::Loaded;
 use formation::engine::{self, Ended, StepEngine};
 use formation::ipc::{
-    service_name, shutdown, Channel, FleetSpec, IpcError, PlantPorts, ServiceKind,
+    service_name, shutdown, Channel, FleetSpec, IpcError, LateWakeup, PlantPorts, ServiceKind,
 };
 use formation::membership::Membership;
 use formation::stats::LoopStats;
@@ -260,10 +260,7 @@ fn report(
         );
     }
     if ports.late_wakeups() > 0 {
-        tracing::warn!(
-            "{} command(s) found only when a bounded wait ran out (wake-up lost or late)",
-            ports.late_wakeups()
-        );
+        tracing::warn!("{}", LateWakeup::count_line(ports.late_wakeups()));
         for note in ports.late_notes() {
             tracing::warn!("  late wake-up: {note}");
         }

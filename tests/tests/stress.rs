@@ -93,6 +93,9 @@ fn stalled_steps_of(log: &str) -> Vec<u64> {
         .collect()
 }
 
+/// What follows the count on the plant's late wake-up line ([`LateWakeup::count_line`]).
+const LATE_COUNT: &str = " late wake-up(s): sleep(s) that ran out";
+
 /// The step a plant's late wake-up note is about ("step 404: robot(s) ...").
 fn step_of_note(note: &str) -> u64 {
     note.strip_prefix("step ")
@@ -113,6 +116,8 @@ fn a_late_note_and_a_stalled_arrival_name_the_same_step() {
     }
     .to_string();
     assert_eq!(step_of_note(&note), 404, "{note}");
+    let count = format!(" WARN {}", formation::ipc::LateWakeup::count_line(3));
+    assert_eq!(count_before(&count, LATE_COUNT), 3, "{count}");
     assert!(note.contains("on the step gate"), "{note}");
     let agent_log = " INFO agent 3: 2 arrival(s) that completed a step came over 200 µs after \
                      the command (preempted in between; the plant waited that much longer): \
@@ -276,7 +281,8 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
             assert_all_ok(&results, &format!("run {runs}"));
             let got = std::fs::read(out.join("run.csv")).expect("run.csv");
             assert_same_csv(&got, &expected, &format!("run {runs}"));
-            late += count_before(&plant_log, " command(s) found only");
+            let late_here = count_before(&plant_log, LATE_COUNT);
+            late += late_here;
             raced += count_before(&plant_log, " sleep(s) ran out as the commands");
             stalled += results
                 .iter()
@@ -294,6 +300,17 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
                 .iter()
                 .flat_map(|(_, _, log)| stalled_steps_of(log))
                 .collect();
+            // The plant's count covers every note it logs: a count that no longer parses
+            // shows here the first time a run has a late wake-up.
+            let notes_here = plant_log
+                .lines()
+                .filter(|l| l.contains("late wake-up: "))
+                .count() as u64;
+            assert!(
+                late_here >= notes_here,
+                "run {runs}: {notes_here} late wake-up note(s) but a count of {late_here} in \
+                 the plant's log:\n{plant_log}"
+            );
             for (_, note) in plant_log
                 .lines()
                 .filter_map(|l| l.split_once("late wake-up: "))
@@ -327,7 +344,7 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
     }
     eprintln!(
         "stress: {} lockstep fleets, {steps} steps in {:.1} s under 2 busy loops, 0 lost; \
-         {late} command(s) found only after a bounded sleep ran out, {raced} sleep(s) that \
+         {late} late wake-up(s) (sleeps that ran out with commands owed), {raced} sleep(s) that \
          ran out as the commands came, {stalled} arrival(s) that completed a step over 200 µs \
          after their command; the agents: {agents_late} poses sample(s) found only after a \
          bounded sleep ran out",

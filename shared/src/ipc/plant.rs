@@ -79,6 +79,17 @@ impl std::fmt::Display for LateWakeup {
     }
 }
 
+impl LateWakeup {
+    /// The plant's end-of-run line for `count` late wake-ups ([`PlantPorts::late_wakeups`]),
+    /// before the notes; the long stress (`tests/tests/stress.rs`) sums these counts.
+    pub fn count_line(count: u64) -> String {
+        format!(
+            "{count} late wake-up(s): sleep(s) that ran out with the step's commands published \
+             before their deadline (the wake-up lost, or still on its way)"
+        )
+    }
+}
+
 /// The commands of one step as collected by [`PlantPorts::wait_commands`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CommandSet {
