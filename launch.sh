@@ -295,19 +295,22 @@ if ((record)); then
   spawn monitor "$bin/formation-monitor" record --scenario "$scenario" --run "$run" --out "$out" \
     "${mode[@]}" "${progress[@]}"
 fi
-# --pin: the CPU of robot I's agent (none without --pin).
+# Robot I's agent command line into agent_cmd, for its start and its rejoin hint; with --pin
+# on CPU I mod the online CPUs (the plant on CPU 0).
 cpus=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
-pin_of() { ((pin)) && echo "--pin-cpu $(($1 % cpus))"; }
+agent_cmd() {
+  agent_cmd=("$bin/formation-agent" --scenario "$scenario" --id "$1" --run "$run" "${timeout_arg[@]}")
+  if ((pin)); then agent_cmd+=(--pin-cpu "$(($1 % cpus))"); fi
+}
 for i in "${ids[@]}"; do
-  # shellcheck disable=SC2046 # pin_of prints nothing or two words
-  spawn "agent $i" "$bin/formation-agent" --scenario "$scenario" --id "$i" --run "$run" "${timeout_arg[@]}" \
-    $(pin_of "$i")
+  agent_cmd "$i"
+  spawn "agent $i" "${agent_cmd[@]}"
 done
 if ((start_plant)); then
   wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
-  # shellcheck disable=SC2046 # pin_of prints nothing or two words
+  plant_pin=(); ((pin)) && plant_pin=(--pin-cpu 0)
   spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}" $(pin_of 0)
+    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}" "${plant_pin[@]}"
 fi
 env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
 echo "launch.sh: watch it:     $env_prefix $bin/formation-monitor watch --scenario $scenario --run $run" >&2
@@ -370,9 +373,9 @@ while ((remaining > 0)); do
       env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
       if [[ $label == agent* ]]; then
         id=${label#agent }
+        agent_cmd "$id"
         echo "launch.sh: $label (pid $finished) exited with $(how "$rc"); the fleet goes on" \
-          "(the plant holds, then stops robot $id). To rejoin: $env_prefix" \
-          "$bin/formation-agent --scenario $scenario --id $id --run $run ${timeout_arg[*]}$(pin_of "$id" | sed 's/^/ /')" >&2
+          "(the plant holds, then stops robot $id). To rejoin: $env_prefix ${agent_cmd[*]}" >&2
       elif [[ $label == bridge ]]; then
         echo "launch.sh: bridge (pid $finished) exited with $(how "$rc"); the fleet goes on" \
           "(the robots across the bridge are held, then stopped, until it is back). To restart" \
