@@ -300,21 +300,19 @@ fn lockstep_fleets_back_to_back_under_load_lose_no_step() {
                 .iter()
                 .flat_map(|(_, _, log)| stalled_steps_of(log))
                 .collect();
+            let run_notes: Vec<&str> = plant_log
+                .lines()
+                .filter_map(|l| l.split_once("late wake-up: ").map(|(_, note)| note))
+                .collect();
             // The plant's count covers every note it logs: a count that no longer parses
             // shows here the first time a run has a late wake-up.
-            let notes_here = plant_log
-                .lines()
-                .filter(|l| l.contains("late wake-up: "))
-                .count() as u64;
             assert!(
-                late_here >= notes_here,
-                "run {runs}: {notes_here} late wake-up note(s) but a count of {late_here} in \
-                 the plant's log:\n{plant_log}"
+                late_here >= run_notes.len() as u64,
+                "run {runs}: {} late wake-up note(s) but a count of {late_here} in the plant's \
+                 log:\n{plant_log}",
+                run_notes.len()
             );
-            for (_, note) in plant_log
-                .lines()
-                .filter_map(|l| l.split_once("late wake-up: "))
-            {
+            for note in run_notes {
                 let k = step_of_note(note);
                 let explained = stalled_steps.contains(&k);
                 assert!(
