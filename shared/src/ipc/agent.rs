@@ -9,7 +9,7 @@ use super::{
     open_poses, port_err, publisher_with_notifier, wait_err, Channel, CommandsFactory, FleetSpec,
     IpcError, PosesFactory, PosesFrame, Reason, RejectStats, Service, ServiceKind, ServiceLimits,
 };
-use super::{Deadline, FleetPayload};
+use super::{Deadline, FleetPayload, OtherPorts};
 use crate::msg::{monotonic_ns, monotonic_ns_at, CommandMsg, PoseStateEntry, PosesHeader};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -75,6 +75,8 @@ pub struct AgentPorts {
     last_step: Option<u64>,
     trace: StepTrace,
     ended: bool,
+    /// The plant epoch under which the board was last seen read (0: not seen).
+    board_read_in: u32,
 }
 
 impl AgentPorts {
@@ -147,6 +149,7 @@ impl AgentPorts {
             last_step: None,
             trace: StepTrace::default(),
             ended: false,
+            board_read_in: 0,
         })
     }
 
@@ -424,12 +427,57 @@ impl AgentPorts {
             // probe's) behind the plant's connection would never be drained and counted.
             if self.joined != 0
                 && self.step_gate.published() == Some(h.k)
-                && self.poses_service.dynamic_config().number_of_publishers() == 1
+                && !self.other_poses_publishers()
             {
                 break;
             }
         }
         Ok(found)
+    }
+
+    /// Whether a reader (the plant's) holds this agent's board. A plant keeps its readers
+    /// while it is on its gate (it creates the boards before the gate, and renews only a board
+    /// whose writer has left), so under one plant epoch it is counted until first seen: a
+    /// count is a write (see [`super::fleet_payload`]).
+    fn board_is_read(&mut self) -> bool {
+        if self.joined != 0 && self.board_read_in == self.joined {
+            return true;
+        }
+        let read = self.board.as_ref().is_some_and(AgentBoard::is_read);
+        if read {
+            self.board_read_in = self.joined;
+        }
+        read
+    }
+
+    /// The plant's count of the other ports for the step it released last, on its gate.
+    fn counted_by_the_plant(&self) -> Option<OtherPorts> {
+        (self.joined != 0)
+            .then(|| self.step_gate.payload().other_ports())
+            .flatten()
+    }
+
+    /// Whether poses has a publisher besides the plant: the plant's count on its gate,
+    /// this agent's own without one.
+    fn other_poses_publishers(&self) -> bool {
+        self.counted_by_the_plant().map_or_else(
+            || self.poses_service.dynamic_config().number_of_publishers() != 1,
+            |o| o.poses_publishers,
+        )
+    }
+
+    /// Whether commands has a subscriber besides the plant, counted as in
+    /// [`Self::other_poses_publishers`].
+    fn other_command_subscribers(&self) -> bool {
+        self.counted_by_the_plant().map_or_else(
+            || {
+                self.commands_service
+                    .dynamic_config()
+                    .number_of_subscribers()
+                    != 1
+            },
+            |o| o.command_subscribers,
+        )
     }
 
     /// The poses returned by the last successful [`Self::wait_poses`].
@@ -460,17 +508,8 @@ impl AgentPorts {
             b.write(cmd);
         }
         // On the board the plant reads it there; the sample is for whoever else subscribes.
-        let sample = match &self.board {
-            Some(b) => {
-                !b.is_read()
-                    || self
-                        .commands_service
-                        .dynamic_config()
-                        .number_of_subscribers()
-                        != 1
-            }
-            None => true,
-        };
+        let sample =
+            self.board.is_none() || !self.board_is_read() || self.other_command_subscribers();
         let delivered = if sample {
             self.command_samples += 1;
             self.cmd_pub

@@ -82,6 +82,7 @@ pub use command_board::{board_name, boards_name};
 pub use discover::{list_runs, prefix_from_env, probe, FleetInfo, DEFAULT_PREFIX};
 pub use error::{boxed, Iox2Error, IpcError};
 pub use fleet_payload::FleetPayload;
+pub(crate) use fleet_payload::OtherPorts;
 pub use frame::{PosesFrame, StepRecordFrame};
 pub use iceoryx::{config, init_iceoryx2_logging, Service, CREATION_TIMEOUT};
 pub use inject::Injector;

@@ -7,13 +7,13 @@ use super::progress::{Gate, RecorderGate};
 use super::sender::{Senders, Verdict};
 use super::trace::{StepTrace, TraceEvent};
 use super::wake::{PlantGate, Wait};
-use super::FleetPayload;
 use super::{
     boxed, create_node_cleaned, io_err, open_commands, open_perturb, open_poses, open_telemetry,
     publisher_with_notifier, robot, subscriber_with_listener, wait_err, Channel, CommandsFactory,
     DeadNodeCleanup, FleetSpec, IpcError, PosesFactory, Reason, RejectStats, Service, ServiceKind,
     ServiceLimits, TelemetryFactory,
 };
+use super::{FleetPayload, OtherPorts};
 use crate::msg::{
     monotonic_ns, monotonic_ns_at, CommandMsg, PerturbMsg, PerturbStatus, PoseEntry,
     PoseStateEntry, PosesHeader, StepRecordHeader, StepRobotEntry,
@@ -447,6 +447,15 @@ impl PlantPorts {
             .send()
             .map_err(|e| io_err("send", &self.names.poses)(boxed(e)))?;
         self.set.reset(k, n as usize);
+        // Counted once a step here rather than in every agent (see `super::fleet_payload`).
+        self.step_gate
+            .payload()
+            .set_other_ports(OtherPorts::from_counts(
+                self.poses_service.dynamic_config().number_of_publishers(),
+                self.commands_service
+                    .dynamic_config()
+                    .number_of_subscribers(),
+            ));
         self.step_gate.release(k)?;
         let notified = self
             .poses_notifier
