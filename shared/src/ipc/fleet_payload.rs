@@ -30,7 +30,7 @@ pub struct FleetPayload {
     /// The agents' poll in ns; written by the plant before time starts and read-only after.
     agent_poll_ns: AtomicU64,
     /// [`OtherPorts`] as bits; 0 before the plant's first count. Written only when a port
-    /// comes or goes, so this line, like the poll's, stays apart from words that change.
+    /// comes or goes, so the line it shares with the poll stays apart from words that change.
     other_ports: AtomicU64,
     _line: [u64; 6],
     peers: PeerTable,
@@ -64,17 +64,10 @@ impl OtherPorts {
     }
 
     fn bits(self) -> u64 {
+        let bit = |set: bool, bit: u64| if set { bit } else { 0 };
         Self::COUNTED
-            | if self.poses_publishers {
-                Self::POSES_PUBLISHERS
-            } else {
-                0
-            }
-            | if self.command_subscribers {
-                Self::COMMAND_SUBSCRIBERS
-            } else {
-                0
-            }
+            | bit(self.poses_publishers, Self::POSES_PUBLISHERS)
+            | bit(self.command_subscribers, Self::COMMAND_SUBSCRIBERS)
     }
 
     fn from_bits(bits: u64) -> Option<Self> {
