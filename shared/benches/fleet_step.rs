@@ -8,7 +8,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use formation::control::{pairwise, Gains};
 use formation::kinematics::{Limits, Pose};
 use formation::reference::{Direction, ReferenceSpec};
-use formation::sim::{FleetModel, PlantState};
+use formation::sim::{AgentController, FleetModel, PlantState};
 use std::hint::black_box;
 
 fn model(n: usize) -> FleetModel {
@@ -109,5 +109,27 @@ fn bench_paper_ellipse(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_step, bench_paper_ellipse);
+/// One agent's command (24) from the whole fleet's poses with its peers' positions given,
+/// warm: what a `formation-agent` computes each step, without its ports.
+fn bench_agent(c: &mut Criterion) {
+    let mut g = c.benchmark_group("agent_command");
+    for n in [4usize, 16, 64, 256] {
+        let m = model(n);
+        let plant = start(&m);
+        let i = n / 2;
+        let mut agent = AgentController::new(i, n);
+        // The plant's rows, read from the gate in the fleet: not the agent's cost.
+        let k = 100;
+        let peers: Vec<[f64; 2]> = (0..n).map(|j| m.reference_position(j, k)).collect();
+        g.bench_with_input(BenchmarkId::new("given", n), &n, |b, _| {
+            b.iter(|| {
+                let fleet = black_box(&plant.poses).iter().map(|p| (*p, true));
+                black_box(agent.command_given(&m, black_box(k), fleet, black_box(&peers)))
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_step, bench_agent, bench_paper_ellipse);
 criterion_main!(benches);
