@@ -86,6 +86,13 @@ struct Cli {
     #[arg(long, value_name = "N", default_value_t = 6000)]
     lockstep_steps: u64,
 
+    /// Run the selected configs R times, in reverse order every other round. The table shows
+    /// each round; the ratios compare rows of the same round, and each ratio goal is judged
+    /// on the median of its rounds' ratios (one table on a shared VM moves by up to 0.5).
+    #[arg(long, value_name = "R", default_value_t = 1,
+          value_parser = clap::value_parser!(u32).range(1..=1000))]
+    rounds: u32,
+
     /// Skip the spin rows (busy-polling: `--spin` on plant, agents and the bare loop).
     #[arg(long)]
     no_spin: bool,
@@ -480,37 +487,61 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
             env.bin_dir.display()
         );
     }
+    let rounds = cli.rounds as usize;
+    let total = configs.len() * rounds;
     let mut rows = Vec::new();
     let mut failed = Vec::new();
-    for (idx, cfg) in configs.iter().enumerate() {
-        if procs::interrupted() {
-            break;
-        }
-        tracing::info!("[{}/{}] {}", idx + 1, configs.len(), cfg.label());
-        match run_config(&env, idx, cfg) {
-            Ok(row) => rows.push(row),
-            Err(e) if procs::interrupted() => {
-                tracing::warn!("{}: {e:#}", cfg.label());
-                break;
+    'rounds: for round in 1..=rounds {
+        let order: Vec<usize> = if round % 2 == 1 {
+            (0..configs.len()).collect()
+        } else {
+            (0..configs.len()).rev().collect()
+        };
+        // Listed in config order whatever order they ran in.
+        let mut of_round: Vec<(usize, report::Row)> = Vec::new();
+        for i in order {
+            if procs::interrupted() {
+                rows.extend(sorted(of_round));
+                break 'rounds;
             }
-            Err(e) => {
-                tracing::error!("{} failed: {e:#}", cfg.label());
-                failed.push(cfg.label());
+            let cfg = &configs[i];
+            let label = if rounds > 1 {
+                format!("{} (round {round} of {rounds})", cfg.label())
+            } else {
+                cfg.label()
+            };
+            let done = rows.len() + of_round.len() + failed.len();
+            tracing::info!("[{}/{total}] {label}", done + 1);
+            // Each run its own prefix, scenario and files.
+            match run_config(&env, (round - 1) * configs.len() + i, cfg) {
+                Ok(mut row) => {
+                    row.round = round;
+                    of_round.push((i, row));
+                }
+                Err(e) if procs::interrupted() => {
+                    tracing::warn!("{label}: {e:#}");
+                    rows.extend(sorted(of_round));
+                    break 'rounds;
+                }
+                Err(e) => {
+                    tracing::error!("{label} failed: {e:#}");
+                    failed.push(label);
+                }
             }
         }
+        rows.extend(sorted(of_round));
     }
     // The rows measured before a Ctrl-C or SIGTERM are still reported.
     let interrupted = procs::interrupted().then(|| {
         format!(
-            "interrupted after {} of {} configs had run ({} measured, in the report)",
+            "interrupted after {} of {total} configs had run ({} measured, in the report)",
             rows.len() + failed.len(),
-            configs.len(),
             rows.len()
         )
     });
     machine.load_end = machine::load1();
-    report::add_ratios(&mut rows);
-    let goals = report::goals(&rows);
+    report::add_ratios_by_round(&mut rows);
+    let goals = report::goals_over_rounds(&rows);
     let table = report::table(&machine, &rows, &goals);
     if let Some(out) = &cli.out {
         std::fs::write(out, &table).with_context(|| format!("writing {}", out.display()))?;
@@ -531,6 +562,12 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
         bail!("{} config(s) failed: {}", failed.len(), failed.join("; "));
     }
     Ok(())
+}
+
+/// A round's rows in config order.
+fn sorted(mut of_round: Vec<(usize, report::Row)>) -> impl Iterator<Item = report::Row> {
+    of_round.sort_by_key(|(i, _)| *i);
+    of_round.into_iter().map(|(_, row)| row)
 }
 
 fn scenario_for(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<PathBuf> {

@@ -11,6 +11,8 @@ use crate::machine::Machine;
 /// One measured config.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
+    /// Which round of `--rounds` measured it, from 1.
+    pub round: usize,
     /// "fleet", "fleet-bridged", "bare-iox2", "iox2-gate", "iox2-board", "futex-limit", "uds"
     /// or "in-process".
     pub transport: String,
@@ -82,6 +84,7 @@ impl Row {
     ) -> Self {
         let steps = s.steps.max(1);
         Self {
+            round: 1,
             transport: transport.into(),
             mode: s.mode.clone(),
             wait: if spin { "spin" } else { "block" }.into(),
@@ -155,10 +158,29 @@ pub fn add_ratios(rows: &mut [Row]) {
     }
 }
 
+/// Fills in the ratios of each round against the rows of the same round: `rows` in round
+/// order, as `formation-bench --rounds` collects them.
+pub fn add_ratios_by_round(rows: &mut [Row]) {
+    let mut start = 0;
+    while start < rows.len() {
+        let round = rows[start].round;
+        let len = rows[start..]
+            .iter()
+            .take_while(|r| r.round == round)
+            .count();
+        add_ratios(&mut rows[start..start + len]);
+        start += len;
+    }
+}
+
 /// The all-local fleet row a fleet-bridged row compares with.
 fn local_twin<'a>(rows: &'a [Row], bridged: &Row) -> Option<&'a Row> {
-    rows.iter()
-        .find(|l| l.transport == "fleet" && l.same_loop(bridged) && l.wait == bridged.wait)
+    rows.iter().find(|l| {
+        l.transport == "fleet"
+            && l.round == bridged.round
+            && l.same_loop(bridged)
+            && l.wait == bridged.wait
+    })
 }
 
 /// One goal of the issue, judged from the rows.
@@ -170,6 +192,52 @@ pub struct Goal {
     pub verdict: String,
     /// The figures it was judged on.
     pub measured: String,
+    /// The ratio judged, for the goals that compare one (the median over the rounds of
+    /// `--rounds`); None for the others.
+    pub value: Option<f64>,
+    /// How `value` is judged.
+    #[serde(skip)]
+    bound: Option<Bound>,
+}
+
+/// The threshold of a ratio goal.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Bound {
+    AtMost(f64),
+    Above(f64),
+}
+
+impl Bound {
+    fn holds(self, v: f64) -> bool {
+        match self {
+            Bound::AtMost(b) => v <= b,
+            Bound::Above(b) => v > b,
+        }
+    }
+}
+
+impl Goal {
+    /// A goal judged by `verdict` alone (not a single ratio).
+    fn plain(goal: impl Into<String>, verdict: String, measured: String) -> Self {
+        Self {
+            goal: goal.into(),
+            verdict,
+            measured,
+            value: None,
+            bound: None,
+        }
+    }
+
+    /// A goal on ratio `value` against `bound`.
+    fn ratio(goal: impl Into<String>, value: f64, bound: Bound, measured: String) -> Self {
+        Self {
+            goal: goal.into(),
+            verdict: verdict(bound.holds(value)),
+            measured,
+            value: Some(value),
+            bound: Some(bound),
+        }
+    }
 }
 
 fn find<'a>(rows: &'a [Row], t: &str, mode: &str, n: usize, rate: Option<f64>) -> Option<&'a Row> {
@@ -185,36 +253,32 @@ fn verdict(ok: bool) -> String {
 /// The issue's goals.
 pub fn goals(rows: &[Row]) -> Vec<Goal> {
     let mut g = Vec::new();
-    let none = |goal: &str| Goal {
-        goal: goal.into(),
-        verdict: "not measured".into(),
-        measured: "-".into(),
-    };
+    let none = |goal: &str| Goal::plain(goal, "not measured".into(), "-".into());
     let goal = "n = 4 at 1 kHz: 0 misses in 60 s, p99 < 250 µs";
     g.push(match find(rows, "fleet", "realtime", 4, Some(1000.0)) {
-        Some(r) => Goal {
-            goal: goal.into(),
-            verdict: verdict(r.misses == 0 && r.latency_us.p99 < 250.0 && r.steps >= 60_000),
-            measured: format!(
+        Some(r) => Goal::plain(
+            goal,
+            verdict(r.misses == 0 && r.latency_us.p99 < 250.0 && r.steps >= 60_000),
+            format!(
                 "{} misses in {} steps ({:.0} s), p99 {:.1} µs",
                 r.misses,
                 r.steps,
                 r.steps as f64 / 1000.0,
                 r.latency_us.p99
             ),
-        },
+        ),
         None => none(goal),
     });
     let goal = "n = 64 at 100 Hz: 0 misses in 60 s";
     g.push(match find(rows, "fleet", "realtime", 64, Some(100.0)) {
-        Some(r) => Goal {
-            goal: goal.into(),
-            verdict: verdict(r.misses == 0 && r.steps >= 6_000),
-            measured: format!(
+        Some(r) => Goal::plain(
+            goal,
+            verdict(r.misses == 0 && r.steps >= 6_000),
+            format!(
                 "{} misses in {} steps, p99 {:.1} µs",
                 r.misses, r.steps, r.latency_us.p99
             ),
-        },
+        ),
         None => none(goal),
     });
     for r in rows
@@ -222,24 +286,26 @@ pub fn goals(rows: &[Row]) -> Vec<Goal> {
         .filter(|r| r.transport == "fleet" && r.mode == "lockstep" && r.wait == "block")
     {
         if let Some(v) = r.vs_bare {
-            g.push(Goal {
-                goal: format!(
+            g.push(Goal::ratio(
+                format!(
                     "n = {}: fleet p50 ≤ 1.5 × bare iceoryx2 p50 (lockstep)",
                     r.n
                 ),
-                verdict: verdict(v <= 1.5),
-                measured: format!("{v:.2}×"),
-            });
+                v,
+                Bound::AtMost(1.5),
+                format!("{v:.2}×"),
+            ));
         }
         if let Some(v) = r.socket_over_fleet {
-            g.push(Goal {
-                goal: format!(
+            g.push(Goal::ratio(
+                format!(
                     "n = {}: fleet faster than the socket loop (lockstep p50)",
                     r.n
                 ),
-                verdict: verdict(v > 1.0),
-                measured: format!("socket/fleet {v:.2}×"),
-            });
+                v,
+                Bound::Above(1.0),
+                format!("socket/fleet {v:.2}×"),
+            ));
         }
     }
     // Issue 11, part 2: the fleet against the futex limit and the socket loop.
@@ -249,36 +315,126 @@ pub fn goals(rows: &[Row]) -> Vec<Goal> {
     {
         let bound = if r.n <= 4 { 1.15 } else { 1.3 };
         if let Some(v) = r.vs_limit.filter(|_| r.n >= 4) {
-            g.push(Goal {
-                goal: format!(
+            g.push(Goal::ratio(
+                format!(
                     "n = {}: fleet p50 ≤ {bound} × futex-limit p50 (lockstep)",
                     r.n
                 ),
-                verdict: verdict(v <= bound),
-                measured: format!("{v:.2}×"),
-            });
+                v,
+                Bound::AtMost(bound),
+                format!("{v:.2}×"),
+            ));
         }
         if let Some(l) = find(rows, "futex-limit", &r.mode, r.n, r.rate_hz) {
             g.push(cpu_goal(r, l));
         }
         if let Some(v) = r.socket_over_fleet.filter(|_| r.n == 64) {
-            g.push(Goal {
-                goal: "n = 64: fleet p50 ≤ 0.7 × socket-loop p50 (lockstep)".into(),
-                verdict: verdict(1.0 / v <= 0.7),
-                measured: format!("{:.2}×", 1.0 / v),
-            });
+            g.push(Goal::ratio(
+                "n = 64: fleet p50 ≤ 0.7 × socket-loop p50 (lockstep)",
+                1.0 / v,
+                Bound::AtMost(0.7),
+                format!("{:.2}×", 1.0 / v),
+            ));
         }
     }
     for n in [4, 64] {
         if let Some(r) = find(rows, "fleet", "lockstep", n, None) {
-            g.push(Goal {
-                goal: format!("lockstep steps/s, n = {n}"),
-                verdict: "reported".into(),
-                measured: format!("{:.0} steps/s", r.steps_per_s),
-            });
+            g.push(Goal::plain(
+                format!("lockstep steps/s, n = {n}"),
+                "reported".into(),
+                format!("{:.0} steps/s", r.steps_per_s),
+            ));
         }
     }
     g
+}
+
+/// The goals over the rounds of `formation-bench --rounds`: for one round, [`goals`]. Over
+/// several, each ratio goal is judged on the median of its rounds' ratios, and any other goal
+/// is missed if it was missed in any round (one table on a shared VM is not a verdict:
+/// docs/benchmarks.md, "How much the n = 64 ratios move").
+pub fn goals_over_rounds(rows: &[Row]) -> Vec<Goal> {
+    let mut rounds: Vec<usize> = rows.iter().map(|r| r.round).collect();
+    rounds.dedup();
+    if rounds.len() <= 1 {
+        return goals(rows);
+    }
+    let per_round: Vec<Vec<Goal>> = rounds
+        .iter()
+        .map(|&k| {
+            let of_round: Vec<Row> = rows.iter().filter(|r| r.round == k).cloned().collect();
+            goals(&of_round)
+        })
+        .collect();
+    let mut names: Vec<&str> = Vec::new();
+    for g in per_round.iter().flatten() {
+        if !names.contains(&g.goal.as_str()) {
+            names.push(&g.goal);
+        }
+    }
+    names
+        .iter()
+        .map(|&name| {
+            let seen: Vec<(usize, &Goal)> = rounds
+                .iter()
+                .zip(&per_round)
+                .filter_map(|(&k, gs)| gs.iter().find(|g| g.goal == name).map(|g| (k, g)))
+                .collect();
+            combine(name, &seen)
+        })
+        .collect()
+}
+
+/// One goal over the rounds that judged it (`(round, goal)`).
+fn combine(name: &str, seen: &[(usize, &Goal)]) -> Goal {
+    let ratios: Vec<f64> = seen.iter().filter_map(|(_, g)| g.value).collect();
+    if let Some(bound) = seen.iter().find_map(|(_, g)| g.bound) {
+        if !ratios.is_empty() {
+            let m = median(&ratios);
+            let met = ratios.iter().filter(|&&v| bound.holds(v)).count();
+            let list: Vec<String> = ratios.iter().map(|v| format!("{v:.2}")).collect();
+            return Goal::ratio(
+                name,
+                m,
+                bound,
+                format!(
+                    "median {m:.2}× of {} rounds ({}; met in {met})",
+                    ratios.len(),
+                    list.join(" / ")
+                ),
+            );
+        }
+    }
+    let any = |v: &str| seen.iter().any(|(_, g)| g.verdict == v);
+    let verdict = if any("MISSED") {
+        "MISSED"
+    } else if any("met") {
+        "met"
+    } else if any("reported") {
+        "reported"
+    } else {
+        "not measured"
+    };
+    if verdict == "not measured" {
+        return Goal::plain(name, verdict.into(), "-".into());
+    }
+    let measured: Vec<String> = seen
+        .iter()
+        .map(|(k, g)| format!("round {k}: {}", g.measured))
+        .collect();
+    Goal::plain(name, verdict.into(), measured.join(" | "))
+}
+
+/// The median of `v` (not empty): the mean of the middle two for an even count.
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let mid = s.len() / 2;
+    if s.len().is_multiple_of(2) {
+        (s[mid - 1] + s[mid]) / 2.0
+    } else {
+        s[mid]
+    }
 }
 
 /// The CPU goal of fleet row `r` against its futex-limit row `l`: judged on the loop
@@ -295,20 +451,21 @@ fn cpu_goal(r: &Row, l: &Row) -> Goal {
         opt(r.run_cpu_vs_limit, 2)
     );
     match r.loop_cpu_vs_limit {
-        Some(v) => Goal {
+        Some(v) => Goal::ratio(
             goal,
-            verdict: verdict(v <= 1.3),
-            measured: format!(
+            v,
+            Bound::AtMost(1.3),
+            format!(
                 "{v:.2}× (loop {} against {} µs/step; {run})",
                 opt(r.loop_cpu_us_per_step, 1),
                 opt(l.loop_cpu_us_per_step, 1),
             ),
-        },
-        None => Goal {
+        ),
+        None => Goal::plain(
             goal,
-            verdict: "not measured".into(),
-            measured: format!("no loop CPU for the fleet or the limit row; {run}"),
-        },
+            "not measured".into(),
+            format!("no loop CPU for the fleet or the limit row; {run}"),
+        ),
     }
 }
 
@@ -332,8 +489,8 @@ fn plant_and_agent(
         let (plant, agent) = pick(r);
         let _ = writeln!(
             s,
-            "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>width$}   agent {:>width$}",
-            r.transport,
+            "  {} {:<8} {:<5} n={:<2} rate={:<5}  plant {:>width$}   agent {:>width$}",
+            who(rows, r),
             r.mode,
             r.wait,
             r.n,
@@ -344,18 +501,22 @@ fn plant_and_agent(
     }
 }
 
+/// A row's transport in a line of its own, with its round when `rows` has several, padded to
+/// one width.
+fn who(rows: &[Row], r: &Row) -> String {
+    if rows.iter().any(|r| r.round > 1) {
+        format!("{:<17}", format!("r{} {}", r.round, r.transport))
+    } else {
+        format!("{:<13}", r.transport)
+    }
+}
+
 fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.prec$}"))
 }
 
-/// The human-readable report.
-pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
-    let mut s = machine.header();
-    s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n");
-    s.push_str(
-        "CPU µs/step summed over the config's processes: run = their whole lives (start and exit \
-         included), loop = each one's first step to its last\n\n",
-    );
+/// The table of `rows`, one line each.
+fn rows_table(s: &mut String, rows: &[&Row]) {
     let _ = writeln!(
         s,
         "| transport     | mode     | wait  |  n | rate Hz | steps  |     p50 |     p90 |     p99 |   p99.9 |     max | misses | run CPU µs/step | loop CPU µs/step | steps/s | wakes/step | ÷bare | ÷limit | loop CPU÷limit | socket/fleet |"
@@ -391,13 +552,42 @@ pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
             opt(r.socket_over_fleet, 2),
         );
     }
+}
+
+/// The human-readable report.
+pub fn table(machine: &Machine, rows: &[Row], goals: &[Goal]) -> String {
+    let mut s = machine.header();
+    s.push_str("\nlatencies in µs: poses of step k published → all n commands of step k held\n");
+    s.push_str(
+        "CPU µs/step summed over the config's processes: run = their whole lives (start and exit \
+         included), loop = each one's first step to its last\n\n",
+    );
+    let rounds = rows.iter().map(|r| r.round).max().unwrap_or(1);
+    if rounds > 1 {
+        for k in 1..=rounds {
+            let _ = writeln!(
+                s,
+                "round {k} of {rounds}, its configs run {}:",
+                if k % 2 == 1 {
+                    "in order"
+                } else {
+                    "in reverse order"
+                }
+            );
+            let of_round: Vec<&Row> = rows.iter().filter(|r| r.round == k).collect();
+            rows_table(&mut s, &of_round);
+            s.push('\n');
+        }
+    } else {
+        rows_table(&mut s, &rows.iter().collect::<Vec<_>>());
+    }
     s.push_str("\nhops (p50 / p99 µs): wake = poses published → agent awake; compute = awake → command published; return = published → taken by the plant\n");
     for r in rows.iter().filter(|r| r.hops_us.is_some()) {
         if let Some([w, c, ret]) = &r.hops_us {
             let _ = writeln!(
                 s,
-                "  {:<13} {:<8} {:<5} n={:<2} rate={:<5}  wake {:>7.1} / {:>7.1}   compute {:>7.1} / {:>7.1}   return {:>7.1} / {:>7.1}",
-                r.transport,
+                "  {} {:<8} {:<5} n={:<2} rate={:<5}  wake {:>7.1} / {:>7.1}   compute {:>7.1} / {:>7.1}   return {:>7.1} / {:>7.1}",
+                who(rows, r),
                 r.mode,
                 r.wait,
                 r.n,
@@ -597,5 +787,62 @@ mod tests {
         ) = (Some(12.5), Some(3.5));
         let t = table(&Machine::probe(), &rows, &[]);
         assert!(t.contains("plant     12.5   agent      3.5"), "{t}");
+    }
+
+    #[test]
+    fn rounds_compare_within_a_round_and_judge_on_the_median() {
+        // Three rounds, fleet ÷ limit p50 = 1.0, 2.0, 1.2 and loop CPU 1.1, 1.4, 1.2.
+        let mut rows = Vec::new();
+        for (k, (p50, cpu)) in [(10.0, 110.0), (20.0, 140.0), (12.0, 120.0)]
+            .into_iter()
+            .enumerate()
+        {
+            for mut r in [
+                row("fleet", p50, 0.0, Some(cpu * 100.0)),
+                row("futex-limit", 10.0, 0.0, Some(10_000.0)),
+            ] {
+                r.round = k + 1;
+                rows.push(r);
+            }
+        }
+        add_ratios_by_round(&mut rows);
+        let ratios: Vec<Option<f64>> = rows
+            .iter()
+            .filter(|r| r.transport == "fleet")
+            .map(|r| r.vs_limit)
+            .collect();
+        assert_eq!(ratios, [Some(1.0), Some(2.0), Some(1.2)]);
+        let goals = goals_over_rounds(&rows);
+        let p50 = goals
+            .iter()
+            .find(|g| g.goal.contains("futex-limit p50"))
+            .expect("p50 goal");
+        // The bound at n = 4 is 1.15: met in round 1 only, missed on the median of 1.2.
+        assert_eq!(p50.value, Some(1.2));
+        assert_eq!(p50.verdict, "MISSED", "{p50:?}");
+        assert!(
+            p50.measured
+                .contains("median 1.20× of 3 rounds (1.00 / 2.00 / 1.20; met in 1)"),
+            "{p50:?}"
+        );
+        let cpu = goals
+            .iter()
+            .find(|g| g.goal.contains("loop CPU/step"))
+            .expect("CPU goal");
+        assert_eq!(cpu.verdict, "met", "{cpu:?}");
+        assert!(cpu.measured.contains("met in 2"), "{cpu:?}");
+        // Each goal once, as in one round.
+        assert_eq!(goals.len(), goals_over_rounds(&rows[..2]).len());
+        let steps = goals
+            .iter()
+            .find(|g| g.goal.starts_with("lockstep steps/s"))
+            .expect("steps/s");
+        assert_eq!(steps.verdict, "reported");
+        assert_eq!(steps.measured.matches("round ").count(), 3, "{steps:?}");
+        let t = table(&Machine::probe(), &rows, &goals);
+        assert!(
+            t.contains("round 2 of 3, its configs run in reverse order"),
+            "{t}"
+        );
     }
 }

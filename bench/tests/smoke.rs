@@ -232,3 +232,90 @@ fn sigterm_stops_the_bench_and_leaves_nothing_behind() {
     assert!(files.is_empty(), "iceoryx2 files left: {files:#?}");
     assert!(!tmp.exists(), "{} left behind", tmp.display());
 }
+
+/// `--rounds 2`: every config runs once per round, each round's rows are listed in config
+/// order, the ratios compare rows of the same round, and a ratio goal is judged on the median
+/// of its rounds. Nothing about the figures themselves is asserted.
+#[test]
+fn rounds_repeat_every_config_and_compare_within_a_round() {
+    let dir = formation_tests::bin_dir();
+    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
+        .args([
+            "--ns",
+            "4",
+            "--only",
+            "lockstep",
+            "--no-bridged",
+            "--no-spin",
+            "--lockstep-steps",
+            "100",
+            "--rounds",
+            "2",
+            "--json",
+            "--bin-dir",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("running formation-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "formation-bench failed:\n{stderr}");
+    // The second round runs its configs in reverse order.
+    let started: Vec<&str> = stderr
+        .lines()
+        .filter_map(|l| l.split_once("] ").map(|(_, label)| label))
+        .filter(|l| l.contains("(round "))
+        .collect();
+    assert_eq!(started.len(), 14, "{stderr}");
+    let first = started[0].replace("(round 1 of 2)", "");
+    assert_eq!(started[13].replace("(round 2 of 2)", ""), first, "{stderr}");
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    let rows = doc["rows"].as_array().expect("rows");
+    let of_round =
+        |k: u64| -> Vec<&serde_json::Value> { rows.iter().filter(|r| r["round"] == k).collect() };
+    let (r1, r2) = (of_round(1), of_round(2));
+    assert_eq!(r1.len(), 7);
+    let transports = |rs: &[&serde_json::Value]| -> Vec<String> {
+        rs.iter().map(|r| r["transport"].to_string()).collect()
+    };
+    assert_eq!(
+        transports(&r1),
+        transports(&r2),
+        "both rounds in config order"
+    );
+    let mut p50_ratios = Vec::new();
+    for rs in [&r1, &r2] {
+        let p50 = |t: &str| {
+            rs.iter()
+                .find(|r| r["transport"] == t)
+                .and_then(|r| r["latency_us"]["p50"].as_f64())
+                .expect("p50")
+        };
+        let fleet = rs
+            .iter()
+            .find(|r| r["transport"] == "fleet")
+            .expect("fleet");
+        let ratio = fleet["vs_limit"].as_f64().expect("vs_limit");
+        let expected = p50("fleet") / p50("futex-limit");
+        assert!((ratio - expected).abs() <= 1e-9 * expected, "{fleet}");
+        p50_ratios.push(ratio);
+    }
+    let goal = doc["goals"]
+        .as_array()
+        .expect("goals")
+        .iter()
+        .find(|g| {
+            g["goal"]
+                .as_str()
+                .is_some_and(|s| s.contains("futex-limit p50"))
+        })
+        .expect("the p50 goal");
+    let median = (p50_ratios[0] + p50_ratios[1]) / 2.0;
+    let value = goal["value"].as_f64().expect("value");
+    assert!((value - median).abs() <= 1e-9 * median, "{goal}");
+    assert!(
+        goal["measured"]
+            .as_str()
+            .is_some_and(|m| m.starts_with("median ") && m.contains("of 2 rounds")),
+        "{goal}"
+    );
+}
