@@ -20,6 +20,7 @@ use formation::ticks::Schedule;
 
 use crate::doctor::Doctor;
 use crate::fleet::FleetOptions;
+use crate::miss_log::MissLog;
 
 /// What the run saw, for the closing report.
 #[derive(Debug, Default)]
@@ -66,6 +67,9 @@ pub struct Fleet<'p> {
     pub stats: Stats,
     /// The plant's CPU from time started to the last step (its start and exit left out).
     cpu: LoopWindow,
+    /// The robots in the formation whose command missed this step's deadline (real time).
+    missed: Vec<usize>,
+    miss_log: MissLog,
 }
 
 impl<'p> Fleet<'p> {
@@ -95,6 +99,8 @@ impl<'p> Fleet<'p> {
             before_requests: vec![PoseEntry::default(); n],
             stats: Stats::default(),
             cpu: LoopWindow::started(),
+            missed: Vec::with_capacity(n),
+            miss_log: MissLog::default(),
         })
     }
 
@@ -122,6 +128,9 @@ impl<'p> Fleet<'p> {
     /// After the last step: lets the doctor finish its reports, and wakes the monitors for the
     /// last telemetry samples (they are woken only every few steps while time runs).
     pub fn close(&mut self) -> Result<(), IpcError> {
+        if let Some(line) = self.miss_log.finish() {
+            tracing::warn!("{line}");
+        }
         self.doctor.finish();
         self.ports.wake_monitors()
     }
@@ -354,6 +363,22 @@ impl Driver for Fleet<'_> {
     fn record(&mut self, step: &Settled<'_>) -> anyhow::Result<()> {
         for i in 0..step.robots.len() {
             self.robot_entry(step, i);
+        }
+        // A lockstep step is complete or the run has failed; a stopped robot has its line.
+        if !self.complete {
+            let set = self.ports.commands();
+            self.missed.clear();
+            self.missed.extend(
+                step.robots
+                    .iter()
+                    .zip(&set.commands)
+                    .enumerate()
+                    .filter(|(_, (r, c))| c.is_none() && r.state.in_formation())
+                    .map(|(i, _)| i),
+            );
+            if let Some(line) = self.miss_log.step(step.k, &self.missed, Instant::now()) {
+                tracing::warn!("{line}");
+            }
         }
         let loop_latency = self.loop_latency();
         self.stats.loop_latency.record(loop_latency);

@@ -5,3 +5,4 @@ pub mod doctor;
 pub mod driver;
 pub mod fleet;
 pub mod in_process;
+pub mod miss_log;
