@@ -161,16 +161,8 @@ pub fn add_ratios(rows: &mut [Row]) {
 /// Fills in the ratios of each round against the rows of the same round: `rows` in round
 /// order, as `formation-bench --rounds` collects them.
 pub fn add_ratios_by_round(rows: &mut [Row]) {
-    let mut start = 0;
-    while start < rows.len() {
-        let round = rows[start].round;
-        let len = rows[start..]
-            .iter()
-            .take_while(|r| r.round == round)
-            .count();
-        add_ratios(&mut rows[start..start + len]);
-        start += len;
-    }
+    rows.chunk_by_mut(|a, b| a.round == b.round)
+        .for_each(add_ratios);
 }
 
 /// The all-local fleet row a fleet-bridged row compares with.

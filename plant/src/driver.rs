@@ -67,7 +67,8 @@ pub struct Fleet<'p> {
     pub stats: Stats,
     /// The plant's CPU from time started to the last step (its start and exit left out).
     cpu: LoopWindow,
-    /// The robots in the formation whose command missed this step's deadline (real time).
+    /// The robots in the formation whose command missed this step's deadline, gathered by
+    /// [`Self::robot_entry`] (real time).
     missed: Vec<usize>,
     miss_log: MissLog,
 }
@@ -214,6 +215,10 @@ impl<'p> Fleet<'p> {
             entry.cmd_latency_ns = 0;
             // A parked robot has no deadline: its controller may be shut down.
             entry.missed = u32::from(r.state != State::Left);
+            // A stopped robot has its own line; a lockstep step never gets here short.
+            if r.state.in_formation() {
+                self.missed.push(i);
+            }
         }
         let p = step.poses[i];
         *entry = StepRobotEntry {
@@ -361,21 +366,11 @@ impl Driver for Fleet<'_> {
     }
 
     fn record(&mut self, step: &Settled<'_>) -> anyhow::Result<()> {
+        self.missed.clear();
         for i in 0..step.robots.len() {
             self.robot_entry(step, i);
         }
-        // A lockstep step is complete or the run has failed; a stopped robot has its line.
-        if !self.complete {
-            let set = self.ports.commands();
-            self.missed.clear();
-            self.missed.extend(
-                step.robots
-                    .iter()
-                    .zip(&set.commands)
-                    .enumerate()
-                    .filter(|(_, (r, c))| c.is_none() && r.state.in_formation())
-                    .map(|(i, _)| i),
-            );
+        if !self.missed.is_empty() {
             if let Some(line) = self.miss_log.step(step.k, &self.missed, Instant::now()) {
                 tracing::warn!("{line}");
             }
