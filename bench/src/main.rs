@@ -111,6 +111,14 @@ struct Cli {
     #[arg(long, value_name = "P")]
     rt_priority: Option<i32>,
 
+    /// Keep every config's files in DIR (created if missing) once the config has ended,
+    /// passed or failed: the children's logs (the plant's missed-step lines among them), the
+    /// plant's and each agent's stats JSON (wake-ups, late wake-ups, superseded poses) and the
+    /// scenario, as DIR/cfgI-... with I the config's index over all rounds. Copied after the
+    /// config's processes have left, so the copy never runs beside a measurement.
+    #[arg(long, value_name = "DIR")]
+    keep_logs: Option<PathBuf>,
+
     /// Only run configs whose label contains this text (e.g. "fleet realtime"). Labels are
     /// "TRANSPORT MODE WAIT n=N", e.g. "fleet realtime 100 Hz block n=4"; a bridged config's
     /// is "fleet MODE bridged ...", e.g. "fleet lockstep bridged block n=4", "fleet realtime
@@ -446,6 +454,10 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
             bin_dir.display()
         );
     }
+    if let Some(dir) = &cli.keep_logs {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--keep-logs: creating {}", dir.display()))?;
+    }
     let tmp = std::env::temp_dir().join(format!("formation-bench-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let _tmp_guard = TmpDir(tmp.clone());
@@ -513,7 +525,14 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
             let done = rows.len() + of_round.len() + failed.len();
             tracing::info!("[{}/{total}] {label}", done + 1);
             // Each run its own prefix, scenario and files.
-            match run_config(&env, (round - 1) * configs.len() + i, cfg) {
+            let idx = (round - 1) * configs.len() + i;
+            let ran = run_config(&env, idx, cfg);
+            if let Some(dir) = &cli.keep_logs {
+                if let Err(e) = keep_files(&env.tmp, idx, dir) {
+                    tracing::warn!("--keep-logs: {e:#}");
+                }
+            }
+            match ran {
                 Ok(mut row) => {
                     row.round = round;
                     of_round.push((i, row));
@@ -560,6 +579,25 @@ fn bench(cli: &Cli) -> anyhow::Result<()> {
     }
     if !failed.is_empty() {
         bail!("{} config(s) failed: {}", failed.len(), failed.join("; "));
+    }
+    Ok(())
+}
+
+/// Copies config `idx`'s files (`cfgIDX.*`, `cfgIDX-*`) from the scratch directory to `dir`.
+fn keep_files(tmp: &Path, idx: usize, dir: &Path) -> anyhow::Result<()> {
+    let (dot, dash) = (format!("cfg{idx}."), format!("cfg{idx}-"));
+    let entries = std::fs::read_dir(tmp).with_context(|| format!("reading {}", tmp.display()))?;
+    for entry in entries {
+        let entry = entry.with_context(|| format!("reading {}", tmp.display()))?;
+        let name = entry.file_name();
+        let Some(text) = name.to_str() else { continue };
+        // The sockets of the uds rows are not files worth keeping.
+        if !(text.starts_with(&dot) || text.starts_with(&dash)) || text.ends_with(".sock") {
+            continue;
+        }
+        let to = dir.join(&name);
+        std::fs::copy(entry.path(), &to)
+            .with_context(|| format!("copying {} to {}", entry.path().display(), to.display()))?;
     }
     Ok(())
 }
@@ -804,6 +842,11 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
     let (windows, loop_cpu) = if windowed {
+        if matches!(cfg.transport, Transport::Fleet) {
+            if let Some(line) = procs::agents_wake_summary(&peer_stats)? {
+                tracing::info!("  {line}");
+            }
+        }
         let windows = procs::peer_windows(&peer_stats)?;
         let loop_cpu = procs::loop_cpu_us(s.loop_cpu_us, &windows);
         (windows, loop_cpu)

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use formation::stats::LoopCpu;
+use formation::stats::{AgentStats, LoopCpu};
 
 /// Set once a SIGINT or SIGTERM reached the bench; sticky, unlike iceoryx2's flag, which is
 /// cleared when read.
@@ -251,6 +251,41 @@ pub fn peer_windows(peers: &[PathBuf]) -> anyhow::Result<Vec<LoopCpu>> {
             Ok(w)
         })
         .collect()
+}
+
+/// The agents' wake-up anomalies of one fleet config, read from their `--stats-json` files
+/// `peers`, as a log line; None when every agent was woken on time and took every step.
+pub fn agents_wake_summary(peers: &[PathBuf]) -> anyhow::Result<Option<String>> {
+    let mut late = Vec::new();
+    let mut superseded = Vec::new();
+    for p in peers {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let s: AgentStats =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if s.late_wakeups > 0 {
+            late.push(format!("{} ({})", s.window.id, s.late_wakeups));
+        }
+        if s.superseded > 0 {
+            superseded.push(format!("{} ({})", s.window.id, s.superseded));
+        }
+    }
+    if late.is_empty() && superseded.is_empty() {
+        return Ok(None);
+    }
+    let list = |v: &[String]| {
+        if v.is_empty() {
+            "none".to_owned()
+        } else {
+            v.join(", ")
+        }
+    };
+    Ok(Some(format!(
+        "agents with late wake-ups (poses found only when a bounded sleep ran out): {}; with \
+         superseded poses (a newer step came before they read one): {}",
+        list(&late),
+        list(&superseded)
+    )))
 }
 
 /// The loop CPU of a config, µs: `own` (the plant's or driver's [`LoopStats::loop_cpu_us`])

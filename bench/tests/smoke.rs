@@ -319,3 +319,72 @@ fn rounds_repeat_every_config_and_compare_within_a_round() {
         "{goal}"
     );
 }
+
+#[test]
+fn keep_logs_keeps_each_configs_logs_and_stats_after_it_ran() {
+    let dir = formation_tests::bin_dir();
+    let keep = formation_tests::temp_dir("bench_keep_logs");
+    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
+        .args([
+            "--ns",
+            "4",
+            "--only",
+            "fleet lockstep block n=4",
+            "--no-bridged",
+            "--no-spin",
+            "--lockstep-steps",
+            "100",
+            "--keep-logs",
+        ])
+        .arg(&keep)
+        .arg("--bin-dir")
+        .arg(&dir)
+        .output()
+        .expect("running formation-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "formation-bench failed:\n{stderr}");
+    let read = |name: &str| {
+        std::fs::read_to_string(keep.join(name))
+            .unwrap_or_else(|e| panic!("{name} kept in {}: {e}", keep.display()))
+    };
+    let plant: serde_json::Value = serde_json::from_str(&read("cfg0.json")).expect("plant JSON");
+    assert_eq!(plant["n"], 4, "{plant}");
+    for i in 0..4 {
+        let agent: serde_json::Value =
+            serde_json::from_str(&read(&format!("cfg0-agent{i}.json"))).expect("agent JSON");
+        assert_eq!(agent["id"], i + 1, "{agent}");
+        assert!(agent["steps"].as_u64().is_some_and(|s| s > 0), "{agent}");
+        read(&format!("cfg0-agent{i}.log"));
+    }
+    read("cfg0-plant.log");
+    assert!(
+        read("cfg0.toml").contains("[[agents]]"),
+        "the scenario kept"
+    );
+    let _ = std::fs::remove_dir_all(&keep);
+
+    // A folder that cannot be made fails at once, naming the option, before any config runs.
+    let file = formation_tests::temp_dir("bench_keep_logs_bad").join("a-file");
+    std::fs::write(&file, "").expect("write");
+    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
+        .args([
+            "--ns",
+            "4",
+            "--only",
+            "fleet lockstep block n=4",
+            "--keep-logs",
+        ])
+        .arg(file.join("sub"))
+        .arg("--bin-dir")
+        .arg(&dir)
+        .output()
+        .expect("running formation-bench");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("--keep-logs"),
+        "names the option:\n{stderr}"
+    );
+    assert!(!stderr.contains("[1/"), "ran a config first:\n{stderr}");
+    let _ = std::fs::remove_dir_all(file.parent().expect("parent"));
+}
