@@ -5,7 +5,7 @@
 #               [--prefix PREFIX] [--allow-violations] [--no-record] [--plant-timeout S]
 #               [--only PARTS] [--bridge-listen EP]... [--bridge-connect EP]...
 #               [--bridge-export LIST] [--bridge-import LIST] [--start-without I]...
-#               [--pin] [--verbose]
+#               [--pin] [--rt-priority P] [--verbose]
 #
 # Every option is checked before anything is built or started (exit 2, naming the option).
 # --verbose: the plant prints every check of Theorem 1's assumptions with every agent's
@@ -49,6 +49,15 @@
 # default: a pinned process waits for its CPU even when another one is idle, so on a machine
 # shared with other work pinning can cost more than it saves.
 #
+# --rt-priority P (1..99): runs the plant and the agents under SCHED_FIFO at priority P,
+# through their --rt-priority (the recorder and the bridge stay normal). Needs CAP_SYS_NICE or
+# an RLIMIT_RTPRIO of at least P; a process that is refused says so and runs SCHED_OTHER. For
+# real-time runs where a deadline miss matters: on a 2-vCPU guest whose host stalls a vCPU
+# for milliseconds now and then, the normal scheduler keeps the woken agents queued on the
+# stalled vCPU while the other one idles; SCHED_FIFO moves them to the free vCPU at once
+# (docs/benchmarks.md, "The 100 Hz tail traced"). Off by default: a SCHED_FIFO process that
+# never sleeps can keep every normal process of its CPU waiting (the kernel leaves them 5 %).
+#
 # Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
 # tracking error, deadline misses); with output to a file or pipe it stays off.
@@ -67,7 +76,7 @@ usage() { sed -n '2,/^[^#]/p' "${BASH_SOURCE[0]}" | sed '$d' | sed 's/^# \{0,1\}
 die() { echo "launch.sh: $*" >&2; exit 2; }
 
 scenario="" lockstep=0 out="" rate="" run="" allow=() record=1 no_record=0 plant_timeout="" verbose=()
-only=() listen=() connect=() export_list="" import_list="" without=() pin=0
+only=() listen=() connect=() export_list="" import_list="" without=() pin=0 rt_priority=""
 while (($#)); do
   case $1 in
     -h|--help) usage; exit 0 ;;
@@ -79,6 +88,7 @@ while (($#)); do
     --allow-violations) allow=(--allow-violations) ;;
     --verbose) verbose=(--verbose) ;;
     --pin) pin=1 ;;
+    --rt-priority) [[ $# -ge 2 ]] || die "--rt-priority needs a priority P (1..99)"; rt_priority=$2; shift ;;
     --no-record) no_record=1 ;;
     --plant-timeout) [[ $# -ge 2 ]] || die "--plant-timeout needs seconds"; plant_timeout=$2; shift ;;
     --only) [[ $# -ge 2 ]] || die "--only needs a list of parts (see --help)"; only+=("$2"); shift ;;
@@ -102,6 +112,11 @@ if [[ -n $rate ]]; then
   # The plant's own rule (0 < R ≤ 100 kHz), checked here so that nothing is built or started.
   [[ $rate =~ ^[0-9]*[.]?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk -v r="$rate" 'BEGIN { exit !(r > 0 && r <= 100000) }' \
     || die "--rate-hz needs a positive rate in Hz of at most 100000, got '$rate'"
+fi
+if [[ -n $rt_priority ]]; then
+  [[ $rt_priority =~ ^[0-9]+$ ]] && ((10#$rt_priority >= 1 && 10#$rt_priority <= 99)) \
+    || die "--rt-priority needs a SCHED_FIFO priority P of 1..99, got '$rt_priority'"
+  rt_priority=$((10#$rt_priority))
 fi
 token='^[A-Za-z0-9_-]{1,64}$'
 [[ -z $run || $run =~ $token ]] || die "--run '$run': a run name is 1..=64 characters of [A-Za-z0-9_-]"
@@ -274,8 +289,9 @@ parts=()
 ((record)) && parts+=(recorder)
 ((${#ids[@]} == n)) && parts+=("all $n agents") || { ((${#ids[@]})) && parts+=("agents ${ids[*]}"); }
 ((start_plant)) && parts+=(plant)
+sched=""; [[ -n $rt_priority ]] && sched="; the plant and the agents under SCHED_FIFO priority $rt_priority"
 echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time");" \
-  "on this host: $(IFS=,; echo "${parts[*]}" | sed 's/,/, /g')" >&2
+  "on this host: $(IFS=,; echo "${parts[*]}" | sed 's/,/, /g')$sched" >&2
 
 # The bridge first, so that the local ports of the remote processes exist early.
 bridge_cmd=() bridge_pid=""
@@ -301,6 +317,7 @@ cpus=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
 agent_cmd() {
   agent_cmd=("$bin/formation-agent" --scenario "$scenario" --id "$1" --run "$run" "${timeout_arg[@]}")
   if ((pin)); then agent_cmd+=(--pin-cpu "$(($1 % cpus))"); fi
+  if [[ -n $rt_priority ]]; then agent_cmd+=(--rt-priority "$rt_priority"); fi
 }
 for i in "${ids[@]}"; do
   agent_cmd "$i"
@@ -309,8 +326,9 @@ done
 if ((start_plant)); then
   wait_rec=(); ((record)) && wait_rec=(--wait-recorder)
   plant_pin=(); ((pin)) && plant_pin=(--pin-cpu 0)
+  plant_rt=(); [[ -n $rt_priority ]] && plant_rt=(--rt-priority "$rt_priority")
   spawn plant "$bin/formation-plant" --scenario "$scenario" --run "$run" "${mode[@]}" "${rate_arg[@]}" \
-    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}" "${plant_pin[@]}"
+    "${wait_rec[@]}" "${allow[@]}" "${verbose[@]}" "${without_arg[@]}" "${plant_pin[@]}" "${plant_rt[@]}"
 fi
 env_prefix="FORMATION_PREFIX=${FORMATION_PREFIX:-formation_}"
 echo "launch.sh: watch it:     $env_prefix $bin/formation-monitor watch --scenario $scenario --run $run" >&2

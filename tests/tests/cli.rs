@@ -419,6 +419,7 @@ fn help_of_every_binary_names_every_flag_and_subcommand() {
         "--allow-violations",
         "--no-record",
         "--pin",
+        "--rt-priority",
         "FORMATION_PREFIX",
     ] {
         assert!(t.contains(f), "launch.sh --help does not mention {f}:\n{t}");
@@ -590,6 +591,52 @@ fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
 }
 
 #[test]
+fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
+    watchdog(Duration::from_secs(120));
+    let prefix = unique_prefix("rt_prio");
+    let dir = temp_dir("rt_prio");
+    let s = scenario("ellipse-10s.toml");
+    let out = launch(
+        &prefix,
+        &[
+            s.to_str().expect("utf-8"),
+            "--lockstep",
+            "--rt-priority",
+            "7",
+            "--no-record",
+            "--run",
+            "rt_prio",
+            "--out",
+            dir.to_str().expect("utf-8"),
+        ],
+    )
+    .env("FORMATION_LOG", "info,formation::sched=debug")
+    .output()
+    .expect("launch.sh runs");
+    let log = text(&out);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("the plant and the agents under SCHED_FIFO priority 7"),
+        "launch.sh names the policy:\n{log}"
+    );
+    // Granted or refused (no CAP_SYS_NICE), each process says which: either line proves that
+    // the priority reached it; the recorder's and the bridge's scheduling stay alone.
+    let got = |label: &str| {
+        log.lines().any(|l| {
+            l.contains(&format!("[{label}] "))
+                && (l.ends_with("SCHED_FIFO priority 7")
+                    || l.contains("cannot use SCHED_FIFO priority 7"))
+        })
+    };
+    assert!(got("plant"), "the plant:\n{log}");
+    for i in 1..=4 {
+        assert!(got(&format!("agent {i}")), "agent {i}:\n{log}");
+    }
+    assert!(iox2_files(&prefix).is_empty(), "iceoryx2 files left behind");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn launch_sh_checks_every_option_before_building_or_starting_anything() {
     let prefix = unique_prefix("launch_opts");
     let dir = temp_dir("launch_opts");
@@ -599,6 +646,9 @@ fn launch_sh_checks_every_option_before_building_or_starting_anything() {
         (vec!["--rate-hz", "-100"], "--rate-hz"),
         (vec!["--run", "bad name"], "--run"),
         (vec!["--plant-timeout", "soon"], "--plant-timeout"),
+        (vec!["--rt-priority", "0"], "--rt-priority"),
+        (vec!["--rt-priority", "100"], "--rt-priority"),
+        (vec!["--rt-priority", "high"], "--rt-priority"),
     ] {
         let out_dir = dir.join("never");
         let mut all = args.clone();
