@@ -243,6 +243,15 @@ fn report(
         tracing::info!("deadline misses: none");
     } else {
         tracing::warn!("deadline misses: {}", misses.join(", "));
+        if !opts.lockstep && !formation::sched::is_real_time() {
+            tracing::info!(
+                "the plant ran under the normal scheduler: if live agents missed now and then, \
+                 other work holding a CPU (or the host stalling a vCPU) may have kept the \
+                 agents queued on it waiting while another CPU idled; `--rt-priority P` on the \
+                 plant and the agents (`launch.sh --rt-priority P`) moves them to a free CPU \
+                 (docs/benchmarks.md, \"The 100 Hz tail traced\")"
+            );
+        }
     }
     if stats.overruns > 0 {
         tracing::warn!(

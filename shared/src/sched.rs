@@ -51,6 +51,14 @@ pub fn set_fifo_priority(priority: i32) -> io::Result<()> {
     }
 }
 
+/// Whether the calling thread runs under a real-time policy (SCHED_FIFO or SCHED_RR).
+pub fn is_real_time() -> bool {
+    // SAFETY: sched_getscheduler takes a pid by value (0 = this thread) and touches no memory.
+    #[allow(unsafe_code)]
+    let policy = unsafe { libc::sched_getscheduler(0) };
+    policy == libc::SCHED_FIFO || policy == libc::SCHED_RR
+}
+
 /// Sets this thread's timer slack to `ns` nanoseconds (the kernel default is 50 µs).
 ///
 /// Sleeps of a normal thread may end up to the slack late, which a real-time tick at 1 kHz
@@ -101,5 +109,20 @@ mod tests {
             .join()
             .expect("pinning thread");
         assert!(pin_to_cpu(usize::MAX).is_err());
+    }
+
+    #[test]
+    fn a_fifo_thread_reads_as_real_time_and_a_normal_one_does_not() {
+        let normal = std::thread::spawn(is_real_time).join().expect("thread");
+        assert!(!normal, "test threads start SCHED_OTHER");
+        // Needs CAP_SYS_NICE: where it is refused, only the normal case is checked.
+        let fifo = std::thread::spawn(|| set_fifo_priority(1).ok().map(|()| is_real_time()))
+            .join()
+            .expect("thread");
+        assert_ne!(
+            fifo,
+            Some(false),
+            "a thread switched to SCHED_FIFO reads as real time"
+        );
     }
 }
