@@ -320,11 +320,9 @@ fn rounds_repeat_every_config_and_compare_within_a_round() {
     );
 }
 
-#[test]
-fn keep_logs_keeps_each_configs_logs_and_stats_after_it_ran() {
-    let dir = formation_tests::bin_dir();
-    let keep = formation_tests::temp_dir("bench_keep_logs");
-    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
+/// One n = 4 lockstep fleet config of 100 steps with `--keep-logs keep`.
+fn bench_keeping_logs(keep: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_formation-bench"))
         .args([
             "--ns",
             "4",
@@ -336,11 +334,17 @@ fn keep_logs_keeps_each_configs_logs_and_stats_after_it_ran() {
             "100",
             "--keep-logs",
         ])
-        .arg(&keep)
+        .arg(keep)
         .arg("--bin-dir")
-        .arg(&dir)
+        .arg(formation_tests::bin_dir())
         .output()
-        .expect("running formation-bench");
+        .expect("running formation-bench")
+}
+
+#[test]
+fn keep_logs_keeps_each_configs_logs_and_stats_after_it_ran() {
+    let keep = formation_tests::temp_dir("bench_keep_logs");
+    let out = bench_keeping_logs(&keep);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "formation-bench failed:\n{stderr}");
     let read = |name: &str| {
@@ -366,19 +370,7 @@ fn keep_logs_keeps_each_configs_logs_and_stats_after_it_ran() {
     // A folder that cannot be made fails at once, naming the option, before any config runs.
     let file = formation_tests::temp_dir("bench_keep_logs_bad").join("a-file");
     std::fs::write(&file, "").expect("write");
-    let out = Command::new(env!("CARGO_BIN_EXE_formation-bench"))
-        .args([
-            "--ns",
-            "4",
-            "--only",
-            "fleet lockstep block n=4",
-            "--keep-logs",
-        ])
-        .arg(file.join("sub"))
-        .arg("--bin-dir")
-        .arg(&dir)
-        .output()
-        .expect("running formation-bench");
+    let out = bench_keeping_logs(&file.join("sub"));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     assert!(

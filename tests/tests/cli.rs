@@ -552,30 +552,39 @@ fn ctrl_c_in_the_terminal_of_launch_sh_piped_to_tee_keeps_the_run_record() {
     ctrl_c_through_a_terminal("ctrl_c_tee", true);
 }
 
+/// Runs a short unrecorded lockstep fleet through launch.sh with `extra` options and the
+/// scheduling knobs' debug lines on; asserts it succeeded and left no iceoryx2 file; its log.
+fn launch_sched_fleet(run: &str, extra: &[&str]) -> String {
+    let prefix = unique_prefix(run);
+    let dir = temp_dir(run);
+    let s = scenario("ellipse-10s.toml");
+    let s = s.to_str().expect("utf-8");
+    let dir_arg = dir.to_str().expect("utf-8");
+    let mut args = vec![
+        s,
+        "--lockstep",
+        "--no-record",
+        "--run",
+        run,
+        "--out",
+        dir_arg,
+    ];
+    args.extend_from_slice(extra);
+    let out = launch(&prefix, &args)
+        .env("FORMATION_LOG", "info,formation::sched=debug")
+        .output()
+        .expect("launch.sh runs");
+    let log = text(&out);
+    assert!(out.status.success(), "{log}");
+    assert!(iox2_files(&prefix).is_empty(), "iceoryx2 files left behind");
+    let _ = std::fs::remove_dir_all(&dir);
+    log
+}
+
 #[test]
 fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
     watchdog(Duration::from_secs(120));
-    let prefix = unique_prefix("pin");
-    let dir = temp_dir("pin");
-    let s = scenario("ellipse-10s.toml");
-    let out = launch(
-        &prefix,
-        &[
-            s.to_str().expect("utf-8"),
-            "--lockstep",
-            "--pin",
-            "--no-record",
-            "--run",
-            "pin",
-            "--out",
-            dir.to_str().expect("utf-8"),
-        ],
-    )
-    .env("FORMATION_LOG", "info,formation::sched=debug")
-    .output()
-    .expect("launch.sh runs");
-    let log = text(&out);
-    assert!(out.status.success(), "{log}");
+    let log = launch_sched_fleet("pin", &["--pin"]);
     let cpus = std::thread::available_parallelism().map_or(1, usize::from);
     // launch.sh prefixes each line with its process's label.
     let pinned = |label: &str, cpu: usize| {
@@ -587,34 +596,12 @@ fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
     for i in 1..=4 {
         assert!(pinned(&format!("agent {i}"), i % cpus), "agent {i}:\n{log}");
     }
-    assert!(iox2_files(&prefix).is_empty(), "iceoryx2 files left behind");
 }
 
 #[test]
 fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
     watchdog(Duration::from_secs(120));
-    let prefix = unique_prefix("rt_prio");
-    let dir = temp_dir("rt_prio");
-    let s = scenario("ellipse-10s.toml");
-    let out = launch(
-        &prefix,
-        &[
-            s.to_str().expect("utf-8"),
-            "--lockstep",
-            "--rt-priority",
-            "7",
-            "--no-record",
-            "--run",
-            "rt_prio",
-            "--out",
-            dir.to_str().expect("utf-8"),
-        ],
-    )
-    .env("FORMATION_LOG", "info,formation::sched=debug")
-    .output()
-    .expect("launch.sh runs");
-    let log = text(&out);
-    assert!(out.status.success(), "{log}");
+    let log = launch_sched_fleet("rt_prio", &["--rt-priority", "7"]);
     assert!(
         log.contains("the plant and the agents under SCHED_FIFO priority 7"),
         "launch.sh names the policy:\n{log}"
@@ -632,8 +619,6 @@ fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
     for i in 1..=4 {
         assert!(got(&format!("agent {i}")), "agent {i}:\n{log}");
     }
-    assert!(iox2_files(&prefix).is_empty(), "iceoryx2 files left behind");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
