@@ -49,14 +49,17 @@
 # default: a pinned process waits for its CPU even when another one is idle, so on a machine
 # shared with other work pinning can cost more than it saves.
 #
-# --rt-priority P (1..99): runs the plant and the agents under SCHED_FIFO at priority P,
-# through their --rt-priority (the recorder and the bridge stay normal). Needs CAP_SYS_NICE or
-# an RLIMIT_RTPRIO of at least P; a process that is refused says so and runs SCHED_OTHER. For
-# real-time runs where a deadline miss matters: on a 2-vCPU guest whose host stalls a vCPU
-# for milliseconds now and then, the normal scheduler keeps the woken agents queued on the
-# stalled vCPU while the other one idles; SCHED_FIFO moves them to the free vCPU at once
-# (docs/benchmarks.md, "The 100 Hz tail traced"). Off by default: a SCHED_FIFO process that
-# never sleeps can keep every normal process of its CPU waiting (the kernel leaves them 5 %).
+# --rt-priority P: the plant and the agents run under SCHED_FIFO at priority P (1..99), through
+# their --rt-priority; 0 keeps the normal scheduler. The recorder and the bridge always keep
+# the normal one. Default: 10 in real time where this host permits SCHED_FIFO (CAP_SYS_NICE,
+# or an RLIMIT_RTPRIO of at least 10; checked once with chrt), else the normal scheduler, said
+# in one line; the normal scheduler in lockstep, which has no deadline. Why: on a 2-vCPU guest
+# the normal scheduler left woken agents queued on a vCPU that other work held while the other
+# vCPU idled; SCHED_FIFO moves them to the free one. It cut 4 robots' misses at 1 kHz from
+# 166-314 to 9-46 a minute and the p99 of 64 robots at 100 Hz to 0.76 x, p50 within 3 %
+# (docs/benchmarks.md, "The 100 Hz tail traced"). A process refused the priority says so and
+# runs normally. A SCHED_FIFO process that never slept would keep the normal processes of its
+# CPU waiting but for the 5 % the kernel leaves them; the fleet's processes sleep between steps.
 #
 # Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
@@ -88,7 +91,7 @@ while (($#)); do
     --allow-violations) allow=(--allow-violations) ;;
     --verbose) verbose=(--verbose) ;;
     --pin) pin=1 ;;
-    --rt-priority) [[ $# -ge 2 ]] || die "--rt-priority needs a priority P (1..99)"; rt_priority=$2; shift ;;
+    --rt-priority) [[ $# -ge 2 ]] || die "--rt-priority needs a priority P (1..99, 0: the normal scheduler)"; rt_priority=$2; shift ;;
     --no-record) no_record=1 ;;
     --plant-timeout) [[ $# -ge 2 ]] || die "--plant-timeout needs seconds"; plant_timeout=$2; shift ;;
     --only) [[ $# -ge 2 ]] || die "--only needs a list of parts (see --help)"; only+=("$2"); shift ;;
@@ -113,10 +116,19 @@ if [[ -n $rate ]]; then
   [[ $rate =~ ^[0-9]*[.]?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk -v r="$rate" 'BEGIN { exit !(r > 0 && r <= 100000) }' \
     || die "--rate-hz needs a positive rate in Hz of at most 100000, got '$rate'"
 fi
+# The scheduling of the plant and the agents: rt_priority stays empty for the normal scheduler.
+rt_default=10 sched_note=""
 if [[ -n $rt_priority ]]; then
-  [[ $rt_priority =~ ^[0-9]+$ ]] && ((10#$rt_priority >= 1 && 10#$rt_priority <= 99)) \
-    || die "--rt-priority needs a SCHED_FIFO priority P of 1..99, got '$rt_priority'"
+  [[ $rt_priority =~ ^[0-9]+$ ]] && ((10#$rt_priority <= 99)) \
+    || die "--rt-priority needs a SCHED_FIFO priority P of 1..99 (0: the normal scheduler), got '$rt_priority'"
   rt_priority=$((10#$rt_priority))
+  ((rt_priority)) || rt_priority=""
+elif ((!lockstep)); then
+  if command -v chrt >/dev/null && chrt -f "$rt_default" true 2>/dev/null; then
+    rt_priority=$rt_default sched_note=" (the real-time default; --rt-priority 0 for the normal scheduler)"
+  else
+    sched_note="; SCHED_FIFO is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO), so the normal scheduler"
+  fi
 fi
 token='^[A-Za-z0-9_-]{1,64}$'
 [[ -z $run || $run =~ $token ]] || die "--run '$run': a run name is 1..=64 characters of [A-Za-z0-9_-]"
@@ -289,7 +301,7 @@ parts=()
 ((record)) && parts+=(recorder)
 ((${#ids[@]} == n)) && parts+=("all $n agents") || { ((${#ids[@]})) && parts+=("agents ${ids[*]}"); }
 ((start_plant)) && parts+=(plant)
-sched=""; [[ -n $rt_priority ]] && sched="; the plant and the agents under SCHED_FIFO priority $rt_priority"
+sched=$sched_note; [[ -n $rt_priority ]] && sched="; the plant and the agents under SCHED_FIFO priority $rt_priority$sched_note"
 echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time");" \
   "on this host: $(IFS=,; echo "${parts[*]}" | sed 's/,/, /g')$sched" >&2
 

@@ -248,7 +248,8 @@ fn report(
                 "the plant ran under the normal scheduler: if live agents missed now and then, \
                  other work holding a CPU (or the host stalling a vCPU) may have kept the \
                  agents queued on it waiting while another CPU idled; `--rt-priority P` on the \
-                 plant and the agents (`launch.sh --rt-priority P`) moves them to a free CPU \
+                 plant and the agents (`launch.sh --rt-priority P`; needs CAP_SYS_NICE) moves them \
+                 to a free CPU \
                  (docs/benchmarks.md, \"The 100 Hz tail traced\")"
             );
         }

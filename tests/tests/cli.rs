@@ -552,7 +552,7 @@ fn ctrl_c_in_the_terminal_of_launch_sh_piped_to_tee_keeps_the_run_record() {
     ctrl_c_through_a_terminal("ctrl_c_tee", true);
 }
 
-/// Runs a short unrecorded lockstep fleet through launch.sh with `extra` options and the
+/// Runs a short unrecorded fleet of the 10 s ellipse through launch.sh with `extra` options and the
 /// scheduling knobs' debug lines on; asserts it succeeded and left no iceoryx2 file; its log.
 fn launch_sched_fleet(run: &str, extra: &[&str]) -> String {
     let prefix = unique_prefix(run);
@@ -560,15 +560,7 @@ fn launch_sched_fleet(run: &str, extra: &[&str]) -> String {
     let s = scenario("ellipse-10s.toml");
     let s = s.to_str().expect("utf-8");
     let dir_arg = dir.to_str().expect("utf-8");
-    let mut args = vec![
-        s,
-        "--lockstep",
-        "--no-record",
-        "--run",
-        run,
-        "--out",
-        dir_arg,
-    ];
+    let mut args = vec![s, "--no-record", "--run", run, "--out", dir_arg];
     args.extend_from_slice(extra);
     let out = launch(&prefix, &args)
         .env("FORMATION_LOG", "info,formation::sched=debug")
@@ -584,7 +576,7 @@ fn launch_sched_fleet(run: &str, extra: &[&str]) -> String {
 #[test]
 fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
     watchdog(Duration::from_secs(120));
-    let log = launch_sched_fleet("pin", &["--pin"]);
+    let log = launch_sched_fleet("pin", &["--lockstep", "--pin"]);
     let cpus = std::thread::available_parallelism().map_or(1, usize::from);
     // launch.sh prefixes each line with its process's label.
     let pinned = |label: &str, cpu: usize| {
@@ -601,7 +593,7 @@ fn launch_sh_pin_puts_the_plant_on_cpu_0_and_agent_i_on_cpu_i_mod_the_cpus() {
 #[test]
 fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
     watchdog(Duration::from_secs(120));
-    let log = launch_sched_fleet("rt_prio", &["--rt-priority", "7"]);
+    let log = launch_sched_fleet("rt_prio", &["--lockstep", "--rt-priority", "7"]);
     assert!(
         log.contains("the plant and the agents under SCHED_FIFO priority 7"),
         "launch.sh names the policy:\n{log}"
@@ -622,6 +614,39 @@ fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
 }
 
 #[test]
+fn launch_sh_asks_for_sched_fifo_in_real_time_by_default_and_0_keeps_the_normal_scheduler() {
+    watchdog(Duration::from_secs(120));
+    // 1 kHz: the 10 s scenario's 1 000 steps take 1 s of real time.
+    let log = launch_sched_fleet("rt_default", &["--rate-hz", "1000"]);
+    let fifo = |l: &str| l.ends_with("SCHED_FIFO priority 10");
+    if log.contains("SCHED_FIFO is not permitted here") {
+        assert!(!log.lines().any(fifo), "asked for it anyway:\n{log}");
+    } else {
+        assert!(
+            log.contains("under SCHED_FIFO priority 10 (the real-time default"),
+            "launch.sh names the default:\n{log}"
+        );
+        for label in ["plant", "agent 1", "agent 2", "agent 3", "agent 4"] {
+            assert!(
+                log.lines()
+                    .any(|l| l.contains(&format!("[{label}] ")) && fifo(l)),
+                "{label}:\n{log}"
+            );
+        }
+    }
+    let normal = launch_sched_fleet("rt_zero", &["--rate-hz", "1000", "--rt-priority", "0"]);
+    assert!(
+        !normal.contains("SCHED_FIFO"),
+        "0 is the normal scheduler:\n{normal}"
+    );
+    let lockstep = launch_sched_fleet("rt_lockstep", &["--lockstep"]);
+    assert!(
+        !lockstep.contains("SCHED_FIFO"),
+        "lockstep has no deadline:\n{lockstep}"
+    );
+}
+
+#[test]
 fn launch_sh_checks_every_option_before_building_or_starting_anything() {
     let prefix = unique_prefix("launch_opts");
     let dir = temp_dir("launch_opts");
@@ -631,7 +656,7 @@ fn launch_sh_checks_every_option_before_building_or_starting_anything() {
         (vec!["--rate-hz", "-100"], "--rate-hz"),
         (vec!["--run", "bad name"], "--run"),
         (vec!["--plant-timeout", "soon"], "--plant-timeout"),
-        (vec!["--rt-priority", "0"], "--rt-priority"),
+        (vec!["--rt-priority", "-1"], "--rt-priority"),
         (vec!["--rt-priority", "100"], "--rt-priority"),
         (vec!["--rt-priority", "high"], "--rt-priority"),
     ] {
