@@ -112,9 +112,11 @@ mod tests {
     }
 
     #[test]
-    fn a_fifo_thread_reads_as_real_time_and_a_normal_one_does_not() {
+    fn is_real_time_follows_the_threads_policy() {
+        // A thread inherits its creator's policy: a test run started under chrt starts real time.
+        let inherited = is_real_time();
         let normal = std::thread::spawn(is_real_time).join().expect("thread");
-        assert!(!normal, "test threads start SCHED_OTHER");
+        assert_eq!(normal, inherited, "a new thread reads as its creator");
         // Needs CAP_SYS_NICE: where it is refused, only the normal case is checked.
         let fifo = std::thread::spawn(|| set_fifo_priority(1).ok().map(|()| is_real_time()))
             .join()
