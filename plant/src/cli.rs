@@ -71,7 +71,9 @@ pub struct Cli {
     )]
     pub connect_timeout: f64,
 
-    /// Also wait for a recorder (formation-monitor record) before time starts.
+    /// Also wait for a recorder (formation-monitor record) before time starts: until its
+    /// telemetry subscriber is there and it has acknowledged once on the progress channel, so
+    /// that it gets step 0.
     #[arg(long)]
     pub wait_recorder: bool,
 

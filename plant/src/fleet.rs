@@ -176,7 +176,11 @@ fn connect(ports: &mut PlantPorts, opts: &FleetOptions, n: usize) -> anyhow::Res
             Err(e) => return Err(e).context("waiting for the recorder"),
         }
     }
-    if opts.lockstep {
+    // The port count above sees a recorder's telemetry subscriber before a publisher can
+    // connect to it; its first acknowledgement comes after. Without this hold a real-time plant
+    // whose recorder was preempted in between (a SCHED_FIFO fleet beside a loaded CI run) sent
+    // steps 0 and 1 to nobody, and the record was incomplete.
+    if opts.lockstep || opts.wait_recorder {
         hold_recorders(ports, None, opts.connect_timeout)?;
     }
     Ok(true)
