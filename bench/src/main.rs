@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand};
-use formation::stats::LoopStats;
+use formation::stats::{LoopCpu, LoopStats};
 
 use crate::machine::Machine;
 use crate::procs::Children;
@@ -842,12 +842,13 @@ fn run_config(env: &Env, idx: usize, cfg: &Config) -> anyhow::Result<Row> {
     let s: LoopStats =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", stats.display()))?;
     let (windows, loop_cpu) = if windowed {
+        let peers = procs::peer_stats(&peer_stats)?;
         if matches!(cfg.transport, Transport::Fleet) {
-            if let Some(line) = procs::agents_wake_summary(&peer_stats)? {
+            if let Some(line) = procs::agents_wake_summary(&peers) {
                 tracing::info!("  {line}");
             }
         }
-        let windows = procs::peer_windows(&peer_stats)?;
+        let windows: Vec<LoopCpu> = peers.into_iter().map(|p| p.window).collect();
         let loop_cpu = procs::loop_cpu_us(s.loop_cpu_us, &windows);
         (windows, loop_cpu)
     } else {

@@ -236,33 +236,31 @@ pub fn children_cpu_us() -> f64 {
     tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
-/// Every agent's or echo's loop window, read from the files `peers`; an empty window fails.
-pub fn peer_windows(peers: &[PathBuf]) -> anyhow::Result<Vec<LoopCpu>> {
+/// Every agent's or echo's `--stats-json`, read once from the files `peers`; an empty loop
+/// window fails. An echo writes only its [`LoopCpu`], which reads as an [`AgentStats`] with
+/// the rest at its defaults.
+pub fn peer_stats(peers: &[PathBuf]) -> anyhow::Result<Vec<AgentStats>> {
     peers
         .iter()
         .map(|p| {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let w: LoopCpu =
+            let s: AgentStats =
                 serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-            if w.steps == 0 {
+            if s.window.steps == 0 {
                 bail!("{}: no step in the loop window", p.display());
             }
-            Ok(w)
+            Ok(s)
         })
         .collect()
 }
 
-/// The agents' wake-up anomalies of one fleet config, read from their `--stats-json` files
-/// `peers`, as a log line; None when every agent was woken on time and took every step.
-pub fn agents_wake_summary(peers: &[PathBuf]) -> anyhow::Result<Option<String>> {
+/// The agents' wake-up anomalies of one fleet config, from their [`peer_stats`], as a log
+/// line; None when every agent was woken on time and took every step.
+pub fn agents_wake_summary(agents: &[AgentStats]) -> Option<String> {
     let mut late = Vec::new();
     let mut superseded = Vec::new();
-    for p in peers {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let s: AgentStats =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    for s in agents {
         if s.late_wakeups > 0 {
             late.push(format!("{} ({})", s.window.id, s.late_wakeups));
         }
@@ -271,7 +269,7 @@ pub fn agents_wake_summary(peers: &[PathBuf]) -> anyhow::Result<Option<String>> 
         }
     }
     if late.is_empty() && superseded.is_empty() {
-        return Ok(None);
+        return None;
     }
     let list = |v: &[String]| {
         if v.is_empty() {
@@ -280,12 +278,12 @@ pub fn agents_wake_summary(peers: &[PathBuf]) -> anyhow::Result<Option<String>> 
             v.join(", ")
         }
     };
-    Ok(Some(format!(
+    Some(format!(
         "agents with late wake-ups (poses found only when a bounded sleep ran out): {}; with \
          superseded poses (a newer step came before they read one): {}",
         list(&late),
         list(&superseded)
-    )))
+    ))
 }
 
 /// The loop CPU of a config, µs: `own` (the plant's or driver's [`LoopStats::loop_cpu_us`])
