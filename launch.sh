@@ -50,16 +50,14 @@
 # shared with other work pinning can cost more than it saves.
 #
 # --rt-priority P: the plant and the agents run under SCHED_FIFO at priority P (1..99), through
-# their --rt-priority; 0 keeps the normal scheduler. The recorder and the bridge always keep
-# the normal one. Default: 10 in real time where this host permits SCHED_FIFO (CAP_SYS_NICE,
-# or an RLIMIT_RTPRIO of at least 10; checked once with chrt), else the normal scheduler, said
-# in one line; the normal scheduler in lockstep, which has no deadline. Why: on a 2-vCPU guest
-# the normal scheduler left woken agents queued on a vCPU that other work held while the other
-# vCPU idled; SCHED_FIFO moves them to the free one. It cut 4 robots' misses at 1 kHz from
-# 166-314 to 9-46 a minute and the p99 of 64 robots at 100 Hz to 0.76 x, p50 within 3 %
-# (docs/benchmarks.md, "The 100 Hz tail traced"). A process refused the priority says so and
-# runs normally. A SCHED_FIFO process that never slept would keep the normal processes of its
-# CPU waiting but for the 5 % the kernel leaves them; the fleet's processes sleep between steps.
+# their --rt-priority; 0 (the default) keeps the normal scheduler. The recorder and the bridge
+# always keep the normal one. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least P; a process
+# refused the priority says so and runs normally. For real-time runs where a miss matters: on a
+# 2-vCPU guest the normal scheduler left woken agents queued on a vCPU that other work held
+# while the other vCPU idled; SCHED_FIFO moves them to the free one. It cut 4 robots' misses at
+# 1 kHz from 166-314 to 9-46 a minute and the p99 of 64 robots at 100 Hz to 0.76 x, p50 within
+# 3 % (docs/benchmarks.md, "The 100 Hz tail traced"). Not the default: a recorder started beside
+# a SCHED_FIFO fleet on a loaded machine lost its first records in 2 of 3 CI runs.
 #
 # Once the fleet runs, launch.sh prints the commands that watch it and push a robot. On a
 # terminal the recorder keeps one progress line at the bottom (step, time, worst formation and
@@ -117,18 +115,11 @@ if [[ -n $rate ]]; then
     || die "--rate-hz needs a positive rate in Hz of at most 100000, got '$rate'"
 fi
 # The scheduling of the plant and the agents: rt_priority stays empty for the normal scheduler.
-rt_default=10 sched_note=""
 if [[ -n $rt_priority ]]; then
   [[ $rt_priority =~ ^[0-9]+$ ]] && ((10#$rt_priority <= 99)) \
     || die "--rt-priority needs a SCHED_FIFO priority P of 1..99 (0: the normal scheduler), got '$rt_priority'"
   rt_priority=$((10#$rt_priority))
   ((rt_priority)) || rt_priority=""
-elif ((!lockstep)); then
-  if command -v chrt >/dev/null && chrt -f "$rt_default" true 2>/dev/null; then
-    rt_priority=$rt_default sched_note=" (the real-time default; --rt-priority 0 for the normal scheduler)"
-  else
-    sched_note="; SCHED_FIFO is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO), so the normal scheduler"
-  fi
 fi
 token='^[A-Za-z0-9_-]{1,64}$'
 [[ -z $run || $run =~ $token ]] || die "--run '$run': a run name is 1..=64 characters of [A-Za-z0-9_-]"
@@ -301,7 +292,7 @@ parts=()
 ((record)) && parts+=(recorder)
 ((${#ids[@]} == n)) && parts+=("all $n agents") || { ((${#ids[@]})) && parts+=("agents ${ids[*]}"); }
 ((start_plant)) && parts+=(plant)
-sched=$sched_note; [[ -n $rt_priority ]] && sched="; the plant and the agents under SCHED_FIFO priority $rt_priority$sched_note"
+sched=""; [[ -n $rt_priority ]] && sched="; the plant and the agents under SCHED_FIFO priority $rt_priority"
 echo "launch.sh: fleet '$run': $n robots, $( ((lockstep)) && echo lockstep || echo "real time");" \
   "on this host: $(IFS=,; echo "${parts[*]}" | sed 's/,/, /g')$sched" >&2
 

@@ -614,35 +614,15 @@ fn launch_sh_rt_priority_reaches_the_plant_and_every_agent() {
 }
 
 #[test]
-fn launch_sh_asks_for_sched_fifo_in_real_time_by_default_and_0_keeps_the_normal_scheduler() {
+fn launch_sh_keeps_the_normal_scheduler_unless_asked_and_0_is_the_normal_scheduler() {
     watchdog(Duration::from_secs(120));
     // 1 kHz: the 10 s scenario's 1 000 steps take 1 s of real time.
-    let log = launch_sched_fleet("rt_default", &["--rate-hz", "1000"]);
-    let fifo = |l: &str| l.ends_with("SCHED_FIFO priority 10");
-    if log.contains("SCHED_FIFO is not permitted here") {
-        assert!(!log.lines().any(fifo), "asked for it anyway:\n{log}");
-    } else {
-        assert!(
-            log.contains("under SCHED_FIFO priority 10 (the real-time default"),
-            "launch.sh names the default:\n{log}"
-        );
-        for label in ["plant", "agent 1", "agent 2", "agent 3", "agent 4"] {
-            assert!(
-                log.lines()
-                    .any(|l| l.contains(&format!("[{label}] ")) && fifo(l)),
-                "{label}:\n{log}"
-            );
-        }
-    }
+    let default = launch_sched_fleet("rt_default", &["--rate-hz", "1000"]);
+    assert!(!default.contains("SCHED_FIFO"), "asked unasked:\n{default}");
     let normal = launch_sched_fleet("rt_zero", &["--rate-hz", "1000", "--rt-priority", "0"]);
     assert!(
         !normal.contains("SCHED_FIFO"),
         "0 is the normal scheduler:\n{normal}"
-    );
-    let lockstep = launch_sched_fleet("rt_lockstep", &["--lockstep"]);
-    assert!(
-        !lockstep.contains("SCHED_FIFO"),
-        "lockstep has no deadline:\n{lockstep}"
     );
 }
 
